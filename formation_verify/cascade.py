@@ -1,0 +1,95 @@
+"""The cascade decomposition (4) of the derived closed loop, robot by robot.
+
+x1 = (e_x, e_y) [kinematic, (20)] or (e_x, e_v, e_y) [dynamic, (32)];
+x2 = e_th [(17b)] or (e_th, e_w) [(30)]. From the *derived* stack:
+f1 := the x1 rows at x2 = 0, g := x1 rows - f1, f2 := the x2 rows.
+Also builds the bound table that :func:`formation_verify.bounds.growth_bound`
+needs for (38), with the tree's accumulated gains.
+"""
+from __future__ import annotations
+
+import sympy as sp
+
+from formation_verify.bounds import B_MU, R, S, majorize
+from formation_verify.symbolic.stacked import Stack, robot
+from formation_verify.symbolic.symbols import PAIR
+
+__all__ = ["f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form"]
+
+
+def f1_rows(stack: Stack, i: int) -> list[sp.Expr]:
+    """Robot i's rows of f1(t, x1) = the derived x1 rows with x2 = 0 (so every w_k = w_0)."""
+    cl = stack.closed_loop(i)
+    zero = stack.x2_zero()
+    return [sp.expand(cl[s].xreplace(zero)) for s in stack.x1(i)]
+
+
+def g_rows(stack: Stack, i: int) -> list[sp.Expr]:
+    """Robot i's rows of the interconnection g(t, x) = x1 rows - f1."""
+    cl = stack.closed_loop(i)
+    return [sp.expand(cl[s] - f) for s, f in zip(stack.x1(i), f1_rows(stack, i))]
+
+
+def f2_rows(stack: Stack, i: int) -> list[sp.Expr]:
+    """Robot i's rows of f2(t, x2): (17b) or (30), derived."""
+    cl = stack.closed_loop(i)
+    return [cl[s] for s in stack.x2(i)]
+
+
+def _dev(kind: str, k: int) -> sp.Symbol:
+    return sp.Symbol(f"d{kind}_{k}", real=True)
+
+
+def deviation_form(expr: sp.Expr, stack: Stack, i: int) -> sp.Expr:
+    """Rewrite with w_k = w_0 + dw_k, v_k = v_0 + dv_k, cos e_th = 1 + K, sin e_th = S_."""
+    sub = {}
+    for k in {i, stack.leader(i)} - {0}:
+        r = robot(k)
+        sub[r.w] = PAIR.w0 + _dev("w", k)
+        sub[r.v] = PAIR.v0 + _dev("v", k)
+    r = robot(i)
+    out = sp.sympify(expr).xreplace(sub)
+    out = out.subs({sp.cos(r.e_th): 1 + sp.Symbol(f"K_{i}", real=True), sp.sin(r.e_th): sp.Symbol(f"S_{i}", real=True)})
+    return sp.expand(out)
+
+
+def bound_table(stack: Stack, gains: dict) -> dict[sp.Symbol, sp.Expr]:
+    """Majorants of every atom of the deviation form, accumulated down the tree.
+
+    |w_k - w_0| <= SW_k |x2| and |v_k - v_0| <= SV_k |x1| follow from the one-step
+    recursions (15)/(24) by majorizing them in topological order.
+    """
+    table: dict[sp.Symbol, sp.Expr] = {PAIR.v0: B_MU, PAIR.w0: B_MU}
+    for i in stack.robots:
+        r = robot(i)
+        for s in stack.x1(i):
+            table[s] = R
+        for s in stack.x2(i):
+            table[s] = S
+        table[sp.Symbol(f"K_{i}", real=True)] = S  # |cos x - 1| <= |x|
+        table[sp.Symbol(f"S_{i}", real=True)] = S  # |sin x| <= |x|
+    order = _topological(stack)
+    for k in order:
+        r = robot(k)
+        lead = stack.leader(k)
+        defs = stack.velocity_definition(k)
+        sub = {robot(lead).w: PAIR.w0 + (_dev("w", lead) if lead else 0),
+               robot(lead).v: PAIR.v0 + (_dev("v", lead) if lead else 0)}
+        for kind, sym in (("w", r.w), ("v", r.v)):
+            base = PAIR.w0 if kind == "w" else PAIR.v0
+            dev = sp.expand(defs[sym].xreplace(sub).xreplace(gains) - base)
+            table[_dev(kind, k)] = majorize(dev, table)
+    return table
+
+
+def _topological(stack: Stack) -> list[int]:
+    children: dict[int, list[int]] = {}
+    for i in stack.robots:
+        children.setdefault(stack.leader(i), []).append(i)
+    order, todo = [], [0]
+    while todo:
+        k = todo.pop()
+        for c in children.get(k, []):
+            order.append(c)
+            todo.append(c)
+    return order
