@@ -19,15 +19,14 @@ __all__ = ["f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form"]
 
 def f1_rows(stack: Stack, i: int) -> list[sp.Expr]:
     """Robot i's rows of f1(t, x1) = the derived x1 rows with x2 = 0 (so every w_k = w_0)."""
-    cl = stack.closed_loop(i)
-    zero = stack.x2_zero()
-    return [sp.expand(cl[s].xreplace(zero)) for s in stack.x1(i)]
+    return stack.memo(("f1", i), lambda: [sp.expand(stack.closed_loop(i)[s].xreplace(stack.x2_zero(i)))
+                                          for s in stack.x1(i)])
 
 
 def g_rows(stack: Stack, i: int) -> list[sp.Expr]:
     """Robot i's rows of the interconnection g(t, x) = x1 rows - f1."""
     cl = stack.closed_loop(i)
-    return [sp.expand(cl[s] - f) for s, f in zip(stack.x1(i), f1_rows(stack, i))]
+    return stack.memo(("g", i), lambda: [sp.expand(cl[s] - f) for s, f in zip(stack.x1(i), f1_rows(stack, i))])
 
 
 def f2_rows(stack: Stack, i: int) -> list[sp.Expr]:
@@ -49,7 +48,7 @@ def deviation_form(expr: sp.Expr, stack: Stack, i: int) -> sp.Expr:
         sub[r.v] = PAIR.v0 + _dev("v", k)
     r = robot(i)
     out = sp.sympify(expr).xreplace(sub)
-    out = out.subs({sp.cos(r.e_th): 1 + sp.Symbol(f"K_{i}", real=True), sp.sin(r.e_th): sp.Symbol(f"S_{i}", real=True)})
+    out = out.xreplace({sp.cos(r.e_th): 1 + sp.Symbol(f"K_{i}", real=True), sp.sin(r.e_th): sp.Symbol(f"S_{i}", real=True)})
     return sp.expand(out)
 
 

@@ -33,7 +33,14 @@ def _text(obj: Any) -> str | None:
         return None
     if isinstance(obj, str):
         return obj
-    return sp.sstr(obj)
+    return one_line(obj)
+
+
+def one_line(obj: Any) -> str:
+    """A sympy object (matrices included) as one line of text."""
+    if isinstance(obj, sp.MatrixBase):
+        obj = obj.tolist()
+    return " ".join(sp.sstr(obj).split())
 
 
 @dataclass(frozen=True)
@@ -125,6 +132,7 @@ def claim(id: str, equations: Sequence[str], statement: str, check: Check, *,
             corr_ok = correction_check is not None and correction_check.verdict == VERIFIED
             if correction_check is not None and not corr_ok:
                 ev = f"{ev}; correction NOT verified: {correction_check.evidence}"
+    ev = " ".join(str(ev).split())
     return Claim(id, tuple(equations), statement, verdict, ev, _text(check.residual), check.condition,
                  corr, corr_ok, tuple(assumptions), dict(expressions or {}))
 
@@ -213,7 +221,7 @@ def identical(printed, derived, *, free: Iterable[sp.Symbol] = (), label: str = 
         return Check(VERIFIED, f"{label} simplifies to 0", residual=0)
     witness = _witness(residual, random.Random(seed))
     if witness is None:
-        return Check(INCONCLUSIVE, f"{label} = {sp.sstr(residual)} did not simplify to 0, "
+        return Check(INCONCLUSIVE, f"{label} = {one_line(residual)} did not simplify to 0, "
                                    "but no non-zero witness was found", residual=residual)
     entries = list(residual) if isinstance(residual, sp.MatrixBase) else [residual]
     free = list(free)
@@ -229,13 +237,13 @@ def identical(printed, derived, *, free: Iterable[sp.Symbol] = (), label: str = 
         cond_text = " and ".join(f"{sp.sstr(c)} = 0" for c in dict.fromkeys(conds))
         if solutions:
             sol = "; ".join(", ".join(f"{k} = {v}" for k, v in s.items()) for s in solutions)
-            return Check(CONDITIONAL, f"{label} = {sp.sstr(residual)}; holds for every state iff "
+            return Check(CONDITIONAL, f"{label} = {one_line(residual)}; holds for every state iff "
                                       f"{cond_text} (solution: {sol})", residual=residual,
                          condition=f"{cond_text} (solution: {sol})", witness=witness)
         if solutions == []:
-            return Check(REFUTED, f"{label} = {sp.sstr(residual)}; the condition {cond_text} has no "
+            return Check(REFUTED, f"{label} = {one_line(residual)}; the condition {cond_text} has no "
                                   "admissible solution", residual=residual, witness=witness)
-    return Check(REFUTED, f"{label} = {sp.sstr(residual)} != 0 (e.g. {witness})", residual=residual,
+    return Check(REFUTED, f"{label} = {one_line(residual)} != 0 (e.g. {witness})", residual=residual,
                  witness=witness)
 
 

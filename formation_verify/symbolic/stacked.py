@@ -70,6 +70,14 @@ class Stack:
         self.model = model
         self.n = len(self.leaders)
         self._dth = dict(dth or {})
+        self._closed: dict[int, dict[sp.Symbol, sp.Expr]] = {}
+        self._memo: dict = {}
+
+    def memo(self, key, compute):
+        """Derived per-robot objects are computed once per stack (they are reused by several claims)."""
+        if key not in self._memo:
+            self._memo[key] = compute()
+        return self._memo[key]
 
     # ----------------------------------------------------------------- structure
     def leader(self, i: int) -> int:
@@ -115,9 +123,11 @@ class Stack:
 
     def closed_loop(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         """Derived closed-loop rows of robot i: (16) or (27), instantiated."""
-        ed = _pair.kinematic_closed_loop() if self.model == "kinematic" else _pair.dynamic_closed_loop()
-        ren = self.renaming(i)
-        return {ren[s]: e.xreplace(ren) for s, e in ed.rhs.items()}
+        if i not in self._closed:
+            ed = _pair.kinematic_closed_loop() if self.model == "kinematic" else _pair.dynamic_closed_loop()
+            ren = self.renaming(i)
+            self._closed[i] = {ren[s]: e.xreplace(ren) for s, e in ed.rhs.items()}
+        return self._closed[i]
 
     def velocity_definition(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         """Robot i's own velocities in terms of its leader's: (15) kinematic, (24) dynamic."""
@@ -135,7 +145,12 @@ class Stack:
         """
         return {robot(k).w: PAIR.w0 for k in self.robots}
 
-    def x2_zero(self) -> dict[sp.Symbol, sp.Expr]:
-        out = {s: 0 for i in self.robots for s in self.x2(i)}
-        out.update(self.velocities_at_x2_zero())
+    def x2_zero(self, i: int | None = None) -> dict[sp.Symbol, sp.Expr]:
+        """Substitution x2 = 0: for robot i's rows only (its own x2, its and its leader's w), or all."""
+        if i is None:
+            out = {s: 0 for k in self.robots for s in self.x2(k)}
+            out.update(self.velocities_at_x2_zero())
+            return out
+        out = {s: 0 for s in self.x2(i)}
+        out.update({robot(k).w: PAIR.w0 for k in (i, self.leader(i)) if k})
         return out

@@ -1,0 +1,40 @@
+"""Argument helpers shared by the subcommands."""
+from __future__ import annotations
+
+import argparse
+from typing import Sequence
+
+from formation_verify.errors import SpecError
+from formation_verify.spec import MODELS, Spec, chain_spec, load_spec, paper_spec
+
+__all__ = ["add_config_arguments", "specs_from_args"]
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True) -> None:
+    parser.add_argument("config", nargs="?", metavar="CONFIG",
+                        help="TOML set-up file (default: the paper's Section 4 set-up)")
+    choices = MODELS + (("all",) if allow_all else ())
+    parser.add_argument("--model", choices=choices, default=None,
+                        help="which model; default: the CONFIG's, or " + ("all" if allow_all else "kinematic")
+                             + " for the paper's set-up")
+    parser.add_argument("--robots", type=int, default=None, metavar="N",
+                        help="use a chain of N robots with zero offsets and the paper's gains (no CONFIG)")
+
+
+def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> list[Spec]:
+    """The set-ups a command runs on: the CONFIG's, or the paper's / a chain, per model."""
+    if args.config is not None:
+        if args.robots is not None:
+            raise SpecError("--robots", "give either CONFIG or --robots, not both (set robots in the CONFIG)")
+        spec = load_spec(args.config)
+        if args.model not in (None, "all", spec.model):
+            raise SpecError("--model", f"{args.config} is a {spec.model} set-up; its gains do not fit the "
+                                       f"{args.model} model")
+        return [spec]
+    if args.robots is not None and args.robots < 1:
+        raise SpecError("--robots", f"expected a positive integer, got {args.robots}")
+    model = args.model or default_model
+    models: Sequence[str] = MODELS if model == "all" else (model,)
+    if args.robots is None:
+        return [paper_spec(m) for m in models]
+    return [chain_spec(args.robots, m) for m in models]

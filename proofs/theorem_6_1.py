@@ -1,0 +1,68 @@
+"""Theorem 6.1 (appendix, cascades): the statement, and its hypotheses where Propositions 3.1, 3.2 apply it.
+
+Finding: as printed (A1 with (36)-(37), A2 with (38)) the conclusion "UGES" is false in
+general. Counterexample: x1' = -x1 + x2 x1, x2' = -x2 satisfies every hypothesis
+(theta1 = 0, theta2(s) = s), yet x1(1) = x1(0) exp(-1 + x2(0)(1 - 1/e)) grows faster than
+any k |x(0)|. What holds is UGAS with exponential convergence uniform on every ball
+(|x(t)| <= K(r) e^{-lambda t} |x(0)| for |x(0)| <= r), verified here on the counterexample.
+"""
+from __future__ import annotations
+
+import sympy as sp
+
+from formation_verify.claims import REFUTED, VERIFIED, Check, claim, identical
+from formation_verify.lyapunov import quadratic_constants
+from formation_verify.proof import all_hold
+
+RESULT = "Theorem 6.1 (cascades) and its applications"
+MODELS = ("kinematic", "dynamic")
+
+
+def _counterexample() -> tuple[Check, Check]:
+    t = sp.Symbol("t", nonnegative=True)
+    a, M = sp.symbols("a M", real=True)  # x1(0), x2(0)
+    x2 = M * sp.exp(-t)
+    x1 = a * sp.exp(-t + M * (1 - sp.exp(-t)))
+    ode = all_hold([identical(sp.diff(x1, t), -x1 + x2 * x1, label="x1' - (-x1 + x2 x1)"),
+                    identical(sp.diff(x2, t), -x2, label="x2' - (-x2)"),
+                    identical(x1.subs(t, 0), a, label="x1(0) - a"), identical(x2.subs(t, 0), M, label="x2(0) - M"),
+                    quadratic_constants([1], 2, 1, 1, label="V = x1^2/2"),
+                    identical(sp.Abs(x2 * x1), sp.Abs(x2) * sp.Abs(x1), label="|g| - theta2(|x2|)|x1|")],
+                   label="counterexample satisfies Sigma1, Sigma2 UGES, A1, A2")
+    Mp = sp.Symbol("M", positive=True)
+    ratio = sp.exp(-1 + Mp * (1 - sp.exp(-1))) / sp.sqrt(1 + Mp**2)  # |x(1)| / |x(0)| for x(0) = (1, M)
+    lim = sp.limit(ratio, Mp, sp.oo)
+    refute = (Check(REFUTED, f"{ode.evidence}; yet |x1(1)|/|x(0)| with x(0) = (1, M) tends to {lim} as M -> oo, "
+                             "so no k, lambda give |x(t)| <= k |x(0)| e^(-lambda t)", residual=f"limit = {lim}")
+              if ode.holds and lim == sp.oo else Check(VERIFIED, f"counterexample failed: {ode.evidence}, limit {lim}"))
+    r = sp.Symbol("r", positive=True)
+    # on |x(0)| <= r: |x1(t)| <= |a| e^{|M|} e^{-t} since 0 <= 1 - e^{-t} <= 1
+    gap = sp.simplify(sp.exp(r) - sp.exp(r * (1 - sp.exp(-t))))
+    factor = sp.simplify(1 - sp.exp(-t))
+    ok = sp.Interval(0, 1).contains(0) and (factor.subs(t, sp.AccumBounds(0, sp.oo)).max <= 1)
+    ball = (Check(VERIFIED, f"on |x(0)| <= r: |x(t)| <= e^r |x(0)| e^(-t) because 0 <= 1 - e^(-t) <= 1 "
+                            f"(enclosure of 1 - e^-t over t >= 0: {factor.subs(t, sp.AccumBounds(0, sp.oo))}); "
+                            f"e^r - e^(r(1 - e^-t)) = {gap} >= 0")
+            if ok else Check(REFUTED, "ball bound failed"))
+    return refute, ball
+
+
+def claims(ctx) -> list:
+    refute, ball = _counterexample()
+    out = [claim("T61.statement", ["(34)", "(35)", "(36)", "(37)", "(38)", "Thm 6.1"],
+                 "Let Sigma1, Sigma2 be UGES, A1 with (36)-(37) and A2 with (38). Then the origin of the cascade (4) is UGES",
+                 refute,
+                 correction="Then the origin is UGAS and exponentially stable uniformly on every ball: for |x(t0)| <= r, "
+                            "|x(t)| <= K(r) e^(-lambda (t - t0)) |x(t0)| (K grows with r; Panteley & Loria 1998/2001 call "
+                            "this global K-exponential stability). Checked on the counterexample with K(r) = e^r",
+                 correction_check=ball)]
+    prop = "Proposition 3.1" if ctx.model == "kinematic" else "Proposition 3.2"
+    prefix = "P31" if ctx.model == "kinematic" else "P32"
+    out.append(claim(f"T61.{prefix}-conclusion", ["Thm 6.1", prop],
+                     f"{prop}: the origin of the closed loop is UGES (by Theorem 6.1 applied to the cascade)",
+                     Check(REFUTED, "the argument rests on Theorem 6.1 as printed, refuted above (T61.statement); "
+                                    "theta2 here is not constant (see the A2 growth claim)"),
+                     correction="the proof establishes UGAS and exponential convergence uniform on each ball of "
+                                "initial errors, with the overshoot K depending on the ball; `certify` computes K per ball",
+                     correction_check=ball))
+    return out
