@@ -2,7 +2,10 @@
 
 x1 = (e_x, e_y) [kinematic, (20)] or (e_x, e_v, e_y) [dynamic, (32)];
 x2 = e_th [(17b)] or (e_th, e_w) [(30)]. From the *derived* stack:
-f1 := the x1 rows at x2 = 0, g := x1 rows - f1, f2 := the x2 rows.
+f1 := the linearization in x1 of the x1 rows at x1 = 0, x2 = 0 (the paper's f1 is linear),
+g := x1 rows - f1, f2 := the x2 rows. So g(t, x1, 0) = 0 is a real check: it fails when
+the rows at x2 = 0 are not linear in x1 (e.g. a heading offset dth != 0 leaves
+v_L (cos dth - 1), and the origin is then no equilibrium).
 Also builds the bound table that :func:`formation_verify.bounds.growth_bound`
 needs for (38), with the tree's accumulated gains.
 """
@@ -19,8 +22,15 @@ __all__ = ["f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form"]
 
 def f1_rows(stack: Stack, i: int) -> list[sp.Expr]:
     """Robot i's rows of f1(t, x1) = the derived x1 rows with x2 = 0 (so every w_k = w_0)."""
-    return stack.memo(("f1", i), lambda: [sp.expand(stack.closed_loop(i)[s].xreplace(stack.x2_zero(i)))
-                                          for s in stack.x1(i)])
+    def linear_part():
+        x1 = stack.x1(i)
+        at_origin = {s: 0 for s in x1}
+        rows = []
+        for s in x1:
+            row = stack.closed_loop(i)[s].xreplace(stack.x2_zero(i))
+            rows.append(sp.expand(sum(sp.diff(row, x).xreplace(at_origin) * x for x in x1)))
+        return rows
+    return stack.memo(("f1", i), linear_part)
 
 
 def g_rows(stack: Stack, i: int) -> list[sp.Expr]:

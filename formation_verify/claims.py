@@ -86,12 +86,14 @@ class Claim:
     def __post_init__(self):
         if self.verdict not in VERDICTS:
             raise ValueError(f"claim {self.id}: unknown verdict {self.verdict!r}")
-        if self.verdict in (REFUTED, CONDITIONAL) and self.correction is None:
-            raise ValueError(f"claim {self.id}: a {self.verdict} claim must carry a correction")
 
     @property
     def decided(self) -> bool:
-        """Verified, or refuted/conditional with a correction the tool verified."""
+        """Verified, or refuted/conditional with a correction the tool verified.
+
+        A refuted hypothesis of the user's own set-up (no correction) is not decided
+        in this sense: ``prove`` then exits with status 1 and names it.
+        """
         if self.verdict == VERIFIED:
             return True
         return self.verdict in (REFUTED, CONDITIONAL) and bool(self.correction_verified)
@@ -118,16 +120,15 @@ def claim(id: str, equations: Sequence[str], statement: str, check: Check, *,
     """Attach a check to a printed statement.
 
     A correction is only kept for a claim that is not verified; its own check decides
-    ``correction_verified``. A refuted/conditional check without a correction
-    becomes ``inconclusive`` (the tool never leaves a finding unexplained).
+    ``correction_verified``. A refuted claim without a correction (typically a
+    hypothesis that the user's set-up fails, e.g. a non-positive gain) stays refuted
+    but is not *decided* in the sense of the exit status.
     """
     verdict = check.verdict
     corr, corr_ok = None, None
     ev = evidence or check.evidence
     if verdict in (REFUTED, CONDITIONAL):
-        if correction is None:
-            verdict, ev = INCONCLUSIVE, f"{ev}; no correction was derived"
-        else:
+        if correction is not None:
             corr = correction
             corr_ok = correction_check is not None and correction_check.verdict == VERIFIED
             if correction_check is not None and not corr_ok:
@@ -261,9 +262,11 @@ def independent_of(expr, variables: Iterable[sp.Symbol], *, label: str = "expres
 
 def vanishes(expr, at: Mapping[sp.Symbol, Any], *, label: str = "expression") -> Check:
     """Is ``expr`` identically zero once ``at`` is substituted (e.g. Psi(t, x1, 0) == 0)?"""
-    sub = expr.subs(at) if not isinstance(expr, sp.MatrixBase) else expr.subs(at)
+    sub = expr.subs(at)
     zero = sp.zeros(*sub.shape) if isinstance(sub, sp.MatrixBase) else 0
-    return identical(sub, zero, label=f"{label} at {', '.join(f'{k}={v}' for k, v in at.items())}")
+    # must vanish for every value of every remaining symbol: no parameter is free to adjust
+    return identical(sub, zero, free=sorted(sp.sympify(sub).free_symbols, key=str),
+                     label=f"{label} at {', '.join(f'{k}={v}' for k, v in at.items())}")
 
 
 def all_positive(values: Mapping[str, Any], *, label: str = "") -> Check:
@@ -355,6 +358,8 @@ def hurwitz(M: sp.Matrix, *, label: str = "A", free: Iterable[sp.Symbol] = ()) -
     if not undecided:
         return Check(VERIFIED, f"{label} Hurwitz: char. poly {sp.sstr(cp.as_expr())}, "
                                f"all {len(dets)} Hurwitz determinants > 0")
-    cond = " and ".join(f"{sp.sstr(d)} > 0" for d in undecided)
+    # drop factors that are positive anyway: c3*c4**2*w_0**2 > 0 reads w_0**2 > 0
+    reduced = [sp.Mul(*[f for f in sp.Mul.make_args(sp.factor(d)) if f.is_positive is not True]) for d in undecided]
+    cond = " and ".join(f"{sp.sstr(d)} > 0" for d in reduced)
     return Check(CONDITIONAL, f"{label} Hurwitz iff {cond} (char. poly {sp.sstr(cp.as_expr())})",
                  condition=cond, residual=undecided)

@@ -39,7 +39,8 @@ def claims_table(claims: Sequence[Claim], specs: Sequence = ()) -> str:
     counts = {v: sum(c.verdict == v for c in claims) for v in ("verified", "refuted", "conditional", "inconclusive")}
     undecided = [c.id for c in claims if not c.decided]
     lines += ["", f"{len(claims)} claims: " + ", ".join(f"{n} {v}" for v, n in counts.items())
-              + (f"; undecided: {', '.join(undecided)}" if undecided else "; every claim decided")]
+              + (f"; not settled (a failed hypothesis of this set-up, or undecided): {', '.join(undecided)}"
+                 if undecided else "; every claim decided")]
     return "\n".join(lines) + "\n"
 
 
