@@ -10,7 +10,8 @@ from formation_verify.proof import prove
 from formation_verify.report import claims_json, claims_table
 
 HELP = ("Check the paper's equations and proof steps (Sections 2-3, appendix) against the sympy derivation; "
-        "exit 0 when every claim is decided, 1 if any is inconclusive, 2 for bad input.")
+        "exit 0 when every claim is decided, 1 if one is inconclusive or the set-up fails a hypothesis, "
+        "2 for bad input.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
