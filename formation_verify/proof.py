@@ -105,7 +105,8 @@ def prove(spec: Spec, *, modules: Sequence | None = None) -> list[Claim]:
     for module in modules or proofs.MODULES:
         if ctx.model not in module.MODELS:
             continue
-        for c in module.claims(ctx):
+        # later results (Theorem 6.1's hypotheses) cite the claims proved before them
+        for c in module.claims(ctx, {c.id: c for c in out}):
             if c.id not in seen:
                 seen.add(c.id)
                 out.append(c)

@@ -1,7 +1,8 @@
 """The paper's arguments as ordered claim lists, one module per result.
 
 Each module exposes ``RESULT`` (what it proves), ``MODELS`` (which model's set-up it
-concerns) and ``claims(ctx)`` returning its claims in the order the proof reads.
+concerns) and ``claims(ctx, earlier)`` returning its claims in the order the proof
+reads; ``earlier`` maps the ids of the claims proved before it to the claims.
 Installed as ``formation_verify.proofs``.
 """
 from formation_verify.proofs import (  # noqa: F401

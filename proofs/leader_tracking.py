@@ -23,7 +23,7 @@ def _texts(*numbers: str) -> str:
     return "; ".join(f"{n} {PRINTED[n].text}" for n in numbers)
 
 
-def claims(ctx) -> list:
+def claims(ctx, earlier=None) -> list:
     ed = pair.leader_error_dynamics()
     cl = pair.leader_closed_loop()
     out = []

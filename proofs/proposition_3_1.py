@@ -38,7 +38,7 @@ def _vec(*sources: str) -> sp.Matrix:
     return sp.Matrix([read(s) for s in sources])
 
 
-def claims(ctx) -> list:
+def claims(ctx, earlier=None) -> list:
     spec, stack = ctx.spec, ctx.stack
     out = []
     ed, cl = pair.kinematic_error_dynamics(), pair.kinematic_closed_loop()

@@ -41,7 +41,7 @@ def _vec(*sources: str) -> sp.Matrix:
     return sp.Matrix([read(s) for s in sources])
 
 
-def claims(ctx) -> list:
+def claims(ctx, earlier=None) -> list:
     spec, stack = ctx.spec, ctx.stack
     ed, cl = pair.dynamic_error_dynamics(), pair.dynamic_closed_loop()
     offsets_ok = sh.heading_offsets_zero(spec.formation)

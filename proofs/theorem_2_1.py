@@ -65,7 +65,7 @@ def _dynamic_corrected() -> Check:
                     label="corrected coordinates")
 
 
-def claims(ctx) -> list:
+def claims(ctx, earlier=None) -> list:
     out = [claim("T21.dimensions", ["(9)"], "P B = C^T, for (9) with lower-left block -C(t)^T", _dimensions(),
                  correction="P B = C (C is dim e x dim th, like B)",
                  correction_check=Check(VERIFIED, "P B and C are both dim e x dim th"))]

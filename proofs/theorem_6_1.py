@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from formation_verify.claims import REFUTED, VERIFIED, Check, claim, identical
+from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz, identical
 from formation_verify.lyapunov import quadratic_constants
 from formation_verify.proof import all_hold
 
@@ -47,22 +47,69 @@ def _counterexample() -> tuple[Check, Check]:
     return refute, ball
 
 
-def claims(ctx) -> list:
+def _cited(earlier: dict, ids: list[str]) -> list[Check]:
+    out = []
+    for cid in ids:
+        c = earlier.get(cid)
+        if c is None:
+            out.append(Check(INCONCLUSIVE, f"{cid} was not proved in this run"))
+        elif c.verdict == VERIFIED:
+            out.append(Check(VERIFIED, f"{cid} verified"))
+        else:
+            out.append(Check(c.verdict if c.verdict != "conditional" else INCONCLUSIVE, f"{cid}: {c.evidence}"))
+    return out
+
+
+def _sigma1_dynamic(ctx) -> Check:
+    """Sigma1 = (32) UGES: Theorem 2.1 does not apply (T21.at-32); for constant w_0 use Hurwitz directly."""
+    w0 = ctx.w0
+    if w0.free_symbols:
+        return Check(INCONCLUSIVE, "w_0 is time-varying and Theorem 2.1 does not apply to (32): "
+                                   "UGES of Sigma1 needs the decay-rate certificate (`formation-verify certify`)")
+    pairs = {(ctx.spec.gains.of("c3", i), ctx.spec.gains.of("c4", i)) for i in range(1, ctx.spec.robots + 1)}
+    checks = [hurwitz(sp.Matrix([[0, -1, w0], [c3, -c4, 0], [-w0, 0, 0]]), label=f"f1 with c3 = {c3}, c4 = {c4}")
+              for c3, c4 in sorted(pairs, key=str)]
+    return all_hold(checks, label=f"f1 of (32) with w_0 = {w0} is Hurwitz (LTI, so UGES)")
+
+
+def claims(ctx, earlier=None) -> list:
+    earlier = earlier or {}
     refute, ball = _counterexample()
-    out = [claim("T61.statement", ["(34)", "(35)", "(36)", "(37)", "(38)", "Thm 6.1"],
+    out = []
+    out.append(claim("T61.statement", ["(34)", "(35)", "(36)", "(37)", "(38)", "Thm 6.1"],
                  "Let Sigma1, Sigma2 be UGES, A1 with (36)-(37) and A2 with (38). Then the origin of the cascade (4) is UGES",
                  refute,
                  correction="Then the origin is UGAS and exponentially stable uniformly on every ball: for |x(t0)| <= r, "
                             "|x(t)| <= K(r) e^(-lambda (t - t0)) |x(t0)| (K grows with r; Panteley & Loria 1998/2001 call "
                             "this global K-exponential stability). Checked on the counterexample with K(r) = e^r",
-                 correction_check=ball)]
+                 correction_check=ball))
     prop = "Proposition 3.1" if ctx.model == "kinematic" else "Proposition 3.2"
     prefix = "P31" if ctx.model == "kinematic" else "P32"
+    if ctx.model == "kinematic":
+        sigma1 = all_hold(_cited(earlier, ["T21.at-20", "P31.gains", "P31.eq19", "P31.eq11"]),
+                          label="Sigma1 (20) UGES by Theorem 2.1 with w_0 PE")
+        sigma2 = _cited(earlier, ["P31.eq17b", "P31.gains"])
+        a1 = _cited(earlier, ["P31.eq21-pd", "P31.eq21-dV", "P31.eq36-37"])
+        a2 = _cited(earlier, ["P31.A2-vanish", "P31.A2-growth"])
+    else:
+        sigma1 = _sigma1_dynamic(ctx)
+        sigma2 = _cited(earlier, ["P32.eq31", "P32.gains"])
+        # A1 with the corrected V: the printed (33) fails unless C3 = I
+        a1 = _cited(earlier, ["P32.eq33-pd", "P32.eq36-37-corrected"])
+        a1.append(Check(VERIFIED, "V' of the corrected V verified (P32.eq33-dV correction)")
+                  if earlier.get("P32.eq33-dV") and earlier["P32.eq33-dV"].correction_verified
+                  else Check(INCONCLUSIVE, "V' for A1 not established"))
+        a2 = _cited(earlier, ["P32.A2-vanish", "P32.A2-growth"])
+    hyp = all_hold([sigma1, *sigma2, *a1, *a2], label=f"hypotheses of Theorem 6.1 for {prop}")
+    out.append(claim(f"T61.{prefix}-hypotheses", ["Thm 6.1", prop, "(36)", "(37)", "(38)"],
+                     f"{prop}: Sigma1 and Sigma2 are UGES, A1 and A2 hold, so Theorem 6.1 applies", hyp))
+    # the corrected conclusion follows from the corrected theorem once its hypotheses hold
+    corrected = all_hold([ball, hyp], label="corrected Theorem 6.1 (checked on the counterexample) and its hypotheses")
     out.append(claim(f"T61.{prefix}-conclusion", ["Thm 6.1", prop],
                      f"{prop}: the origin of the closed loop is UGES (by Theorem 6.1 applied to the cascade)",
                      Check(REFUTED, "the argument rests on Theorem 6.1 as printed, refuted above (T61.statement); "
                                     "theta2 here is not constant (see the A2 growth claim)"),
                      correction="the proof establishes UGAS and exponential convergence uniform on each ball of "
                                 "initial errors, with the overshoot K depending on the ball; `certify` computes K per ball",
-                     correction_check=ball))
+                     correction_check=corrected))
     return out

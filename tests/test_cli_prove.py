@@ -35,9 +35,11 @@ def test_prove_config_file(tmp_path, capsys):
     cfg = tmp_path / "tree.toml"
     cfg.write_text('model = "dynamic"\nrobots = 3\n[reference]\nv0 = "2"\nw0 = "3*sin(t)"\n'
                    '[gains]\nc3 = 4\nc4 = 5\nc5 = 10\nc6 = 10\n[formation]\nleaders = [0, 1, 1]\n')
-    assert main(["prove", str(cfg)]) == 0
+    # time-varying w0: Theorem 2.1 does not apply to (32), so Sigma1's UGES is left to `certify`
+    assert main(["prove", str(cfg)]) == 1
     out = capsys.readouterr().out
-    assert "3 robots" in out and "P32.eq11" in out
+    assert "3 robots" in out and "not settled" in out and "T61.P32-hypotheses" in out
+    assert "P32.sum-w" in out  # the branching tree: printed sums over j = 1..i are not path sums
 
 
 def test_not_pe_reference_is_decided_but_fails(tmp_path, capsys):
