@@ -84,30 +84,30 @@ def majorize(expr: sp.Expr, atoms: Mapping[sp.Symbol, sp.Expr]) -> sp.Expr | Non
     ``expr`` is expanded into monomials; each factor must be a number or a symbol of
     ``atoms`` (raised to a power), whose majorant it is replaced by.
     """
-    total = sp.Integer(0)
+    terms = []
     for term in sp.Add.make_args(sp.expand(expr)):
-        bound = sp.Integer(1)
+        factors = []
         for factor in sp.Mul.make_args(term):
             base, exp = factor.as_base_exp()
             if factor.is_number:
-                bound *= sp.Abs(factor)
+                factors.append(sp.Abs(factor))
             elif base in atoms and exp.is_Integer and exp > 0:
-                bound *= atoms[base] ** exp
+                factors.append(atoms[base] ** exp)
             else:
                 return None
-        total += bound
-    return sp.expand(total)
+        terms.append(sp.Mul(*factors))
+    return sp.expand(sp.Add(*terms))
 
 
 def growth_bound(rows: Sequence[sp.Expr], atoms: Mapping[sp.Symbol, sp.Expr]) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
     """(38) for the rows of g: explicit theta1(s), theta2(s), or the reason there are none."""
-    total = sp.Integer(0)
+    majorants = []
     for k, row in enumerate(rows):
         m = majorize(row, atoms)
         if m is None:
             return Check(INCONCLUSIVE, f"row {k} of g has a factor outside the bound table: {sp.sstr(row)}"), None, None
-        total += m
-    poly = sp.Poly(total, R)
+        majorants.append(m)
+    poly = sp.Poly(sp.Add(*majorants), R)  # one Add: summing in a loop re-flattens, O(n^2)
     if poly.degree() > 1:
         return Check(INCONCLUSIVE, f"the majorant has degree {poly.degree()} in |x1|"), None, None
     theta1 = sp.expand(poly.coeff_monomial(1))

@@ -11,32 +11,53 @@ needs for (38), with the tree's accumulated gains.
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import sympy as sp
 
 from formation_verify.bounds import B_MU, R, S, majorize
+from formation_verify.symbolic import pair as _pair
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form"]
+__all__ = ["f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form", "deviation_rows"]
+
+
+_PAIR_X1 = {"kinematic": (PAIR.e_x, PAIR.e_y), "dynamic": (PAIR.e_x, PAIR.e_v, PAIR.e_y)}
+_PAIR_X2_ZERO = {PAIR.e_th: 0, PAIR.e_w: 0, PAIR.wL: PAIR.w0}  # x2 = 0: every w_k = w_0 (induction)
+_DW, _DV = sp.Symbol("dw_L", real=True), sp.Symbol("dv_L", real=True)
+_K, _S = sp.Symbol("K", real=True), sp.Symbol("S_", real=True)
+
+
+@lru_cache(maxsize=None)
+def _pair_split(model: str) -> tuple[tuple[sp.Expr, ...], tuple[sp.Expr, ...], tuple[sp.Expr, ...]]:
+    """(f1, g, g in deviation form) of the generic pair, derived once per model."""
+    ed = _pair.kinematic_closed_loop() if model == "kinematic" else _pair.dynamic_closed_loop()
+    x1 = _PAIR_X1[model]
+    origin = {s: 0 for s in x1}
+    f1, g, dev = [], [], []
+    for s in x1:
+        row = ed.rhs[s]
+        at_x2 = row.xreplace(_PAIR_X2_ZERO)
+        lin = sp.expand(sum(sp.diff(at_x2, x).xreplace(origin) * x for x in x1))
+        f1.append(lin)
+        g.append(sp.expand(row - lin))
+        d = (row - lin).xreplace({PAIR.wL: PAIR.w0 + _DW, PAIR.vL: PAIR.v0 + _DV, PAIR.dth: 0})
+        dev.append(sp.expand(d.xreplace({sp.cos(PAIR.e_th): 1 + _K, sp.sin(PAIR.e_th): _S})))
+    return tuple(f1), tuple(g), tuple(dev)
 
 
 def f1_rows(stack: Stack, i: int) -> list[sp.Expr]:
-    """Robot i's rows of f1(t, x1) = the derived x1 rows with x2 = 0 (so every w_k = w_0)."""
-    def linear_part():
-        x1 = stack.x1(i)
-        at_origin = {s: 0 for s in x1}
-        rows = []
-        for s in x1:
-            row = stack.closed_loop(i)[s].xreplace(stack.x2_zero(i))
-            rows.append(sp.expand(sum(sp.diff(row, x).xreplace(at_origin) * x for x in x1)))
-        return rows
-    return stack.memo(("f1", i), linear_part)
+    """Robot i's rows of f1(t, x1): the linear part in x1 of its x1 rows at x2 = 0 (every w_k = w_0).
+
+    Computed once for the generic pair and instantiated for robot i (a renaming).
+    """
+    return stack.memo(("f1", i), lambda: [stack.instantiate(e, i) for e in _pair_split(stack.model)[0]])
 
 
 def g_rows(stack: Stack, i: int) -> list[sp.Expr]:
     """Robot i's rows of the interconnection g(t, x) = x1 rows - f1."""
-    cl = stack.closed_loop(i)
-    return stack.memo(("g", i), lambda: [sp.expand(cl[s] - f) for s, f in zip(stack.x1(i), f1_rows(stack, i))])
+    return stack.memo(("g", i), lambda: [stack.instantiate(e, i) for e in _pair_split(stack.model)[1]])
 
 
 def f2_rows(stack: Stack, i: int) -> list[sp.Expr]:
@@ -47,6 +68,21 @@ def f2_rows(stack: Stack, i: int) -> list[sp.Expr]:
 
 def _dev(kind: str, k: int) -> sp.Symbol:
     return sp.Symbol(f"d{kind}_{k}", real=True)
+
+
+def deviation_rows(stack: Stack, i: int) -> list[sp.Expr]:
+    """Robot i's g rows with w_L = w_0 + dw_L, v_L = v_0 + dv_L, cos e_th = 1 + K_i, sin e_th = S_i.
+
+    Instantiated from the pair when robot i has no heading offset; otherwise rewritten
+    directly (its rows then keep cos(e_th + dth), which no bound of (38) covers).
+    """
+    if stack.instantiate(PAIR.dth, i) != 0:
+        return [deviation_form(g, stack, i) for g in g_rows(stack, i)]
+    lead = stack.leader(i)
+    extra = {_DW: _dev("w", lead) if lead else 0, _DV: _dev("v", lead) if lead else 0,
+             _K: sp.Symbol(f"K_{i}", real=True), _S: sp.Symbol(f"S_{i}", real=True)}
+    ren = {**stack.renaming(i), **extra}
+    return [e.xreplace(ren) for e in _pair_split(stack.model)[2]]
 
 
 def deviation_form(expr: sp.Expr, stack: Stack, i: int) -> sp.Expr:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify.bounds import growth_bound, superlinear_witness, trig_lemmas
-from formation_verify.cascade import bound_table, deviation_form, f2_rows, g_rows
+from formation_verify.cascade import bound_table, deviation_rows, f2_rows, g_rows
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, all_positive, identical, independent_of
 from formation_verify.pe import persistently_exciting, sup_bound
 from formation_verify.proof import all_hold
@@ -90,9 +90,7 @@ def growth_check(stack, gains) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
     if lem.verdict != VERIFIED:
         return lem, None, None
     table = bound_table(stack, gains)
-    rows = []
-    for i in stack.robots:
-        rows.extend(deviation_form(g.xreplace(gains), stack, i) for g in g_rows(stack, i))
+    rows = [sp.expand(d.xreplace(gains)) for i in stack.robots for d in deviation_rows(stack, i)]
     out, th1, th2 = growth_bound(rows, table)
     if out.verdict == INCONCLUSIVE and "degree" in out.evidence:
         x1 = [s for i in stack.robots for s in stack.x1(i)]

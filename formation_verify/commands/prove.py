@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
+import multiprocessing as mp
 import sys
+from dataclasses import replace
 
 from formation_verify.commands._common import add_config_arguments, specs_from_args
 from formation_verify.proof import prove
@@ -19,12 +22,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the claims as JSON instead of a table")
 
 
+_FORKED_SPECS: list = []
+
+
+def _prove_forked(k: int) -> list:
+    # the spec reaches the worker through fork; only the (picklable) claim texts come back
+    return [replace(c, expressions={}) for c in prove(_FORKED_SPECS[k])]
+
+
+def _prove_all(specs) -> list[list]:
+    """Each model's proofs are independent: with two large set-ups, use two processes."""
+    if len(specs) > 1 and max(s.robots for s in specs) >= 50 and "fork" in mp.get_all_start_methods():
+        _FORKED_SPECS[:] = specs
+        with cf.ProcessPoolExecutor(max_workers=min(len(specs), 2), mp_context=mp.get_context("fork")) as pool:
+            return list(pool.map(_prove_forked, range(len(specs))))
+    return [prove(s) for s in specs]
+
+
 def run(args: argparse.Namespace) -> int:
     specs = specs_from_args(args)
     claims = []
     seen = set()
-    for spec in specs:
-        for c in prove(spec):
+    for found in _prove_all(specs):
+        for c in found:
             if c.id not in seen:
                 seen.add(c.id)
                 claims.append(c)
