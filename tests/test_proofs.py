@@ -101,3 +101,39 @@ def test_tree_with_branches():
 def test_chain_of_many_robots_scales():
     claims = prove(chain_spec(40, "dynamic"))
     assert all(c.decided for c in claims)
+
+
+def test_broken_velocity_recursion_is_refuted(monkeypatch):
+    """The induction behind the printed sums fails if a robot's increment uses another robot's state."""
+    from formation_verify.proofs import _shared as sh
+    from formation_verify.symbolic.stacked import Stack, robot
+
+    stack = Stack([0, 1, 2], "kinematic", {1: 0, 2: 0, 3: 0})
+    good = Stack.velocity_definition
+
+    def broken(self, i):
+        out = dict(good(self, i))
+        if i == 3:
+            out[robot(3).w] = out[robot(3).w] + robot(1).e_th  # robot 1's error leaks into robot 3's step
+        return out
+
+    assert sh.velocity_sum_induction(stack, "w").verdict == "verified"
+    monkeypatch.setattr(Stack, "velocity_definition", broken)
+    assert sh.velocity_sum_induction(stack, "w").verdict == "refuted"
+
+
+def test_heading_subsystem_depending_on_x1_breaks_the_cascade(monkeypatch):
+    from formation_verify.proofs import _shared as sh
+    from formation_verify.symbolic.stacked import Stack, robot
+
+    stack = Stack([0, 1], "kinematic", {1: 0, 2: 0})
+    assert sh.cascade_check(stack).verdict == "verified"
+    good = Stack.closed_loop
+
+    def broken(self, i):
+        rows = dict(good(self, i))
+        rows[robot(i).e_th] = rows[robot(i).e_th] + robot(1).e_x  # f2 now sees x1
+        return rows
+
+    monkeypatch.setattr(Stack, "closed_loop", broken)
+    assert sh.cascade_check(stack).verdict == "refuted"
