@@ -22,7 +22,7 @@ import sympy as sp
 from formation_verify.expr import parse_expression
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["Printed", "printed", "PRINTED", "BLOCKS", "read"]
+__all__ = ["Printed", "printed", "texts", "read_vector", "PRINTED", "BLOCKS", "read"]
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,16 @@ PRINTED: dict[str, Printed] = {p.number: p for p in [
 def printed(number: str) -> sp.Expr:
     """The transcription of a printed scalar equation as a sympy expression."""
     return PRINTED[number].expr
+
+
+def texts(*numbers: str) -> str:
+    """The printed statements of several equations, as printed, for a claim's statement."""
+    return "; ".join(f"{n} {PRINTED[n].text}" for n in numbers)
+
+
+def read_vector(*sources: str) -> sp.Matrix:
+    """A column of transcriptions (used for corrected statements written in the same notation)."""
+    return sp.Matrix([read(s) for s in sources])
 
 
 # Block-matrix statements as printed: a grid of n x n diagonal blocks acting on the

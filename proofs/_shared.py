@@ -63,6 +63,12 @@ def heading_offsets_zero(formation) -> Check:
                  residual=str(bad[:3]))
 
 
+def offsets_note(offsets_ok: Check) -> str:
+    """Evidence suffix: does this set-up meet the dth = 0 condition of (14)/(16)/(25)/(27)?"""
+    return ("this set-up satisfies it (every dth = 0)" if offsets_ok.holds
+            else f"this set-up does NOT: {offsets_ok.evidence}")
+
+
 def cascade_check(stack) -> Check:
     """f2 does not depend on x1 (of any robot), robot by robot."""
     x1 = set().union(*(stack.x1(k) for k in stack.robots))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, identical, independent_of, vanishes
-from formation_verify.paper import BLOCKS, PRINTED, block_entry, printed
+from formation_verify.paper import BLOCKS, PRINTED, block_entry, printed, texts
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.symbols import PAIR as P
 
@@ -18,9 +18,6 @@ MODELS = ("kinematic",)
 
 STATE_AND_SIGNALS = (P.e_x, P.e_y, P.e_th, P.v, P.w, P.v0, P.w0)
 
-
-def _texts(*numbers: str) -> str:
-    return "; ".join(f"{n} {PRINTED[n].text}" for n in numbers)
 
 
 def claims(ctx, earlier=None) -> list:
@@ -36,14 +33,14 @@ def claims(ctx, earlier=None) -> list:
                      expressions={"derived": ed.vector()}))
 
     printed3 = sp.Matrix([printed("(3a)"), printed("(3b)"), printed("(3c)")])
-    out.append(claim("S2.eq3", ["(1)", "(2)", "(3)"], _texts("(3a)", "(3b)", "(3c)"),
+    out.append(claim("S2.eq3", ["(1)", "(2)", "(3)"], texts("(3a)", "(3b)", "(3c)"),
                      identical(printed3, ed.vector(), free=STATE_AND_SIGNALS),
                      expressions={"printed": printed3, "derived": ed.vector()}))
 
     printed5 = {P.v: printed("(5a)"), P.w: printed("(5b)")}
     from_5 = ed.subs(printed5).vector()
     printed6 = sp.Matrix([printed("(6a)"), printed("(6b)"), printed("(6c)")])
-    out.append(claim("S2.eq6", ["(3)", "(5)", "(6)"], _texts("(5a)", "(5b)", "(6a)", "(6b)", "(6c)"),
+    out.append(claim("S2.eq6", ["(3)", "(5)", "(6)"], texts("(5a)", "(5b)", "(6a)", "(6b)", "(6c)"),
                      identical(printed6, from_5, free=STATE_AND_SIGNALS),
                      expressions={"printed": printed6, "derived": cl.vector()}))
 

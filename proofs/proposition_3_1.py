@@ -12,7 +12,7 @@ from formation_verify import blocks
 from formation_verify.cascade import f1_rows, g_rows
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, identical, positive_definite
 from formation_verify.lyapunov import derivative_along, quadratic_constants
-from formation_verify.paper import BLOCKS, PRINTED, printed, read
+from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
 from formation_verify.proof import all_hold, rows_identical
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.stacked import robot
@@ -30,12 +30,6 @@ CORRECTED_16 = ("w_L*e_y - c2*e_x + c1*e_th*e_y + v_L*(cos(e_th + dth) - 1)",
                 "-w_L*e_x - c1*e_th*e_x + v_L*sin(e_th + dth)", "-c1*e_th")
 
 
-def _texts(*numbers: str) -> str:
-    return "; ".join(f"{n} {PRINTED[n].text}" for n in numbers)
-
-
-def _vec(*sources: str) -> sp.Matrix:
-    return sp.Matrix([read(s) for s in sources])
 
 
 def claims(ctx, earlier=None) -> list:
@@ -43,8 +37,8 @@ def claims(ctx, earlier=None) -> list:
     out = []
     ed, cl = pair.kinematic_error_dynamics(), pair.kinematic_closed_loop()
     offsets_ok = sh.heading_offsets_zero(spec.formation)
-    here = ("this set-up satisfies it (every dth = 0)" if offsets_ok.holds
-            else f"this set-up does NOT: {offsets_ok.evidence}")
+    here = sh.offsets_note(offsets_ok)
+    fix16 = identical(read_vector(*CORRECTED_16), cl.vector())  # the corrected (16), used by several claims
 
     out.append(claim("P31.errors-autonomous", ["(13)", "(14)"],
                      "Using the same transformation given in (2) we obtain (14): errors in error coordinates alone",
@@ -53,21 +47,21 @@ def claims(ctx, earlier=None) -> list:
 
     p14 = sp.Matrix([printed("(14a)"), printed("(14b)"), printed("(14c)")])
     c14 = identical(p14, ed.vector(), free=FREE)
-    out.append(claim("P31.eq14", ["(13)", "(14)"], _texts("(14a)", "(14b)", "(14c)"), c14,
+    out.append(claim("P31.eq14", ["(13)", "(14)"], texts("(14a)", "(14b)", "(14c)"), c14,
                      correction="with the heading offset dth of (13c): e_ix' = w_i e_iy - v_i + v_(i-1) cos(e_ith + dth), "
                                 "e_iy' = -w_i e_ix + v_(i-1) sin(e_ith + dth), e_ith' = w_(i-1) - w_i",
-                     correction_check=identical(_vec(*CORRECTED_14), ed.vector()),
+                     correction_check=identical(read_vector(*CORRECTED_14), ed.vector()),
                      evidence=f"{c14.evidence}; {here}",
                      expressions={"printed": p14, "derived": ed.vector()}))
 
     p16 = sp.Matrix([printed("(16a)"), printed("(16b)"), printed("(16c)")])
     from_15 = ed.subs({P.w: printed("(15a)"), P.v: printed("(15b)")}).vector()
     c16 = identical(p16, from_15, free=FREE)
-    out.append(claim("P31.eq16", ["(14)", "(15)", "(16)"], _texts("(15a)", "(15b)", "(16a)", "(16b)", "(16c)"), c16,
+    out.append(claim("P31.eq16", ["(14)", "(15)", "(16)"], texts("(15a)", "(15b)", "(16a)", "(16b)", "(16c)"), c16,
                      correction="e_ix' = w_(i-1) e_iy - c2i e_ix + [c1i e_ith e_iy + v_(i-1)(cos(e_ith + dth) - 1)], "
                                 "e_iy' = -w_(i-1) e_ix + [-c1i e_ith e_ix + v_(i-1) sin(e_ith + dth)]; with dth != 0 the "
                                 "origin is not an equilibrium unless v_(i-1) = 0",
-                     correction_check=identical(_vec(*CORRECTED_16), cl.vector()),
+                     correction_check=fix16,
                      evidence=f"{c16.evidence}; {here}",
                      expressions={"printed": p16, "derived": cl.vector()}))
 
@@ -76,7 +70,7 @@ def claims(ctx, earlier=None) -> list:
                      offsets_ok,
                      correction="use the corrected (14)/(16) with cos(e_ith + dth), sin(e_ith + dth); constant global "
                                 "offsets with dth != 0 admit no equilibrium at e = 0 while v_(i-1) != 0",
-                     correction_check=identical(_vec(*CORRECTED_16), cl.vector())))
+                     correction_check=fix16))
 
     for kind, eq, text in (("w", "(16)", "w_i = w_0(t) + sum_{j=1..i} c1j e_jth for all i >= 1"),
                            ("v", "(18)", "v_i = v_0(t) + sum_{j=1..i} c2j e_jx for all i >= 1")):
@@ -94,7 +88,7 @@ def claims(ctx, earlier=None) -> list:
                          free_of=lambda i: gen.state(i) + (robot(gen.leader(i)).v, robot(gen.leader(i)).w))
     out.append(claim("P31.eq17-18", ["(16)", "(17)", "(18)"], f"{BLOCKS['(17)']['text']}; {BLOCKS['(18)']['text']}",
                      c17, correction="(17)-(18) with cos(e_ith + dth) - 1 and sin(e_ith + dth) in Psi",
-                     correction_check=identical(_vec(*CORRECTED_16), cl.vector())))
+                     correction_check=fix16))
 
     c17b = rows_identical(gen, lambda i: blocks.printed_rows("(17b)", gen, i),
                           lambda i: [gen.closed_loop(i)[robot(i).e_th]], label="(17b)")
@@ -111,7 +105,7 @@ def claims(ctx, earlier=None) -> list:
                          lambda i: [gen.closed_loop(i)[s] for s in gen.x1(i)], label="f1 (20) + g (20)")
     out.append(claim("P31.eq20", ["(20)"], f"{BLOCKS['(20)']['text']}; {BLOCKS['(20)g']['text']}", c20,
                      correction="(20) with Psi corrected for dth as in (16)",
-                     correction_check=identical(_vec(*CORRECTED_16), cl.vector())))
+                     correction_check=fix16))
     f1_printed = rows_identical(gen, lambda i: blocks.printed_rows("(20)", gen, i), lambda i: f1_rows(gen, i),
                                 label="f1 (20) vs derived x1 rows at x2 = 0")
     out.append(claim("P31.W0", ["(20)"], "W(t, 0) = w_0(t) I, so f1 is (20)", f1_printed))

@@ -14,7 +14,7 @@ from formation_verify import blocks
 from formation_verify.cascade import f1_rows, g_rows
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, hurwitz, identical, positive_definite
 from formation_verify.lyapunov import derivative_along, quadratic_constants
-from formation_verify.paper import BLOCKS, PRINTED, printed, read
+from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
 from formation_verify.proof import all_hold, rows_identical
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.stacked import robot
@@ -33,27 +33,21 @@ CORRECTED_27 = ("(e_w + w_L)*e_y - e_v + v_L*(cos(e_th + dth) - 1)", "-(e_w + w_
 SWAPPED_29 = (0, 2, 1)  # the corrected order: [(Cos e_th - I) v; 0; Sin e_th v]
 
 
-def _texts(*numbers: str) -> str:
-    return "; ".join(f"{n} {PRINTED[n].text}" for n in numbers)
-
-
-def _vec(*sources: str) -> sp.Matrix:
-    return sp.Matrix([read(s) for s in sources])
 
 
 def claims(ctx, earlier=None) -> list:
     spec, stack = ctx.spec, ctx.stack
     ed, cl = pair.dynamic_error_dynamics(), pair.dynamic_closed_loop()
     offsets_ok = sh.heading_offsets_zero(spec.formation)
-    here = ("this set-up satisfies it (every dth = 0)" if offsets_ok.holds
-            else f"this set-up does NOT: {offsets_ok.evidence}")
+    here = sh.offsets_note(offsets_ok)
+    fix27 = identical(read_vector(*CORRECTED_27), cl.vector())  # the corrected (27), used twice
     out = []
 
     p25 = sp.Matrix([printed(k) for k in ("(25a)", "(25b)", "(25c)", "(25d)", "(25e)")])
     c25 = identical(p25, ed.vector(), free=FREE)
-    out.append(claim("P32.eq25", ["(22)", "(24)", "(25)"], _texts("(25a)", "(25b)", "(25c)", "(25d)", "(25e)"), c25,
+    out.append(claim("P32.eq25", ["(22)", "(24)", "(25)"], texts("(25a)", "(25b)", "(25c)", "(25d)", "(25e)"), c25,
                      correction="(25a)-(25b) with cos(e_ith + dth), sin(e_ith + dth) for a heading offset dth",
-                     correction_check=identical(_vec(*CORRECTED_25), ed.vector()),
+                     correction_check=identical(read_vector(*CORRECTED_25), ed.vector()),
                      evidence=f"{c25.evidence}; {here}", expressions={"printed": p25, "derived": ed.vector()}))
 
     w_i = printed("(27)w")
@@ -61,14 +55,14 @@ def claims(ctx, earlier=None) -> list:
     from_26 = ed.subs({P.u1: printed("(26a)"), P.u2: printed("(26b)")}).vector()
     c27 = identical(p27, from_26, free=FREE)
     out.append(claim("P32.eq27", ["(25)", "(26)", "(27)"],
-                     _texts("(26a)", "(26b)", "(27a)", "(27b)", "(27c)", "(27d)", "(27e)"), c27,
+                     texts("(26a)", "(26b)", "(27a)", "(27b)", "(27c)", "(27d)", "(27e)"), c27,
                      correction="(27a)-(27b) with cos(e_ith + dth) - 1, sin(e_ith + dth) for a heading offset dth",
-                     correction_check=identical(_vec(*CORRECTED_27), cl.vector()),
+                     correction_check=fix27,
                      evidence=f"{c27.evidence}; {here}", expressions={"printed": p27, "derived": cl.vector()}))
     out.append(claim("P32.heading-offsets", ["(13c)", "(27)"],
                      "the set-up's formation satisfies the condition under which (25), (27) hold (dth = 0)",
                      offsets_ok, correction="use (25)/(27) with cos(e_ith + dth), sin(e_ith + dth)",
-                     correction_check=identical(_vec(*CORRECTED_27), cl.vector())))
+                     correction_check=fix27))
 
     for kind, eq, text in (("w", "(27)", "w_i = e_iw + e_(i-1)w + ... + e_1w + w_0(t)"),
                            ("v", "(29)", "v_i = e_iv + e_(i-1)v + ... + e_1v + v_0(t)")):
