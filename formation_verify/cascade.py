@@ -20,7 +20,7 @@ from formation_verify.symbolic import pair as _pair
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form", "deviation_rows"]
+__all__ = ["pair_f1", "f1_rows", "g_rows", "f2_rows", "bound_table", "deviation_form", "deviation_rows"]
 
 
 _PAIR_X1 = {"kinematic": (PAIR.e_x, PAIR.e_y), "dynamic": (PAIR.e_x, PAIR.e_v, PAIR.e_y)}
@@ -45,6 +45,11 @@ def _pair_split(model: str) -> tuple[tuple[sp.Expr, ...], tuple[sp.Expr, ...], t
         d = (row - lin).xreplace({PAIR.wL: PAIR.w0 + _DW, PAIR.vL: PAIR.v0 + _DV, PAIR.dth: 0})
         dev.append(sp.expand(d.xreplace({sp.cos(PAIR.e_th): 1 + _K, sp.sin(PAIR.e_th): _S})))
     return tuple(f1), tuple(g), tuple(dev)
+
+
+def pair_f1(model: str) -> dict[sp.Symbol, sp.Expr]:
+    """f1 of the generic pair, x1 symbol -> row: (8)/(20) kinematic, (32) dynamic, derived."""
+    return dict(zip(_PAIR_X1[model], _pair_split(model)[0]))
 
 
 def f1_rows(stack: Stack, i: int) -> list[sp.Expr]:

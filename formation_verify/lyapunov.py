@@ -14,12 +14,21 @@ import sympy as sp
 
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 
-__all__ = ["quadratic_constants", "derivative_along"]
+__all__ = ["quadratic_constants", "quadratic_diagonal", "derivative_along"]
 
 
 def derivative_along(V: sp.Expr, state: Sequence[sp.Symbol], rhs: Sequence[sp.Expr]) -> sp.Expr:
     """V' = dV/dx f (V has no explicit time dependence here)."""
     return sp.expand(sum(sp.diff(V, x) * f for x, f in zip(state, rhs)))
+
+
+def quadratic_diagonal(V: sp.Expr, state: Sequence[sp.Symbol]) -> list[sp.Expr]:
+    """d with V = 1/2 x^T diag(d) x, read off the Hessian; ValueError if V is not of that form."""
+    H = sp.hessian(V, list(state))
+    if any(H[r, c] != 0 for r in range(H.rows) for c in range(H.cols) if r != c) or \
+            sp.expand(V - sum(H[k, k] * x**2 for k, x in enumerate(state)) / 2) != 0:
+        raise ValueError(f"{V} is not a diagonal quadratic form in {list(state)}")
+    return [H[k, k] for k in range(H.rows)]
 
 
 def _ge(a, b) -> bool | None:

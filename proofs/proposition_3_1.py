@@ -9,9 +9,9 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify import blocks
-from formation_verify.cascade import f1_rows, g_rows
+from formation_verify.cascade import f1_rows, g_rows, pair_f1
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, identical, positive_definite
-from formation_verify.lyapunov import derivative_along, quadratic_constants
+from formation_verify.lyapunov import derivative_along, quadratic_constants, quadratic_diagonal
 from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
 from formation_verify.proof import all_hold, rows_identical
 from formation_verify.symbolic import pair
@@ -82,48 +82,47 @@ def claims(ctx, earlier=None) -> list:
                                     "(j = 1..i only for the chain)",
                          correction_check=ind))
 
-    gen = ctx.stack
-    c17 = rows_identical(gen, lambda i: blocks.printed_rows("(17)", gen, i),
-                         lambda i: [gen.closed_loop(i)[s] for s in gen.x1(i)], label="(17a)+(18)",
-                         free_of=lambda i: gen.state(i) + (robot(gen.leader(i)).v, robot(gen.leader(i)).w))
+    c17 = rows_identical(stack, lambda i: blocks.printed_rows("(17)", stack, i),
+                         lambda i: [stack.closed_loop(i)[s] for s in stack.x1(i)], label="(17a)+(18)",
+                         free_of=lambda i: stack.state(i) + (robot(stack.leader(i)).v, robot(stack.leader(i)).w))
     out.append(claim("P31.eq17-18", ["(16)", "(17)", "(18)"], f"{BLOCKS['(17)']['text']}; {BLOCKS['(18)']['text']}",
                      c17, correction="(17)-(18) with cos(e_ith + dth) - 1 and sin(e_ith + dth) in Psi",
                      correction_check=fix16))
 
-    c17b = rows_identical(gen, lambda i: blocks.printed_rows("(17b)", gen, i),
-                          lambda i: [gen.closed_loop(i)[robot(i).e_th]], label="(17b)")
+    c17b = rows_identical(stack, lambda i: blocks.printed_rows("(17b)", stack, i),
+                          lambda i: [stack.closed_loop(i)[robot(i).e_th]], label="(17b)")
     out.append(claim("P31.eq17b", ["(17b)"], BLOCKS["(17b)"]["text"], c17b))
 
-    zero_th = {robot(i).e_th: 0 for i in gen.robots}
-    psi0 = all_hold([identical(sp.Matrix(blocks.psi_rows("(18)", gen, i)).xreplace(zero_th), sp.zeros(2, 1),
-                               label=f"Psi rows of robot {i} at e_th = 0") for i in gen.robots],
+    zero_th = {robot(i).e_th: 0 for i in stack.robots}
+    psi0 = all_hold([identical(sp.Matrix(blocks.psi_rows("(18)", stack, i)).xreplace(zero_th), sp.zeros(2, 1),
+                               label=f"Psi rows of robot {i} at e_th = 0") for i in stack.robots],
                     label="Psi(t, e_x, e_y, 0)")
     out.append(claim("P31.psi-vanishes", ["(18)"], "Note that Psi(t, e_x, e_y, 0) == 0", psi0))
 
-    c20 = rows_identical(gen, lambda i: [a + b for a, b in zip(blocks.printed_rows("(20)", gen, i),
-                                                                blocks.printed_rows("(20)g", gen, i))],
-                         lambda i: [gen.closed_loop(i)[s] for s in gen.x1(i)], label="f1 (20) + g (20)")
+    c20 = rows_identical(stack, lambda i: [a + b for a, b in zip(blocks.printed_rows("(20)", stack, i),
+                                                                blocks.printed_rows("(20)g", stack, i))],
+                         lambda i: [stack.closed_loop(i)[s] for s in stack.x1(i)], label="f1 (20) + g (20)")
     out.append(claim("P31.eq20", ["(20)"], f"{BLOCKS['(20)']['text']}; {BLOCKS['(20)g']['text']}", c20,
                      correction="(20) with Psi corrected for dth as in (16)",
                      correction_check=fix16))
-    f1_printed = rows_identical(gen, lambda i: blocks.printed_rows("(20)", gen, i), lambda i: f1_rows(gen, i),
+    f1_printed = rows_identical(stack, lambda i: blocks.printed_rows("(20)", stack, i), lambda i: f1_rows(stack, i),
                                 label="f1 (20) vs derived x1 rows at x2 = 0")
     out.append(claim("P31.W0", ["(20)"], "W(t, 0) = w_0(t) I, so f1 is (20)", f1_printed))
 
     out.append(claim("P31.cascade", ["(17b)", "(20)", "(4)"], "f2(t, x2) := -C1 e_th does not depend on x1",
-                     sh.cascade_check(gen)))
+                     sh.cascade_check(stack)))
 
     # A1 with (21): V = 1/2 (|e_x|^2 + |e_y|^2), decoupled per robot since f1 is block diagonal.
     V = (P.e_x**2 + P.e_y**2) / 2
-    f1_pair = [cl.rhs[P.e_x].subs({P.e_th: 0, P.dth: 0, P.wL: P.w0}), cl.rhs[P.e_y].subs({P.e_th: 0, P.dth: 0, P.wL: P.w0})]
-    dV = derivative_along(V, [P.e_x, P.e_y], f1_pair)
+    f1_pair = pair_f1("kinematic")
+    dV = derivative_along(V, list(f1_pair), list(f1_pair.values()))
     out.append(claim("P31.eq21-pd", ["(21)"], "V(t, x1) = 1/2 (|e_x|^2 + |e_y|^2) is positive definite and "
                      "radially unbounded", positive_definite(sp.hessian(V, [P.e_x, P.e_y]), label="Hessian of V")))
     out.append(claim("P31.eq21-dV", ["(21)"], "V' along x1' = f1(t, x1) is V' = -e_x^T C2 e_x <= 0",
                      identical(-P.c2 * P.e_x**2, dV, free=[P.e_x, P.e_y, P.w0], label="printed V' - derived V'"),
                      expressions={"dV": dV}))
     out.append(claim("P31.eq36-37", ["(21)", "(36)", "(37)"], "A1 holds with (21), c1 = 2 and c2 = eta = 1",
-                     quadratic_constants([1, 1], 2, 1, 1)))
+                     quadratic_constants(quadratic_diagonal(V, [P.e_x, P.e_y]) * spec.robots, 2, 1, 1)))
 
     gains = ctx.gain_values()
     out.append(claim("P31.A2-vanish", ["(20)", "(38)"], "A2: x2 = 0 implies g = 0", sh.g_vanishes(stack)))

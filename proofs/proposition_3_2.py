@@ -11,9 +11,9 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify import blocks
-from formation_verify.cascade import f1_rows, g_rows
+from formation_verify.cascade import f1_rows, g_rows, pair_f1
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, hurwitz, identical, positive_definite
-from formation_verify.lyapunov import derivative_along, quadratic_constants
+from formation_verify.lyapunov import derivative_along, quadratic_constants, quadratic_diagonal
 from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
 from formation_verify.proof import all_hold, rows_identical
 from formation_verify.symbolic import pair
@@ -127,8 +127,8 @@ def claims(ctx, earlier=None) -> list:
 
     # A1 with (33)
     V33 = (P.c3 * P.e_x**2 + P.e_y**2 + P.e_v**2) / 2
-    f1_pair = [cl.rhs[s].subs({P.e_th: 0, P.e_w: 0, P.dth: 0, P.wL: P.w0}) for s in (P.e_x, P.e_v, P.e_y)]
-    x1 = [P.e_x, P.e_v, P.e_y]
+    f1 = pair_f1("dynamic")
+    x1, f1_pair = list(f1), list(f1.values())
     dV = derivative_along(V33, x1, f1_pair)
     Vfix = (P.c3 * P.e_x**2 + P.c3 * P.e_y**2 + P.e_v**2) / 2
     dVfix = derivative_along(Vfix, x1, f1_pair)
@@ -142,14 +142,17 @@ def claims(ctx, earlier=None) -> list:
                      correction_check=identical(-P.c4 * P.e_v**2, dVfix, label="V' of the corrected V"),
                      expressions={"dV": dV, "dV_corrected": dVfix}))
     c3s = [spec.gains.of("c3", i) for i in range(1, spec.robots + 1)]
-    M = sp.Max(*c3s, 1)
+    M = sp.Max(*c3s, 1)   # the printed constants: c2 = max{c3i, 1}, c1 = 2 c2 / min{c3i, 1}
     mm = sp.Min(*c3s, 1)
+
+    def stacked_diagonal(V):  # V's Hessian diagonal for every robot, with this set-up's c3i
+        return [d.subs(P.c3, c3) for c3 in c3s for d in quadratic_diagonal(V, x1)]
     out.append(claim("P32.eq36-37", ["(33)", "(36)", "(37)"],
                      "(36), (37) hold with c2 = max{c3i, 1}, eta = 1, c1 = 2 c2 / min{c3i, 1}",
-                     quadratic_constants(c3s + [1, 1], 2 * M / mm, M, 1, label="(33) with this set-up's C3")))
+                     quadratic_constants(stacked_diagonal(V33), 2 * M / mm, M, 1, label="(33) with this set-up's C3")))
     out.append(claim("P32.eq36-37-corrected", ["(36)", "(37)"],
                      "the corrected V = 1/2 [e_x^T C3 e_x + e_y^T C3 e_y + |e_v|^2] satisfies (36), (37) with the same constants",
-                     quadratic_constants(c3s + c3s + [1], 2 * M / mm, M, 1, label="corrected V")))
+                     quadratic_constants(stacked_diagonal(Vfix), 2 * M / mm, M, 1, label="corrected V")))
 
     gains = ctx.gain_values()
     growth, th1, th2 = sh.growth_check(stack, gains)
