@@ -107,3 +107,11 @@ def test_claim_without_correction_is_not_decided():
     assert c.verdict == "refuted" and not c.decided
     c = claim("x", ["(1)"], "s", Check("refuted", "no"), correction="fix", correction_check=Check("verified", "ok"))
     assert c.decided
+
+
+def test_quadratic_constants_sharp_boundary():
+    """(36) is decided at the sharp constant (M + m)/sqrt(M m) (Kantorovich): just inside passes, just outside fails."""
+    sharp = sp.Integer(18) / sp.sqrt(17)
+    assert quadratic_constants([17, 1], sharp, 17, 1).verdict == "verified"
+    assert quadratic_constants([17, 1], sharp - sp.Rational(1, 10**6), 17, 1).verdict == "refuted"
+    assert quadratic_constants([17, 1], sharp, 17 - sp.Rational(1, 10**6), 1).verdict == "refuted"
