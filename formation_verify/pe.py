@@ -1,23 +1,42 @@
-"""Persistency of excitation (11) and the bounds (19) of the reference, decided exactly.
+"""Persistency of excitation (11) and the bounds (19) of the reference.
 
-This module decides what sympy can decide exactly: bounds by interval enclosure
-over t in [0, oo), and PE for periodic signals (mu(T) = int over one period) and
-for signals whose window integral provably tends to 0 (not PE).
+* :func:`sup_bound` -- sup over t >= 0 of |v_0|, |w_0|, |w_0'| for (19), by interval
+  enclosure (sympy ``AccumBounds``), or why there is none.
+* :func:`persistently_exciting` -- is (11) ``mu <= int_t^{t+T} w_0^2`` true for all t >= 0?
+  Decided exactly for constants and for periodic signals (``mu(T_p) = int_0^{T_p} w_0^2``
+  exactly, T_p the period), by the bound ``mu(T) >= a^2 T`` when an exact enclosure
+  ``|w_0| >= a > 0`` holds on ``[0, oo)``; refuted for ``w_0 = 0``, for signals whose
+  window integral tends to 0 (``exp(-t)``, ``1/(1 + t)``) and for time-warped periodic
+  signals with growing gaps (:func:`growing_gaps`).
+* :func:`mu_of_T` / :func:`mu_curve` / :func:`plot_mu_curve` -- the curve ``mu(T) = inf_t
+  int_t^{t+T} w_0^2`` of a periodic ``w_0``: exact at multiples of the period, a validated
+  lower bound elsewhere (the derivative bound ``|d/dt int_t^{t+T} w_0^2| <= sup w_0^2``
+  turns a grid minimum into a bound; the window integral itself is evaluated from the
+  sympy antiderivative in ball arithmetic, or by midpoint quadrature with the stated
+  error bound ``T h^2 sup|(w_0^2)''| / 24``).
+
+Nothing else is accepted: a reference whose PE cannot be decided is reported
+``inconclusive`` and is never certified.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
 
 import sympy as sp
 
 from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 
-__all__ = ["sup_bound", "persistently_exciting"]
+__all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
+           "mu_of_T", "mu_curve", "plot_mu_curve", "period_of"]
 
 _TAU = sp.Symbol("tau", real=True)
 
 
 def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Expr | None]:
-    """sup over t >= 0 of |expr|: an exact upper bound by interval enclosure, or why not."""
+    """sup over t >= 0 of |expr|, the quantities of (19): an exact upper bound, or why not."""
     expr = sp.sympify(expr)
     if not expr.has(t):
         return Check(VERIFIED, f"sup|{label}| = {sp.Abs(expr)} (constant)"), sp.Abs(expr)
@@ -25,32 +44,265 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
     if box is not None and box[0].is_finite and box[1].is_finite:
         b = sp.Max(sp.Abs(box[0]), sp.Abs(box[1]))
         return Check(VERIFIED, f"|{label}| <= {b} for t >= 0 (interval enclosure)"), b
-    lim = sp.limit(sp.Abs(expr), t, sp.oo)
+    try:
+        lim = sp.limit(sp.Abs(expr), t, sp.oo)
+    except (NotImplementedError, ValueError, TypeError):
+        lim = None
     if lim == sp.oo:
         return Check(REFUTED, f"|{label}| -> oo as t -> oo: not uniformly bounded", residual=lim), None
+    witness = _unbounded_along_sequence(expr, t)
+    if witness is not None:
+        return Check(REFUTED, f"|{label}| is unbounded: {witness}"), None
     return Check(INCONCLUSIVE, f"could not bound |{label}| over t >= 0"), None
+
+
+def _unbounded_along_sequence(expr: sp.Expr, t: sp.Symbol) -> str | None:
+    """|expr| -> oo along a sequence where an oscillating factor is +-1 (e.g. 2 t cos(t^2))."""
+    k = sp.Symbol("k", positive=True, integer=True)
+    for f in expr.atoms(sp.sin, sp.cos):
+        arg = f.args[0]
+        target = 2 * sp.pi * k if isinstance(f, sp.cos) else 2 * sp.pi * k + sp.pi / 2
+        try:
+            sols = [s for s in sp.solve(sp.Eq(arg, target), t) if s.is_positive is not False]
+        except (NotImplementedError, TypeError, ValueError):
+            continue
+        for s in sols:
+            try:
+                lim = sp.limit(sp.Abs(expr.subs(t, s)), k, sp.oo)
+            except (NotImplementedError, ValueError, TypeError):
+                continue
+            if lim == sp.oo:
+                return f"|.| -> oo along t_k = {s}"
+    return None
+
+
+def period_of(w0: sp.Expr, t: sp.Symbol) -> sp.Expr | None:
+    """A positive exact period of ``w0``, checked by ``w0(t + T) - w0(t) == 0``, or None."""
+    try:
+        period = sp.periodicity(w0, t)
+    except (NotImplementedError, ValueError, TypeError):
+        return None
+    if period is None or not period.is_positive:
+        return None
+    if sp.simplify(w0.subs(t, t + period) - w0) != 0:
+        return None
+    return period
+
+
+def growing_gaps(w0: sp.Expr, t: sp.Symbol) -> Check | None:
+    """Refute PE of ``w0 = f(g(t))`` with f periodic, f(z*) = 0 and g' -> 0 (gaps grow).
+
+    Argument: g is increasing and unbounded with ``g'(t) -> 0``, so for every k there
+    is ``t_k -> oo`` with ``g(t_k) = z* + k P`` (P the period of f).  If f is Lipschitz
+    with constant L (``|f'| <= L`` by enclosure), then on ``[t_k, t_k + T]``:
+    ``|w0| <= L |g(tau) - g(t_k)| <= L T sup_{[t_k, t_k+T]} g'``, so
+    ``int_{t_k}^{t_k+T} w0^2 <= L^2 T^3 (sup g')^2 -> 0``: (11) fails for every T.
+    Example: ``sin(sqrt(t))`` (zeros at ``(k pi)^2``, gaps ``~ 2 k pi^2``).
+    """
+    z = sp.Symbol("z", real=True)
+    for inner in sorted(w0.atoms(sp.Function, sp.Pow), key=sp.count_ops, reverse=True):
+        for g in inner.args:
+            if not g.has(t) or g == t or not _warp(g, t):
+                continue
+            f = w0.xreplace({g: z})
+            if f.has(t):
+                continue
+            P = period_of(f, z)
+            if P is None:
+                continue
+            try:
+                zeros = [r for r in sp.solveset(f, z, sp.Interval(0, P)) if r.is_real]
+            except (TypeError, ValueError, NotImplementedError):
+                continue
+            box = enclosure(sp.diff(f, z), z)
+            if zeros and box is not None and box[0].is_finite and box[1].is_finite:
+                return Check(REFUTED, f"w0 = f(g(t)) with f(z) = {f} periodic (period {P}), f({zeros[0]}) = 0, "
+                                      f"g = {g} increasing, unbounded, g' -> 0: windows of any fixed length T "
+                                      f"around g(t_k) = {zeros[0]} + k*{P} carry int w0^2 <= L^2 T^3 (sup g')^2 -> 0 "
+                                      "(pulses with growing gaps): not PE")
+    return None
+
+
+def _warp(g: sp.Expr, t: sp.Symbol) -> bool:
+    try:
+        dg = sp.diff(g, t)
+        return (sp.limit(g, t, sp.oo) == sp.oo and sp.limit(dg, t, sp.oo) == 0
+                and (box := enclosure(dg, t, 0, sp.oo)) is not None and box[0].is_nonnegative is True)
+    except (NotImplementedError, ValueError, TypeError):
+        return False
+
+
+@dataclass(frozen=True)
+class PEResult:
+    """Outcome of the PE analysis (11): the check, the pair ``(mu, T)`` used and how it was obtained.
+
+    ``exact`` is True when ``mu`` is the exact infimum ``inf_t int_t^{t+T} w_0^2``; otherwise
+    it is a validated lower bound (``method`` says which).
+    """
+
+    check: Check
+    mu: sp.Expr | None = None
+    T: sp.Expr | None = None
+    exact: bool = False
+    method: str = ""
+    period: sp.Expr | None = None
+
+
+def pe_constants(w0: sp.Expr, t: sp.Symbol) -> PEResult:
+    """Decide (11) for ``w0`` and return the (mu, T) pair used (see the module docstring)."""
+    w0 = sp.sympify(w0)
+    if not w0.has(t):
+        if w0 == 0:
+            return PEResult(Check(REFUTED, "w0 = 0: int w0^2 = 0 over every window, not PE", residual=0))
+        mu = sp.simplify(w0**2)
+        return PEResult(Check(VERIFIED, f"w0 = {w0} constant: int_t^(t+1) w0^2 = {mu}; mu = {mu}, T = 1"),
+                        mu, sp.Integer(1), True, "constant")
+    period = period_of(w0, t)
+    if period is not None:
+        mu = sp.simplify(sp.integrate(w0**2, (t, 0, period)))
+        if mu.is_positive:
+            return PEResult(Check(VERIFIED, f"w0 periodic (period {period}); int over any window of length "
+                                            f"T = {period} equals {mu} > 0"), mu, period, True, "periodic", period)
+        if mu == 0:
+            return PEResult(Check(REFUTED, "w0 periodic with int_0^T w0^2 = 0, so w0 = 0: not PE"))
+    box = enclosure(w0, t, 0, sp.oo)
+    if box is not None and box[0].is_finite and box[1].is_finite:
+        lo, hi = box
+        a = sp.Min(sp.Abs(lo), sp.Abs(hi)) if (lo.is_positive or hi.is_negative) else None
+        if a is not None and a.is_positive:
+            return PEResult(Check(VERIFIED, f"|w0| >= {a} > 0 for t >= 0 (enclosure [{lo}, {hi}]): "
+                                            f"int_t^(t+1) w0^2 >= {a**2} =: mu, T = 1 (lower bound)"),
+                            sp.simplify(a**2), sp.Integer(1), False, "enclosure")
+    window = sp.integrate(w0.subs(t, _TAU) ** 2, (_TAU, t, t + 1))
+    try:
+        tail = sp.limit(window, t, sp.oo)
+    except (NotImplementedError, ValueError, TypeError):
+        tail = None
+    if tail == 0:
+        return PEResult(Check(REFUTED, "int_t^(t+1) w0^2 -> 0 as t -> oo (and so for every T: a window of "
+                                       "length T is covered by ceil(T) unit windows): not PE", residual=window))
+    gaps = growing_gaps(w0, t)
+    if gaps is not None:
+        return PEResult(gaps)
+    return PEResult(Check(INCONCLUSIVE, "PE of w0 not decided: neither constant, periodic, bounded away from 0, "
+                                        "nor of a recognized non-PE form"))
 
 
 def persistently_exciting(w0: sp.Expr, t: sp.Symbol) -> tuple[Check, tuple[sp.Expr, sp.Expr] | None]:
     """Is w0 PE in the sense of (11): mu <= int_t^(t+T) w0^2 for all t >= 0? Returns (check, (mu, T))."""
-    w0 = sp.sympify(w0)
+    res = pe_constants(w0, t)
+    return res.check, ((res.mu, res.T) if res.check.holds else None)
+
+
+# -- the mu(T) curve ----------------------------------------------------------------
+def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[float, bool]:
+    """``mu(T) = inf_t int_t^{t+T} w0^2`` for periodic ``w0``: (value or lower bound, exact?).
+
+    Exact when T is an integer multiple of the period (the window integral is then
+    constant).  Otherwise ``F(t) = int_t^{t+T} w0^2`` is evaluated rigorously (arb) on a grid
+    of ``grid`` points over one period; since ``|F'(t)| = |w0(t+T)^2 - w0(t)^2| <= B``
+    with ``B = sup w0^2``, ``inf F >= min_k F(t_k) - B Delta / 2``.  ``F(t_k)`` comes from a
+    verified sympy antiderivative, or from midpoint quadrature with error
+    ``<= T h^2 sup|(w0^2)''| / 24``.
+    """
+    import flint
+
+    from formation_verify.exact import arb_eval, ball_bounds
+
+    w0, T = sp.sympify(w0), sp.sympify(T)
     if not w0.has(t):
-        if w0 == 0:
-            return Check(REFUTED, "w0 = 0: int w0^2 = 0 over every window, not PE", residual=0), None
-        T = sp.Integer(1)
-        return Check(VERIFIED, f"w0 = {w0} constant: int_t^(t+T) w0^2 = {w0**2}*T; mu = {w0**2}, T = 1"), (w0**2, T)
-    period = sp.periodicity(w0, t)
-    if period is not None and period.is_positive:
-        mu = sp.simplify(sp.integrate(w0**2, (t, 0, period)))
-        if mu.is_positive:
-            return Check(VERIFIED, f"w0 periodic (period {period}); int over any window of length T = {period} "
-                                   f"equals {mu} > 0"), (mu, period)
-    window = sp.integrate(w0.subs(t, _TAU) ** 2, (_TAU, t, t + 1))
-    try:
-        tail = sp.limit(window, t, sp.oo)
-    except (NotImplementedError, ValueError):
-        tail = None
-    if tail == 0:
-        return Check(REFUTED, "int_t^(t+1) w0^2 -> 0 as t -> oo (and so for every T by the bound below): "
-                              "not PE", residual=window), None
-    return Check(INCONCLUSIVE, "PE of w0 not decided exactly (see `certify` for validated bounds)"), None
+        return float(w0**2 * T), True
+    period = period_of(w0, t)
+    if period is None:
+        raise ValueError("mu(T) curves are computed for periodic w0 only")
+    full = sp.simplify(T / period)
+    if full.is_Integer:
+        return float(full * sp.integrate(w0**2, (t, 0, period))), True
+    sq = sp.expand(w0**2)
+    anti = sp.integrate(sq, t)
+    antiderivative_ok = not anti.has(sp.Integral) and sp.simplify(sp.diff(anti, t) - sq) == 0
+    T_arb = arb_eval(T, flint.arb(0))
+    P_arb = arb_eval(period, flint.arb(0))
+    B = _sup_on(sq, t, flint.arb(0).union(P_arb))
+    values = []
+    for k in range(grid):
+        tk = P_arb * k / grid
+        if antiderivative_ok:
+            F = arb_eval(anti, tk + T_arb) - arb_eval(anti, tk)
+        else:
+            F = _quadrature(sq, t, tk, T_arb)
+        values.append(ball_bounds(F)[0])
+    delta = ball_bounds(P_arb / grid)[1]
+    bound = min(values) - B * delta / 2
+    return max(float(bound), 0.0), False
+
+
+def _sup_on(expr: sp.Expr, t: sp.Symbol, ball) -> "object":
+    """Rational upper bound of expr over a ball of t, by subdividing it into 64 pieces."""
+    import flint
+
+    from formation_verify.exact import arb_eval, ball_bounds
+
+    lo, hi = ball_bounds(ball)
+    best = None
+    for j in range(64):
+        a = flint.arb(lo + (hi - lo) * j / 64)
+        b = flint.arb(lo + (hi - lo) * (j + 1) / 64)
+        up = ball_bounds(arb_eval(expr, a.union(b), t))[1]
+        best = up if best is None or up > best else best
+    return best
+
+
+def _quadrature(sq: sp.Expr, t: sp.Symbol, start, length, pieces: int = 200):
+    """Midpoint rule for int_start^{start+length} sq, widened by its error bound (an arb ball)."""
+    import flint
+
+    from formation_verify.exact import arb_eval, ball_bounds
+
+    h = length / pieces
+    total = flint.arb(0)
+    for j in range(pieces):
+        total += arb_eval(sq, start + h * (j + flint.arb(1) / 2), t)
+    total *= h
+    d2 = _sup_on(sp.Abs(sp.diff(sq, t, 2)), t, start.union(start + length))
+    err = ball_bounds(length * h * h / 24)[1] * d2
+    return total + flint.arb(0, float(err) * (1 + 1e-9) + 1e-300)
+
+
+def mu_curve(w0: sp.Expr, t: sp.Symbol, Ts: Sequence[float] | None = None, *, grid: int = 200) -> list[dict]:
+    """``[{"T": T, "mu": mu(T), "exact": bool}, ...]`` for a periodic (or constant) ``w0``."""
+    w0 = sp.sympify(w0)
+    period = period_of(w0, t) if w0.has(t) else sp.Integer(1)
+    if Ts is None:
+        Ts = [sp.Rational(k, 8) * period for k in range(1, 25)]
+    out = []
+    for T in Ts:
+        T = sp.nsimplify(T) if isinstance(T, float) else sp.sympify(T)
+        mu, exact = mu_of_T(w0, t, T, grid=grid)
+        out.append({"T": float(T), "mu": mu, "exact": exact})
+    return out
+
+
+def plot_mu_curve(curve: Sequence[dict], path: str | Path, *, title: str = "PE constant mu(T)") -> Path:
+    """Write the mu(T) curve as a PNG (exact points filled, validated lower bounds hollow)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    Ts = [c["T"] for c in curve]
+    ax.plot(Ts, [c["mu"] for c in curve], "-", color="0.6")
+    ex = [c for c in curve if c["exact"]]
+    lb = [c for c in curve if not c["exact"]]
+    ax.plot([c["T"] for c in ex], [c["mu"] for c in ex], "o", label="exact")
+    ax.plot([c["T"] for c in lb], [c["mu"] for c in lb], "o", mfc="none", label="validated lower bound")
+    ax.set_xlabel("window T [s]")
+    ax.set_ylabel("mu(T) = inf_t int w0^2")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

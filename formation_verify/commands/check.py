@@ -1,0 +1,24 @@
+"""``formation-verify check CERT.json``: re-check a saved certificate exactly, without any solver."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = ("Re-check a certificate file in exact rational/ball arithmetic (no solver); exit 0 if it holds, "
+        "1 if it is rejected, 2 for an unreadable file.")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("certificate", metavar="CERT.json", help="a file written by `certify --json`")
+
+
+def run(args: argparse.Namespace) -> int:
+    from formation_verify.certificate import load_certificate
+    from formation_verify.certify import recheck
+
+    cert = load_certificate(args.certificate)
+    ok, msgs = recheck(cert)
+    for m in msgs:
+        sys.stdout.write(m + "\n")
+    sys.stdout.write(("VALID" if ok else "REJECTED") + f": {args.certificate}\n")
+    return 0 if ok else 1

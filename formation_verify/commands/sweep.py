@@ -1,0 +1,57 @@
+"""``formation-verify sweep [CONFIG] --png PATH``: heatmap of the certified rate over a gain grid."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from formation_verify.commands._common import add_config_arguments, specs_from_args
+from formation_verify.errors import SpecError
+
+HELP = ("Certified closed-loop decay rate over a grid of two gains (the others as in the set-up); writes a PNG "
+        "heatmap and reports the maximizing gains and the region at or above --target.")
+
+
+def _range(text: str, key: str) -> tuple[float, float, int]:
+    try:
+        lo, hi, n = text.split(":")
+        lo_f, hi_f, n_i = float(lo), float(hi), int(n)
+    except ValueError:
+        raise SpecError(key, f"expected LO:HI:N, got {text!r}") from None
+    if not (0 < lo_f < hi_f) or not 2 <= n_i <= 60:
+        raise SpecError(key, f"expected 0 < LO < HI and 2 <= N <= 60, got {text!r}")
+    return lo_f, hi_f, n_i
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser, allow_all=False)
+    parser.add_argument("--x", default=None, metavar="GAIN=LO:HI:N", help="first gain and its grid (default c1 / c3)")
+    parser.add_argument("--y", default=None, metavar="GAIN=LO:HI:N", help="second gain and its grid (default c2 / c4)")
+    parser.add_argument("--target", type=float, default=0.0, help="target rate for the reported region")
+    parser.add_argument("--png", default="sweep.png", metavar="PATH", help="heatmap output (default sweep.png)")
+
+
+def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, float, int]]:
+    if text is None:
+        text = default
+    if "=" not in text:
+        raise SpecError(key, f"expected GAIN=LO:HI:N, got {text!r}")
+    name, rng = text.split("=", 1)
+    return name.strip(), _range(rng, key)
+
+
+def run(args: argparse.Namespace) -> int:
+    from formation_verify.sweep import plot_sweep, sweep
+
+    if args.model is None and args.config is None:
+        args.model = "kinematic"
+    (spec,) = specs_from_args(args, default_model="kinematic")
+    dx, dy = ("c1=0.5:6:12", "c2=0.5:12:12") if spec.model == "kinematic" else ("c3=2:30:10", "c4=1:12:10")
+    xname, xr = _axis(args.x, dx, "--x")
+    yname, yr = _axis(args.y, dy, "--y")
+    result = sweep(spec, xname, xr, yname, yr, target=args.target)
+    plot_sweep(result, args.png)
+    best = result.best
+    sys.stdout.write(f"certified rate over {xname} x {yname}: max {best[2]:.6g} at {xname} = {best[0]:.4g}, "
+                     f"{yname} = {best[1]:.4g}; {result.count_at_least(args.target)} of {result.size} grid points "
+                     f">= {args.target:g}; heatmap {args.png}\n")
+    return 0

@@ -1,0 +1,118 @@
+"""Gain bounds: certified rate over a gain grid, the region at or above a target, the maximizer.
+
+Every grid point is certified exactly like :func:`formation_verify.certify.certify` does for
+robots with equal gains: exact Lyapunov certificates of the nominal and heading
+subsystems (:func:`~formation_verify.certify.subsystem_certificate`), combined into the
+closed-loop rate ``min(l1, l2, 0.95 max(l1, l2))`` of the cascade envelope.  A point
+whose certificate fails (or a non-positive gain) has rate 0.  Because the certified rate
+never exceeds the true one, the reported region is an inner approximation of the set of
+gains achieving the target.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+from formation_verify.errors import SpecError
+from formation_verify.spec import REQUIRED_GAINS, Spec
+
+__all__ = ["SweepResult", "pair_rate", "sweep", "plot_sweep"]
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Certified closed-loop rates ``rates[iy, ix]`` over ``xs`` x ``ys`` of gains ``xname``, ``yname``."""
+
+    xname: str
+    yname: str
+    xs: np.ndarray
+    ys: np.ndarray
+    rates: np.ndarray
+    target: float
+    model: str
+
+    @property
+    def size(self) -> int:
+        return int(self.rates.size)
+
+    @property
+    def best(self) -> tuple[float, float, float]:
+        """(x, y, rate) of the grid point with the largest certified rate."""
+        iy, ix = np.unravel_index(int(np.argmax(self.rates)), self.rates.shape)
+        return float(self.xs[ix]), float(self.ys[iy]), float(self.rates[iy, ix])
+
+    def region(self, target: float | None = None) -> list[tuple[float, float]]:
+        """Grid gains certified at or above ``target`` (default: the sweep's target)."""
+        tau = self.target if target is None else target
+        return [(float(self.xs[ix]), float(self.ys[iy])) for iy, ix in zip(*np.nonzero(self.rates >= tau))]
+
+    def count_at_least(self, target: float) -> int:
+        return int(np.count_nonzero(self.rates >= target))
+
+
+def pair_rate(model: str, gains: dict, w0: sp.Expr) -> float:
+    """Certified closed-loop rate of one robot with ``gains`` (0 if not certified)."""
+    from formation_verify.certify import subsystem_certificate
+
+    if any(float(v) <= 0 for v in gains.values()):
+        return 0.0
+    nominal, _ = subsystem_certificate(model, "nominal", gains, w0)
+    heading, _ = subsystem_certificate(model, "heading", gains, w0)
+    if nominal is None or heading is None:
+        return 0.0
+    l1, l2 = nominal.rate_float, heading.rate_float
+    return min(l1, l2, 0.95 * max(l1, l2))
+
+
+def sweep(spec: Spec, xname: str, xrange: tuple[float, float, int], yname: str,
+          yrange: tuple[float, float, int], *, target: float = 0.0) -> SweepResult:
+    """Certified rate over a grid of two gains; the other gains are robot 1's of ``spec``."""
+    from formation_verify.expr import T as t
+    from formation_verify.pe import pe_constants
+
+    names = REQUIRED_GAINS[spec.model]
+    for key, name in (("--x", xname), ("--y", yname)):
+        if name not in names:
+            raise SpecError(key, f"gain {name!r} is not a gain of the {spec.model} model ({', '.join(names)})")
+    if xname == yname:
+        raise SpecError("--y", "choose two different gains")
+    xs = np.linspace(*xrange[:2], xrange[2])
+    ys = np.linspace(*yrange[:2], yrange[2])
+    rates = np.zeros((len(ys), len(xs)))
+    w0 = spec.reference.w0_expr
+    if pe_constants(w0, t).check.holds:
+        base = {n: spec.gains.of(n, 1) for n in names}
+        for iy, y in enumerate(ys):
+            for ix, x in enumerate(xs):
+                g = dict(base)
+                g[xname], g[yname] = sp.nsimplify(round(x, 6)), sp.nsimplify(round(y, 6))
+                rates[iy, ix] = pair_rate(spec.model, g, w0)
+    return SweepResult(xname, yname, xs, ys, rates, target, spec.model)
+
+
+def plot_sweep(result: SweepResult, path: str | Path) -> Path:
+    """Write the heatmap PNG (target contour drawn when a target is set)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    mesh = ax.pcolormesh(result.xs, result.ys, result.rates, shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label="certified closed-loop rate [1/s]")
+    if result.target > 0 and result.rates.max() >= result.target > result.rates.min():
+        ax.contour(result.xs, result.ys, result.rates, levels=[result.target], colors="w")
+    bx, by, br = result.best
+    ax.plot([bx], [by], "r*", ms=12, label=f"max {br:.3g}")
+    ax.set_xlabel(result.xname)
+    ax.set_ylabel(result.yname)
+    ax.set_title(f"{result.model}: certified rate")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

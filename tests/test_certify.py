@@ -1,0 +1,146 @@
+"""certify: paper gain sets, boundaries, refusals, Monte Carlo envelope, robustness, large chains."""
+import json
+
+import numpy as np
+import pytest
+
+from formation_verify.certificate import Certificate
+from formation_verify.certify import CertifyOptions, certify, options_from_spec, recheck, render, simulate_errors
+from formation_verify.errors import SpecError
+from formation_verify.spec import chain_spec, paper_spec, spec_from_dict
+
+
+def spec(model="kinematic", gains=None, reference=None, robots=2, **extra):
+    gains = gains or ({"c1": 2, "c2": 5} if model == "kinematic" else {"c3": 12, "c4": 5, "c5": 10, "c6": 10})
+    data = {"model": model, "robots": robots, "gains": gains, "reference": reference or {"v0": "15", "w0": "3"}}
+    data.update(extra)
+    return spec_from_dict(data)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return {m: certify(paper_spec(m)) for m in ("kinematic", "dynamic")}
+
+
+def test_paper_gain_sets_certified(paper):
+    for model, cert in paper.items():
+        assert cert.certified, cert.reason
+        assert len(cert.per_robot) == 5
+        assert cert.closed_loop_rate == min(r["closed_loop_rate"] for r in cert.per_robot)
+        assert cert.pe["mu"] == "9" and cert.pe["T"] == "1"
+        data = cert.to_json()
+        for key in ("certified", "model", "nominal_rate", "heading_rate", "closed_loop_rate", "overshoot", "pe"):
+            assert key in data
+        json.dumps(data)
+        assert recheck(Certificate.from_json(json.loads(json.dumps(data))))[0]
+        assert "CERTIFIED" in render(cert)
+    assert paper["kinematic"].heading_rate == 2.0  # (17b): exactly c1
+    assert 0.99 * 2.5 <= paper["kinematic"].nominal_rate <= 2.5
+
+
+def _ball(rng, n, ns, rho):
+    e = rng.normal(size=(n, ns))
+    return e / np.linalg.norm(e, axis=1, keepdims=True) * rho * rng.uniform(0.2, 1.0, size=(n, 1))
+
+
+@pytest.mark.parametrize("model,runs", [("kinematic", 12), ("dynamic", 6)])
+def test_monte_carlo_inside_envelope(paper, model, runs):
+    cert, s = paper[model], paper_spec(model)
+    rho = float(cert.ball_radius)
+    rng = np.random.default_rng(1)
+    ns = 3 if model == "kinematic" else 5
+    worst_ratio = np.inf
+    for _ in range(runs):
+        e0 = _ball(rng, 5, ns, rho)
+        times, E = simulate_errors(s, e0, 6.0, dt=0.1)
+        for r in cert.per_robot:
+            i = r["robot"] - 1
+            env = r["overshoot"] * np.exp(-r["closed_loop_rate"] * times) * np.linalg.norm(e0[i])
+            actual = np.linalg.norm(E[:, i, :], axis=1)
+            assert np.all(actual <= env), f"robot {i + 1} leaves its envelope"
+            worst_ratio = min(worst_ratio, float(np.min(env / np.maximum(actual, 1e-300))))
+    assert worst_ratio >= 1.0
+
+
+def test_robustness_bound_covers_simulation(paper):
+    cert = paper["kinematic"]
+    ub = cert.robustness["ultimate_bounds"]
+    rng = np.random.default_rng(3)
+    for dist in (lambda t: np.array([0, 0.5, 0, 0, 0]),
+                 lambda t: np.array([0, np.clip(rng.normal(0, 0.2), -0.5, 0.5), 0, 0, 0])):
+        _, E = simulate_errors(paper_spec("kinematic"), np.zeros((5, 3)), 15.0, dt=0.05, disturbance=dist)
+        tail = np.linalg.norm(E[-60:, :, :2], axis=2).max(axis=0)
+        for i in range(5):
+            assert tail[i] <= ub[str(i + 1)] + 1e-9
+
+
+def test_target_rate_boundary_heading_gain():
+    # heading rate of (17b) is exactly c1: just above the target certifies, just below does not
+    tau = 1.5
+    ok = certify(spec(gains={"c1": tau * 1.001, "c2": 5}, certify={"target_rate": tau}))
+    no = certify(spec(gains={"c1": tau * 0.999, "c2": 5}, certify={"target_rate": tau}))
+    assert ok.certified and not no.certified and "below the target" in no.reason
+
+
+def test_target_rate_boundary_nominal_gain():
+    # nominal rate of (20) with w0 = 3 is c2/2 for c2 < 6 (true value, eigenvalues)
+    tau = 2.0
+    ok = certify(spec(gains={"c1": 10, "c2": 4 * 1.01}, certify={"target_rate": tau}))
+    no = certify(spec(gains={"c1": 10, "c2": 4 * 0.999}, certify={"target_rate": tau}))
+    assert ok.certified and not no.certified
+
+
+@pytest.mark.parametrize("value,certified", [("1/1000", True), (0, False), ("-1/1000", False)])
+def test_gain_sign_boundary(value, certified):
+    cert = certify(spec(gains={"c1": 2, "c2": value}))
+    assert cert.certified == certified
+    if not certified:
+        assert cert.reason.startswith("non-positive gain")
+
+
+@pytest.mark.parametrize("w0,word", [("0", "not PE"), ("exp(-t)", "not PE"), ("1/(1+t)", "not PE"),
+                                     ("sin(sqrt(t + 1))", "not PE"), ("sin(t**2)", "unbounded")])
+def test_refusals(w0, word):
+    cert = certify(spec(reference={"v0": "15", "w0": w0}))
+    assert not cert.certified and word in cert.reason
+
+
+def test_unbounded_v0_and_heading_offset():
+    assert "unbounded" in certify(spec(reference={"v0": "t", "w0": "3"})).reason
+    s = spec(formation={"leaders": [0, 1], "offsets": [[0, 0, 0], [1, 0, "1/10"]]})
+    assert "heading offset" in certify(s).reason
+
+
+def test_optimal_inaccurate_is_not_certified(monkeypatch):
+    import cvxpy as cp
+    original = cp.Problem.solve
+
+    def inaccurate(self, *a, **k):
+        out = original(self, *a, **k)
+        self._status = "optimal_inaccurate"
+        return out
+
+    monkeypatch.setattr(cp.Problem, "solve", inaccurate)
+    cert = certify(spec(gains={"c1": 2, "c2": "37/10"}))
+    assert not cert.certified and "solver could not certify" in cert.reason
+
+
+def test_options_validation():
+    with pytest.raises(SpecError, match="certify.ball_radius"):
+        options_from_spec(spec(certify={"ball_radius": -1}))
+    with pytest.raises(SpecError, match="certify.bogus"):
+        options_from_spec(spec(certify={"bogus": 1}))
+    with pytest.raises(SpecError, match="certify.disturbance_robot"):
+        options_from_spec(spec(certify={"disturbance_robot": 9}))
+    assert options_from_spec(spec(certify={"ball_radius": 0.5})).ball_radius == CertifyOptions().ball_radius / 2
+
+
+def test_periodic_reference_certified():
+    cert = certify(spec(reference={"v0": "1", "w0": "3*sin(t)"}))
+    assert cert.certified and "periodic" in cert.route
+
+
+def test_thousand_robot_chain():
+    cert = certify(chain_spec(1000, "kinematic"))
+    assert cert.certified and len(cert.lyapunov) == 2 and len(cert.per_robot) == 1000
+    json.dumps(cert.to_json())

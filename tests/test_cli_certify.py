@@ -1,0 +1,109 @@
+"""CLI: certify / check / sweep exit codes, JSON, tampered certificates."""
+import json
+
+import pytest
+
+from formation_verify.cli import main
+
+
+def write(tmp_path, text, name="cfg.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+KIN = 'model = "kinematic"\nrobots = 2\n[gains]\nc1 = 2\nc2 = 5\n'
+
+
+def test_certify_paper_defaults(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    assert main(["certify", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "CERTIFIED" in text and "PE (11)" in text and "robustness" in text
+    for model in ("kinematic", "dynamic"):
+        data = json.loads((tmp_path / f"c-{model}.json").read_text())
+        assert data["certified"] is True and data["model"] == model
+        assert data["pe"]["mu"] == "9"
+
+
+def test_certify_config_and_check_roundtrip(tmp_path, capsys):
+    cfg = write(tmp_path, KIN)
+    out = tmp_path / "k.json"
+    assert main(["certify", cfg, "--json", str(out)]) == 0
+    assert main(["check", str(out)]) == 0
+    assert "VALID" in capsys.readouterr().out
+
+
+def test_check_rejects_tampering(tmp_path, capsys):
+    cfg = write(tmp_path, KIN)
+    out = tmp_path / "k.json"
+    assert main(["certify", cfg, "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    # 1. a Lyapunov matrix entry altered
+    bad = json.loads(json.dumps(data))
+    P = bad["lyapunov"]["nominal-1"]["nodes"][0]
+    P[0][0] = "1"
+    (tmp_path / "b1.json").write_text(json.dumps(bad))
+    assert main(["check", str(tmp_path / "b1.json")]) == 1
+    # 2. a better rate claimed for a robot
+    bad = json.loads(json.dumps(data))
+    bad["per_robot"][1]["closed_loop_rate"] *= 1.5
+    (tmp_path / "b2.json").write_text(json.dumps(bad))
+    assert main(["check", str(tmp_path / "b2.json")]) == 1
+    # 3. a smaller overshoot claimed
+    bad = json.loads(json.dumps(data))
+    bad["per_robot"][0]["log10_overshoot"] -= 1
+    (tmp_path / "b3.json").write_text(json.dumps(bad))
+    assert main(["check", str(tmp_path / "b3.json")]) == 1
+    # 4. the certified rate of the subsystem increased
+    bad = json.loads(json.dumps(data))
+    bad["lyapunov"]["nominal-1"]["rate"] = "3"
+    (tmp_path / "b4.json").write_text(json.dumps(bad))
+    assert main(["check", str(tmp_path / "b4.json")]) == 1
+    assert "REJECTED" in capsys.readouterr().out
+    # 5. not a certificate -> bad input
+    (tmp_path / "b5.json").write_text("{}")
+    assert main(["check", str(tmp_path / "b5.json")]) == 2
+
+
+@pytest.mark.parametrize("body,code,word", [
+    ('model = "kinematic"\nrobots = 2\n[gains]\nc1 = -1\nc2 = 5\n', 1, "non-positive gain"),
+    ('model = "kinematic"\nrobots = 2\n[reference]\nw0 = "exp(-t)"\n[gains]\nc1 = 2\nc2 = 5\n', 1, "not PE"),
+    ('model = "kinematic"\nrobots = 2\n[reference]\nv0 = "t"\n[gains]\nc1 = 2\nc2 = 5\n', 1, "unbounded"),
+])
+def test_not_certified_exit_1(tmp_path, capsys, body, code, word):
+    assert main(["certify", write(tmp_path, body)]) == code
+    assert word in capsys.readouterr().out
+
+
+def test_bad_input_exit_2(tmp_path, capsys):
+    assert main(["certify", write(tmp_path, KIN + "[certify]\nball_radius = -2\n")]) == 2
+    assert "certify.ball_radius" in capsys.readouterr().err
+    assert main(["certify", str(tmp_path / "missing.toml")]) == 2
+    assert main(["check", str(tmp_path / "missing.json")]) == 2
+
+
+def test_sweep_png(tmp_path, capsys):
+    png = tmp_path / "s.png"
+    assert main(["sweep", "--x", "c1=0.5:4:4", "--y", "c2=1:8:4", "--target", "1", "--png", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert "max" in capsys.readouterr().out
+    assert main(["sweep", "--x", "c9=1:2:3", "--png", str(png)]) == 2
+
+
+def test_check_never_evaluates_expressions_from_a_certificate(tmp_path, capsys, monkeypatch):
+    """A certificate is user input: an injected w0 is rejected by the whitelist (exit 2) and nothing runs."""
+    cfg = write(tmp_path, KIN)
+    out = tmp_path / "k.json"
+    assert main(["certify", cfg, "--json", str(out)]) == 0
+    marker = tmp_path / "PWNED"
+    text = out.read_text()
+    evil = json.dumps(f"__import__('os').system('touch {marker}')")
+    tampered = tmp_path / "evil.json"
+    tampered.write_text(text.replace('"w0": "3"', f'"w0": {evil}'))
+    assert tampered.read_text() != text
+    capsys.readouterr()
+    assert main(["check", str(tampered)]) == 2
+    err = capsys.readouterr().err
+    assert "not an allowed name" in err and err.count("\n") == 1
+    assert not marker.exists()

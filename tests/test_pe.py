@@ -1,0 +1,65 @@
+"""PE constants (11) and bounds (19): exact values, validated lower bounds, refusals."""
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.integrate import quad
+
+from formation_verify.claims import REFUTED, VERIFIED
+from formation_verify.expr import T as t, parse_expression
+from formation_verify.pe import mu_curve, mu_of_T, pe_constants, persistently_exciting, plot_mu_curve, sup_bound
+
+
+def w(text):
+    return parse_expression(text, key="reference.w0")
+
+
+def test_constant_and_periodic_exact():
+    r = pe_constants(w("3"), t)
+    assert r.check.verdict == VERIFIED and r.mu == 9 and r.T == 1 and r.exact
+    r = pe_constants(w("3*sin(t)"), t)
+    assert r.check.verdict == VERIFIED and r.exact and sp.simplify(r.mu - 9 * sp.pi) == 0
+    assert sp.simplify(r.T - 2 * sp.pi) == 0
+    check, pair = persistently_exciting(w("3*sin(t)"), t)  # signature kept for the proofs
+    assert check.holds and pair == (r.mu, r.T)
+
+
+@pytest.mark.parametrize("text", ["0", "exp(-t)", "1/(1+t)", "sin(sqrt(t))", "sin(sqrt(t))**2"])
+def test_non_pe_refused(text):
+    r = pe_constants(w(text), t)
+    assert r.check.verdict == REFUTED, r.check.evidence
+    assert persistently_exciting(w(text), t)[1] is None
+
+
+def test_undecided_is_not_verified():
+    # quasi-periodic: PE in truth, but not decided by the exact rules -> never verified
+    assert pe_constants(w("sin(t) + sin(sqrt(2)*t)"), t).check.verdict != VERIFIED
+
+
+def test_bounds_19():
+    chk, b = sup_bound(w("3*sin(t)"), t, label="w0")
+    assert chk.holds and b == 3
+    chk, b = sup_bound(sp.diff(w("sin(t**2)"), t), t, label="w0'")
+    assert chk.verdict == REFUTED and b is None  # 2 t cos(t^2) is unbounded
+
+
+def test_enclosure_lower_bound():
+    r = pe_constants(w("3 + exp(-t)"), t)
+    assert r.check.holds and r.mu == 9 and not r.exact
+
+
+@pytest.mark.parametrize("T", [0.5, 1.0, 2.0, 4.0])
+def test_mu_curve_is_a_lower_bound(T):
+    sig = lambda s: (3 * np.sin(s)) ** 2  # noqa: E731
+    brute = min(quad(sig, s, s + T)[0] for s in np.linspace(0, 2 * np.pi, 721))
+    mu, exact = mu_of_T(w("3*sin(t)"), t, sp.nsimplify(T))
+    assert not exact and 0 <= mu <= brute + 1e-9
+    assert mu >= brute - 0.2 * T  # and not uselessly loose
+
+
+def test_mu_exact_at_period_multiples(tmp_path):
+    mu, exact = mu_of_T(w("3*sin(t)"), t, 4 * sp.pi)
+    assert exact and mu == pytest.approx(18 * np.pi)
+    curve = mu_curve(w("3*sin(t)"), t, [1, 2 * sp.pi], grid=50)
+    assert curve[1]["exact"] and not curve[0]["exact"]
+    png = plot_mu_curve(curve, tmp_path / "mu.png")
+    assert png.read_bytes()[:4] == b"\x89PNG"
