@@ -104,4 +104,4 @@ bad = spec_from_dict({"model": "kinematic", "robots": 2, "reference": {"v0": "1"
                       "gains": {"c1": 2, "c2": 5}})
 refused = certify(bad)
 print(refused.reason)
-assert not refused.certified and "persistently exciting" in refused.reason
+assert not refused.certified and "not PE" in refused.reason
