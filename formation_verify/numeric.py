@@ -43,6 +43,13 @@ __all__ = [
     "kinematic_error_function",
     "dynamic_error_function",
     "formation_rhs",
+    "DISTURBANCE_CHANNELS",
+    "formation_observation",
+    "RK_METHODS",
+    "butcher_tableau",
+    "runge_kutta_step",
+    "CompiledFunction",
+    "compile_function",
 ]
 
 Casadi = Union[ca.SX, ca.MX]
@@ -353,13 +360,63 @@ def _call(f: ca.Function, columns: list[list[Any]]) -> list[Any]:
     return [out] if f.n_out() == 1 else list(out)
 
 
-def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -> ca.Function:
+#: Additive disturbance channels of each model, per robot, in the order of the ``d``
+#: input of :func:`formation_rhs`: ``x``, ``y``, ``th`` add to the pose derivatives of
+#: (1)/(22a-c); ``v``, ``w`` add to the velocities that drive the kinematics (1)/(22a-c);
+#: ``v_dot``, ``w_dot`` (dynamic only) add to (22d-e).
+DISTURBANCE_CHANNELS: dict[str, tuple[str, ...]] = {
+    "kinematic": ("x", "y", "th", "v", "w"),
+    "dynamic": ("x", "y", "th", "v", "w", "v_dot", "w_dot"),
+}
+
+
+@lru_cache(maxsize=None)
+def _link_function(model: str) -> ca.Function:
+    """One robot of the loop, as a step of a fold along a chain.
+
+    Kinematic: ``(leader_pose, leader_vel, pose, par, d) -> (pose_out, vel_out, pose_dot, u)``,
+    the controller (15) feeding the plant (1).  Dynamic: ``(leader_pose, leader_vel,
+    leader_acc, state, par, d) -> (pose_out, vel_out, acc_out, state_dot, u)``, the
+    controller (26) feeding the plant (22).  ``pose_out``, ``vel_out``, ``acc_out`` are
+    what the robot sends to its followers: its pose, its velocities (kinematic: the
+    commanded (v, w) of (15); dynamic: the measured state v, w) and its acceleration
+    (22d-e) *without* the disturbance, which the robot does not know.
+    """
+    nd = len(DISTURBANCE_CHANNELS[model])
+    lp, lv, d = ca.SX.sym("leader_pose", 3), ca.SX.sym("leader_vel", 2), ca.SX.sym("d", nd)
+    zero_pose = ca.DM.zeros(3, 1)
+    if model == "kinematic":
+        pose, par = ca.SX.sym("pose", 3), ca.SX.sym("par", 5)
+        vw = kinematic_controller_function()(lp, lv, pose, par[0:3], par[3:5])
+        pose_dot = kinematic_plant_function()(pose, vw + d[3:5]) + d[0:3]
+        return ca.Function("link_kinematic", [lp, lv, pose, par, d], [pose, vw, pose_dot, vw],
+                           ["leader_pose", "leader_vel", "pose", "par", "d"],
+                           ["pose_out", "vel_out", "pose_dot", "u"], {"cse": True})
+    la, state, par = ca.SX.sym("leader_acc", 2), ca.SX.sym("state", 5), ca.SX.sym("par", 9)
+    u = dynamic_controller_function()(lp, lv, la, state[0:3], state[3:5], par[0:3], par[3:7], par[7:9])
+    plant = dynamic_plant_function()
+    sd = plant(state, u, par[7:9])
+    sd_kin = plant(state + ca.vertcat(zero_pose, d[3:5]), u, par[7:9])  # (22a-c) driven by v + d_v, w + d_w
+    state_dot = ca.vertcat(sd_kin[0:3] + d[0:3], sd[3:5] + d[5:7])
+    return ca.Function("link_dynamic", [lp, lv, la, state, par, d], [state[0:3], state[3:5], sd[3:5], state_dot, u],
+                       ["leader_pose", "leader_vel", "leader_acc", "state", "par", "d"],
+                       ["pose_out", "vel_out", "acc_out", "state_dot", "u"], {"cse": True})
+
+
+def _is_chain(leaders: Sequence[int]) -> bool:
+    return all(leader == i for i, leader in enumerate(leaders))
+
+
+def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, disturbance: bool = False,
+                  composition: str = "auto") -> ca.Function:
     """Closed loop of n robots in global coordinates: (1)+(15) or (22)+(26) on a tree.
 
     Composed from :func:`kinematic_controller_function` / :func:`dynamic_controller_function`
-    and the plants (1)/(22), called per depth level of the tree (``Function.map``).
-    Robot i's leader data are its leader's controller outputs (kinematic) or state
-    and plant acceleration (dynamic); for R0 they are ``v0, w0`` and their derivatives.
+    and the plants (1)/(22), called per depth level of the tree (``Function.map``), or,
+    for a chain R0 -> R1 -> ... -> Rn, folded along the chain (``Function.mapaccum``) so
+    that the graph has a constant size.  Robot i's leader data are its leader's
+    controller outputs (kinematic) or state and plant acceleration (dynamic); for R0
+    they are ``v0, w0`` and their derivatives.
 
     Parameters
     ----------
@@ -368,51 +425,288 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -> ca
     model : {"kinematic", "dynamic"}
     v0, w0 : number, sympy expression in ``t``, or callable ``t -> casadi expression``
         Reference velocities of R0 (time derivatives by sympy or CasADi differentiation).
+    disturbance : bool
+        Add a fourth input ``d`` (``len(DISTURBANCE_CHANNELS[model]) * n``, robot-major):
+        additive disturbances on the channels :data:`DISTURBANCE_CHANNELS`.  The
+        disturbance acts on the plant only; what a robot sends to its followers is
+        undisturbed (see :func:`_link_function`).
+    composition : {"auto", "levels", "fold"}
+        ``"fold"`` needs a chain; ``"auto"`` folds chains of more than 8 robots.
 
     Returns
     -------
     casadi.Function
-        ``formation_rhs(t, x, p) -> (xdot, u)``.  ``x`` = R0's pose (x0, y0, th0) then
+        ``formation_rhs(t, x, p[, d]) -> (xdot, u)``.  ``x`` = R0's pose (x0, y0, th0) then
         each robot's :data:`STATE_NAMES` block; ``p`` = each robot's
         :data:`PARAMETER_NAMES` block; ``u`` (2 x n) = each robot's controller output,
         (v, w) of (15) or (u1, u2) of (26).
     """
     if model not in MODELS:
         raise SpecError("model", f"expected 'kinematic' or 'dynamic', got {model!r}")
+    if composition not in ("auto", "levels", "fold"):
+        raise ValueError(f"composition must be 'auto', 'levels' or 'fold', got {composition!r}")
     leaders = tuple(int(v) for v in getattr(leaders, "leaders", leaders))
+    levels = _levels(leaders)
+    chain = _is_chain(leaders)
+    if composition == "fold" and not chain:
+        raise ValueError("composition='fold' needs a chain R0 -> R1 -> ... -> Rn")
+    fold = chain and (composition == "fold" or (composition == "auto" and len(leaders) > 8))
     n, ns, npar = len(leaders), len(STATE_NAMES[model]), len(PARAMETER_NAMES[model])
+    nd = len(DISTURBANCE_CHANNELS[model])
     t, x, p = ca.MX.sym("t"), ca.MX.sym("x", 3 + n * ns), ca.MX.sym("p", n * npar)
+    d = ca.MX.sym("d", n * nd) if disturbance else ca.MX.zeros(n * nd, 1)
     (v0e, v0d), (w0e, w0d) = _reference(v0, t, "reference.v0"), _reference(w0, t, "reference.w0")
     ref_vel, ref_acc = ca.vertcat(v0e, w0e), ca.vertcat(v0d, w0d)
-    state = [x[0:3]] + [x[3 + (i - 1) * ns: 3 + i * ns] for i in range(1, n + 1)]
-    par = [None] + [p[(i - 1) * npar: i * npar] for i in range(1, n + 1)]
-    dot: list[Any] = [kinematic_plant_function()(state[0], ref_vel)] + [None] * n
-    u: list[Any] = [None] * (n + 1)
-    vel: list[Any] = [ref_vel] + [None] * n
-    acc: list[Any] = [ref_acc] + [None] * n
-    for level in _levels(leaders):
-        L = [leaders[i - 1] for i in level]
-        if model == "kinematic":
-            (vw,) = _call(kinematic_controller_function(),
-                          [[state[l] for l in L], [vel[l] for l in L], [state[i] for i in level],
-                           [par[i][0:3] for i in level], [par[i][3:5] for i in level]])
-            (sd,) = _call(kinematic_plant_function(),
-                          [[state[i] for i in level], [vw[:, k] for k in range(len(level))]])
+    link = _link_function(model)
+    r0_dot = kinematic_plant_function()(x[0:3], ref_vel)
+    dynamic = model == "dynamic"
+    if fold:
+        X, Pm, D = ca.reshape(x[3:], ns, n), ca.reshape(p, npar, n), ca.reshape(d, nd, n)
+        if dynamic:
+            acc = link.mapaccum("chain_dynamic", n, [0, 1, 2], [0, 1, 2])
+            out = acc(x[0:3], ref_vel, ref_acc, X, Pm, D)
         else:
-            (uu,) = _call(dynamic_controller_function(),
-                          [[state[l][0:3] for l in L], [vel[l] for l in L], [acc[l] for l in L],
-                           [state[i][0:3] for i in level], [state[i][3:5] for i in level],
-                           [par[i][0:3] for i in level], [par[i][3:7] for i in level],
-                           [par[i][7:9] for i in level]])
-            vw = uu
-            (sd,) = _call(dynamic_plant_function(),
-                          [[state[i] for i in level], [uu[:, k] for k in range(len(level))],
-                           [par[i][7:9] for i in level]])
-        for k, i in enumerate(level):
-            u[i], dot[i] = vw[:, k], sd[:, k]
-            if model == "kinematic":
-                vel[i] = vw[:, k]
-            else:
-                vel[i], acc[i] = state[i][3:5], sd[3:5, k]
-    return ca.Function(f"formation_rhs_{model}", [t, x, p], [ca.vertcat(*dot), ca.horzcat(*u[1:])],
-                       ["t", "x", "p"], ["xdot", "u"])
+            acc = link.mapaccum("chain_kinematic", n, [0, 1], [0, 1])
+            out = acc(x[0:3], ref_vel, X, Pm, D)
+        xdot, u = ca.vertcat(r0_dot, ca.vec(out[-2])), out[-1]
+    else:
+        state = [x[0:3]] + [x[3 + (i - 1) * ns: 3 + i * ns] for i in range(1, n + 1)]
+        par = [None] + [p[(i - 1) * npar: i * npar] for i in range(1, n + 1)]
+        dis = [None] + [d[(i - 1) * nd: i * nd] for i in range(1, n + 1)]
+        dot: list[Any] = [r0_dot] + [None] * n
+        uu: list[Any] = [None] * (n + 1)
+        vel: list[Any] = [ref_vel] + [None] * n
+        accel: list[Any] = [ref_acc] + [None] * n
+        for level in levels:
+            L = [leaders[i - 1] for i in level]
+            columns = [[state[l][0:3] for l in L], [vel[l] for l in L]]
+            if dynamic:
+                columns.append([accel[l] for l in L])
+            columns += [[state[i] for i in level], [par[i] for i in level], [dis[i] for i in level]]
+            out = _call(link, columns)
+            for k, i in enumerate(level):
+                vel[i], dot[i], uu[i] = out[1][:, k], out[-2][:, k], out[-1][:, k]
+                if dynamic:
+                    accel[i] = out[2][:, k]
+        xdot, u = ca.vertcat(*dot), ca.horzcat(*uu[1:])
+    inputs, names = [t, x, p] + ([d] if disturbance else []), ["t", "x", "p"] + (["d"] if disturbance else [])
+    return ca.Function(f"formation_rhs_{model}", inputs, [xdot, u], names, ["xdot", "u"])
+
+
+def formation_observation(leaders: Sequence[int], model: str) -> ca.Function:
+    """Formation errors (13) rotated by (2), of every robot, from the global state.
+
+    Built by mapping :func:`pair_error_function` over the robots.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x, p) -> e`` with ``x`` and ``p`` as in :func:`formation_rhs` and ``e`` (3 x n),
+        column i-1 = (e_x, e_y, e_th) of robot i.
+    """
+    if model not in MODELS:
+        raise SpecError("model", f"expected 'kinematic' or 'dynamic', got {model!r}")
+    leaders = tuple(int(v) for v in getattr(leaders, "leaders", leaders))
+    _levels(leaders)
+    n, ns, npar = len(leaders), len(STATE_NAMES[model]), len(PARAMETER_NAMES[model])
+    x, p = ca.MX.sym("x", 3 + n * ns), ca.MX.sym("p", n * npar)
+    poses = ca.horzcat(x[0:3], ca.reshape(x[3:], ns, n)[0:3, :])  # column 0 = R0
+    own = poses[:, 1:]
+    lead = poses[:, list(leaders)]  # column l = R_l's pose, l = 0 is R0
+    offsets = ca.reshape(p, npar, n)[0:3, :]
+    e = pair_error_function().map(n)(lead, own, offsets)
+    return ca.Function(f"formation_errors_{model}", [x, p], [e], ["x", "p"], ["e"])
+
+
+# -- fixed-step Runge-Kutta -----------------------------------------------------------
+#: Explicit Runge-Kutta methods of :func:`runge_kutta_step` and their order.
+RK_METHODS: dict[str, int] = {"rk4": 4, "dop853": 8}
+
+
+def butcher_tableau(method: str) -> tuple[list[list[float]], list[float], list[float]]:
+    """Coefficients ``(A, b, c)`` of an explicit Runge-Kutta method.
+
+    ``"rk4"``: the classical fourth-order method.  ``"dop853"``: the eighth-order
+    propagation formula of Dormand-Prince 8(5,3) (Hairer, Norsett & Wanner, *Solving
+    ODEs I*, Section II.10), 12 stages, used here with a fixed step (no error
+    estimate); the coefficients are read from SciPy's table
+    ``scipy.integrate._ivp.dop853_coefficients``.
+    """
+    if method == "rk4":
+        return [[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1, 0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6], \
+            [0, 0.5, 0.5, 1]
+    if method == "dop853":
+        from scipy.integrate._ivp import dop853_coefficients as dop
+        s = dop.N_STAGES
+        return [[float(v) for v in row[:s]] for row in dop.A[:s]], [float(v) for v in dop.B], \
+            [float(v) for v in dop.C[:s]]
+    raise SpecError("simulation.method", f"expected one of {', '.join(RK_METHODS)}, got {method!r}")
+
+
+def runge_kutta_step(rhs: ca.Function, h: float, method: str = "dop853",
+                     tableau: tuple[Any, Any, Any] | None = None) -> ca.Function:
+    """One explicit Runge-Kutta step of ``x' = rhs(t, x, p, d)`` with the time carried along.
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        ``(t, x, p, d) -> (xdot, ...)`` as :func:`formation_rhs` with ``disturbance=True``
+        (only the first output is used; ``p`` and ``d`` are held over the step).
+    h : float
+        Step length [s].
+    method : str
+        A key of :data:`RK_METHODS`.
+    tableau : (A, b, c), optional
+        Explicit coefficients overriding ``method`` (used by the tests).
+
+    Returns
+    -------
+    casadi.Function
+        ``step(z, p, d) -> z_next`` with ``z = [t; x]``.  SX (inlined, with common
+        subexpressions eliminated) when ``rhs`` is an SX Function, else MX.
+    """
+    A, b, c = tableau if tableau is not None else butcher_tableau(method)
+    sym = ca.SX if rhs.is_a("SXFunction") else ca.MX
+    nx = rhs.numel_in(1)
+    z, p, d = sym.sym("z", nx + 1), sym.sym("p", rhs.numel_in(2)), sym.sym("d", rhs.numel_in(3))
+    t, x = z[0], z[1:]
+    k: list[Any] = []
+    for s in range(len(b)):
+        xs = x
+        for j in range(s):
+            if A[s][j] != 0:
+                xs = xs + (h * A[s][j]) * k[j]
+        k.append(rhs.call([t + c[s] * h, xs, p, d])[0])
+    xn = x
+    for s in range(len(b)):
+        if b[s] != 0:
+            xn = xn + (h * b[s]) * k[s]
+    opts = {"cse": True} if sym is ca.SX else {}
+    return ca.Function("rk_step", [z, p, d], [ca.vertcat(t + h, xn)], ["z", "p", "d"], ["z_next"], opts)
+
+
+# -- compiled functions (CasADi C code generation + gcc + ctypes) ---------------------
+class CompiledFunction:
+    """A CasADi Function compiled from its generated C, called on numpy buffers.
+
+    Every input and output is dense and passed as a Fortran-ordered float64 array of
+    the Function's shape; no CasADi data types are involved in a call, so no
+    conversion cost.  The C code is reentrant: :meth:`__call__` may run in several
+    threads at once (ctypes releases the GIL during the call).
+
+    Attributes
+    ----------
+    function : casadi.Function
+        The Function that was compiled.
+    library : pathlib.Path
+        The shared object.
+    external : casadi.Function
+        The same library loaded by ``casadi.external`` (for ``map(..., "thread", k)``).
+    """
+
+    def __init__(self, function: ca.Function, library: Any):
+        import ctypes
+        import numpy as np
+        self.function, self.library = function, library
+        self._np = np
+        lib = ctypes.CDLL(str(library))
+        name = function.name()
+        self._f = getattr(lib, name)
+        work = getattr(lib, f"{name}_work")
+        ci = ctypes.c_longlong
+        sizes = [ci(0) for _ in range(4)]
+        work(*[ctypes.byref(s) for s in sizes])
+        self._sz = [int(s.value) for s in sizes]
+        self._dptr = ctypes.POINTER(ctypes.c_double)
+        self._f.argtypes = [ctypes.POINTER(self._dptr), ctypes.POINTER(self._dptr), ctypes.POINTER(ci),
+                            self._dptr, ctypes.c_int]
+        self._f.restype = ctypes.c_int
+        self._ctypes, self._lib = ctypes, lib
+        self._shapes_in = [function.size_in(i) for i in range(function.n_in())]
+        self._shapes_out = [function.size_out(i) for i in range(function.n_out())]
+        self.external = ca.external(name, str(library))
+
+    def __call__(self, *args: Any) -> list[Any]:
+        """Evaluate on array-likes of the input shapes; returns a list of output arrays."""
+        np, ct = self._np, self._ctypes
+        if len(args) != len(self._shapes_in):
+            raise TypeError(f"{self.function.name()} takes {len(self._shapes_in)} inputs, got {len(args)}")
+        ins = []
+        for a, shape in zip(args, self._shapes_in):
+            arr = np.asfortranarray(np.asarray(a, dtype=float).reshape(shape, order="F"))
+            ins.append(arr)
+        outs = [np.zeros(shape, order="F") for shape in self._shapes_out]
+        arg = (self._dptr * max(self._sz[0], len(ins)))()
+        res = (self._dptr * max(self._sz[1], len(outs)))()
+        for k, a in enumerate(ins):
+            arg[k] = a.ctypes.data_as(self._dptr)
+        for k, o in enumerate(outs):
+            res[k] = o.ctypes.data_as(self._dptr)
+        iw = (ct.c_longlong * max(self._sz[2], 1))()
+        w = np.zeros(max(self._sz[3], 1))
+        status = self._f(arg, res, iw, w.ctypes.data_as(self._dptr), 0)
+        if status:
+            raise FormationVerifyError(f"compiled {self.function.name()} returned status {status}")
+        return outs
+
+
+_COMPILED: dict[str, CompiledFunction] = {}
+
+
+def _cache_dir() -> Any:
+    import os
+    import tempfile
+    from pathlib import Path
+    root = os.environ.get("FORMATION_VERIFY_CACHE")
+    path = Path(root) if root else Path(tempfile.gettempdir()) / f"formation-verify-{os.getuid()}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def compile_function(function: ca.Function, *, flags: Sequence[str] = ("-O2",)) -> CompiledFunction:
+    """Generate C for ``function`` (CasADi's code generator), compile it with gcc, load it.
+
+    The shared object is cached under ``$FORMATION_VERIFY_CACHE`` (default: a
+    ``formation-verify-<uid>`` folder in the temp dir), keyed by a hash of the
+    generated source and the flags, so an unchanged Function is compiled once.
+    Non-dense outputs are densified first.
+
+    Raises
+    ------
+    FormationVerifyError
+        When no C compiler is found or compilation fails.
+    """
+    import hashlib
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+    if not all(function.sparsity_out(i).is_dense() for i in range(function.n_out())):
+        ins = [ca.MX.sym(function.name_in(i), function.sparsity_in(i)) for i in range(function.n_in())]
+        outs = [ca.densify(o) for o in function.call(ins)]
+        function = ca.Function(function.name(), ins, outs, function.name_in(), function.name_out())
+    name = function.name()
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{name}.c", {"casadi_real": "double", "casadi_int": "long long int"})
+        cg.add(function)
+        cg.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_text()
+        key = hashlib.sha256((source + " ".join(flags)).encode()).hexdigest()[:24]
+        if key in _COMPILED:
+            return _COMPILED[key]
+        cache = _cache_dir()
+        library = cache / f"{name}_{key}.so"
+        if not library.exists():
+            cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+            if cc is None:
+                raise FormationVerifyError("no C compiler (gcc/cc) found; set CC")
+            partial = cache / f".{name}_{key}.{os.getpid()}.so"
+            proc = subprocess.run([cc, *flags, "-shared", "-fPIC", "-o", str(partial), str(Path(tmp, f"{name}.c")),
+                                   "-lm"], capture_output=True, text=True)
+            if proc.returncode:
+                raise FormationVerifyError(f"compiling {name} failed: {proc.stderr.strip()[:500]}")
+            os.replace(partial, library)
+    compiled = CompiledFunction(function, library)
+    _COMPILED[key] = compiled
+    return compiled

@@ -1,0 +1,163 @@
+"""``formation-verify simulate``: integrate a scenario, write trajectories, a summary and plots.
+
+Also holds :func:`atomic_output_dir`, used by ``reproduce`` and ``codegen``: output
+goes into a temporary folder next to ``--out`` that is renamed at the end, so a
+failure never leaves a half-written folder and an existing folder is replaced only
+with ``--force``.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from formation_verify.errors import SpecError
+
+__all__ = ["HELP", "add_arguments", "run", "atomic_output_dir", "scenario_from_args"]
+
+HELP = ("Simulate the closed loop (default: the paper's Section 4 set-up) and write trajectories (npz), "
+        "a per-robot summary (JSON, CSV) and PNG plots into --out.")
+
+
+@contextlib.contextmanager
+def atomic_output_dir(out: str | Path, force: bool) -> Iterator[Path]:
+    """Yield a fresh temporary folder that replaces ``out`` when the block succeeds.
+
+    Raises
+    ------
+    SpecError
+        ``--out`` is a file, is a non-empty folder and ``force`` is false, or its
+        parent cannot be written.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise SpecError("--out", f"{out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise SpecError("--out", f"folder {out} exists and is not empty; use --force to replace it")
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+    except OSError as err:
+        raise SpecError("--out", f"cannot write into {parent}: {err.strerror or err}") from None
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    try:
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            os.replace(out, old / out.name)
+        os.replace(tmp, out)
+    except OSError as err:
+        if old is not None and not out.exists():
+            os.replace(old / out.name, out)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise SpecError("--out", f"cannot replace {out}: {err.strerror or err}") from None
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("config", nargs="?", metavar="CONFIG",
+                        help="TOML set-up file with optional [simulation], [schedule], [disturbance] sections "
+                             "(default: the paper's Section 4 set-up)")
+    parser.add_argument("--model", choices=("kinematic", "dynamic"), default=None,
+                        help="model (default: the CONFIG's, or kinematic)")
+    parser.add_argument("--robots", type=int, default=None, metavar="N",
+                        help="a chain of N robots in a column with seeded initial poses (N = 5: the paper's set-up)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="simulated time [s]")
+    parser.add_argument("--disturbance", action="store_true",
+                        help="add the paper's disturbance: Gaussian delta_v on R2's kinematics, clipped to +-0.5")
+    parser.add_argument("--out", default="simulation", metavar="DIR", help="output folder (default: ./simulation)")
+    parser.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    parser.add_argument("--estimate-error", action="store_true",
+                        help="repeat with half the step and report the integration error estimate")
+
+
+def scenario_from_args(args: argparse.Namespace):
+    """The scenario the arguments describe (validated; bad input raises SpecError)."""
+    from formation_verify import scenarios
+    from formation_verify.spec import load_spec
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise SpecError("--duration", f"expected a positive number of seconds, got {args.duration!r}")
+    if args.config is not None:
+        if args.robots is not None:
+            raise SpecError("--robots", "give either CONFIG or --robots, not both")
+        spec = load_spec(args.config)
+        if args.model not in (None, spec.model):
+            raise SpecError("--model", f"{args.config} is a {spec.model} set-up; its gains do not fit the "
+                                       f"{args.model} model")
+        sc = scenarios.scenario_from_spec(spec, name=Path(args.config).stem)
+        if args.disturbance:
+            if sc.n < 2:
+                raise SpecError("--disturbance", "the paper's disturbance acts on R2, but there is 1 robot")
+            step = 0.01 if sc.step > 0.01 and round(sc.output_step / 0.01, 9).is_integer() else sc.step
+            sc = sc.with_options(disturbances=sc.disturbances + (scenarios.Disturbance(robot=2, channel="v"),),
+                                 step=step)
+    else:
+        model = args.model or "kinematic"
+        if args.robots is not None and args.robots < 1:
+            raise SpecError("--robots", f"expected a positive integer, got {args.robots}")
+        if args.robots in (None, 5):
+            sc = scenarios.paper(model, disturbance=args.disturbance)
+        else:
+            sc = scenarios.chain(args.robots, model)
+            if args.disturbance:
+                if args.robots < 2:
+                    raise SpecError("--disturbance", "the paper's disturbance acts on R2, but there is 1 robot")
+                sc = sc.with_options(disturbances=(scenarios.Disturbance(robot=2, channel="v"),), step=0.01)
+    if args.duration is not None:
+        switches = tuple(s for s in sc.switches if s.time < args.duration)
+        sc = sc.with_options(duration=args.duration, switches=switches)
+    return sc
+
+
+def run(args: argparse.Namespace) -> int:
+    from formation_verify import plots
+    from formation_verify.simulate import save_npz, save_summary, simulate, summarize
+    scenario = scenario_from_args(args)
+    with atomic_output_dir(args.out, args.force) as tmp:
+        traj = simulate(scenario, estimate_error=args.estimate_error,
+                        progress=False if args.no_progress else None)
+        summary = summarize(traj)
+        save_npz(traj, tmp / "trajectory.npz")
+        save_summary(summary, tmp / "summary.json", tmp / "summary.csv")
+        if not args.no_plots:
+            plots.plot_overview(traj, tmp / "errors.png", title=scenario.name)
+            split = scenario.switches[0].time if scenario.switches else None
+            plots.plot_paths(traj, tmp / "paths.png", split=split)
+    _print_summary(summary, args.out)
+    return 0
+
+
+def _print_summary(summary: dict, out: str) -> None:
+    integ = summary["integrator"]
+    lines = [f"simulated {summary['scenario']['name']}: {summary['scenario']['robots']} robots, "
+             f"{summary['scenario']['model']} model, {summary['scenario']['duration']:g} s "
+             f"({integ['method']}, step {integ['step']:g} s)"]
+    if "error_estimate_states" in integ:
+        lines.append(f"  integration error estimate: states {integ['error_estimate_states']:.2e}, "
+                     f"errors {integ['error_estimate_errors']:.2e}")
+    for k, ph in enumerate(summary["phases"]):
+        ft = ph["formation_time"]
+        lines.append(f"  phase {k} [{ph['start']:g}, {ph['end']:g}] s: formation reached after "
+                     + (f"{ft:.2f} s" if ft is not None else "- (not reached)"))
+    if len(summary["robots"]) <= 10:
+        lines.append("  robot  steady |e_x|    |e_y|      |e_th|     peak |v|   peak |w|")
+        for r in summary["robots"]:
+            ss = r["steady_state_error"][-1]
+            lines.append(f"  R{r['robot']:<5d} {ss['x']:.3e}  {ss['y']:.3e}  {ss['th']:.3e}  "
+                         f"{r['peak_velocity']['v']:8.3f}   {r['peak_velocity']['w']:8.3f}")
+    lines.append(f"  wrote {out}/trajectory.npz, summary.json, summary.csv and plots")
+    sys.stdout.write("\n".join(lines) + "\n")

@@ -1,0 +1,479 @@
+"""Simulation scenarios: a validated spec plus everything a run needs.
+
+A :class:`Scenario` holds the closed loop (a :class:`~formation_verify.spec.Spec`),
+the initial conditions, the formation schedule (offsets of (13) switching at given
+times), additive bounded disturbances, the duration and the integrator settings.
+
+* :func:`paper` - the set-up of the paper's Section 4 (5 robots, triangle then line
+  at t = 70 s, v0 = 15, w0 = 3, the printed gains, 120 s, optionally the Gaussian
+  disturbance on R2's kinematics);
+* :func:`chain` - a chain of ``n`` robots in a column, seeded initial poses;
+* :func:`scenario_from_spec` - reads the optional ``[simulation]``, ``[schedule]``
+  and ``[disturbance]`` sections of a spec file (schema in ``docs/simulation.md``).
+
+Defaults where the paper is silent (all configurable): R0 starts at (0, 0, 0); the
+dynamic model starts at rest (v_i = w_i = 0); the disturbance is held piecewise
+constant over a sample time of 0.01 s, drawn from N(0, (0.5/3)^2) and clipped to
++-0.5 (seed 0); m_i = j_i = 1 (from :func:`~formation_verify.spec.paper_spec`).
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from formation_verify.errors import SpecError
+from formation_verify.expr import parse_constant
+from formation_verify.numeric import DISTURBANCE_CHANNELS, RK_METHODS
+from formation_verify.spec import (PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
+
+__all__ = [
+    "PAPER_INITIAL_POSES",
+    "PAPER_SWITCH_TIME",
+    "DISTURBANCE_KINDS",
+    "Switch",
+    "Disturbance",
+    "Scenario",
+    "paper",
+    "chain",
+    "chain_formation",
+    "seeded_initial_poses",
+    "scenario_from_spec",
+]
+
+#: Initial poses (x, y, th) of R1..R5 printed in Section 4.
+PAPER_INITIAL_POSES: tuple[tuple[float, float, float], ...] = (
+    (0.0, -1.0, math.pi / 7), (-0.5, 2.0, math.pi / 5), (-1.0, -0.5, math.pi / 4),
+    (-1.0, 1.0, math.pi / 8), (1.0, 0.5, math.pi / 6))
+#: The triangle -> line switch of Section 4 [s].
+PAPER_SWITCH_TIME = 70.0
+#: Disturbance signal kinds.
+DISTURBANCE_KINDS = ("gaussian", "uniform", "constant")
+
+_SIMULATION_KEYS = ("duration", "method", "step", "output_step", "r0_pose", "initial_poses",
+                    "initial_velocities", "seed", "formation_tolerance", "steady_window")
+_DISTURBANCE_KEYS = ("seed", "sample_time", "signals")
+_SIGNAL_KEYS = ("robot", "channel", "kind", "std", "bound", "value")
+_SCHEDULE_KEYS = ("switches",)
+_SWITCH_KEYS = ("time", "offsets")
+_GRID_TOL = 1e-9
+
+
+# -- validation helpers ----------------------------------------------------------------
+def _float(value: Any, key: str) -> float:
+    """A finite float from a number or a constant expression string (``"pi/7"``)."""
+    if isinstance(value, (list, tuple, Mapping)):
+        raise SpecError(key, "expected a number, got a " + ("table" if isinstance(value, Mapping) else "list"))
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SpecError(key, f"expected a finite number, got {value!r}")
+    return float(parse_constant(value, key=key))
+
+
+def _positive(value: Any, key: str) -> float:
+    number = _float(value, key)
+    if number <= 0:
+        raise SpecError(key, f"expected a positive number, got {number:g}")
+    return number
+
+
+def _nonnegative(value: Any, key: str) -> float:
+    number = _float(value, key)
+    if number < 0:
+        raise SpecError(key, f"expected a number >= 0, got {number:g}")
+    return number
+
+
+def _int(value: Any, key: str, low: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise SpecError(key, f"expected an integer, got {value!r}")
+    if low is not None and value < low:
+        raise SpecError(key, f"expected an integer >= {low}, got {value}")
+    return int(value)
+
+
+def _rows(value: Any, count: int, width: int, key: str) -> tuple[tuple[float, ...], ...]:
+    if not isinstance(value, (list, tuple)):
+        raise SpecError(key, f"expected a list of {count} rows of {width} numbers")
+    if len(value) != count:
+        raise SpecError(key, f"expected {count} rows (one per robot), got {len(value)}")
+    out = []
+    for k, row in enumerate(value):
+        if not isinstance(row, (list, tuple)) or len(row) != width:
+            raise SpecError(f"{key}[{k}]", f"expected {width} numbers")
+        out.append(tuple(_float(v, f"{key}[{k}][{j}]") for j, v in enumerate(row)))
+    return tuple(out)
+
+
+def _table(value: Any, key: str, allowed: Sequence[str]) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise SpecError(key, "expected a table")
+    for name in value:
+        if name not in allowed:
+            raise SpecError(f"{key}.{name}", f"unknown key; expected one of {', '.join(allowed)}")
+    return value
+
+
+def _multiple(value: float, unit: float) -> bool:
+    k = round(value / unit)
+    return k >= 1 and abs(k * unit - value) <= _GRID_TOL * max(1.0, value)
+
+
+# -- schedule and disturbances ---------------------------------------------------------
+@dataclass(frozen=True)
+class Switch:
+    """From ``time`` on, the offsets (dx, dy, dth) of (13) are ``offsets`` (one row per robot)."""
+
+    time: float
+    offsets: tuple[tuple[float, float, float], ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time", _positive(self.time, "schedule.switches.time"))
+        if not isinstance(self.offsets, (list, tuple)):
+            raise SpecError("schedule.switches.offsets", "expected a list of [dx, dy, dth] rows")
+        object.__setattr__(self, "offsets", _rows(self.offsets, len(self.offsets), 3, "schedule.switches.offsets"))
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An additive bounded disturbance on one channel of one robot.
+
+    Parameters
+    ----------
+    robot : int
+        1-based robot index.
+    channel : str
+        One of :data:`~formation_verify.numeric.DISTURBANCE_CHANNELS` of the model:
+        ``v``/``w`` add to the velocities driving the kinematics (1)/(22a-c),
+        ``x``/``y``/``th`` to the pose derivatives, ``v_dot``/``w_dot`` to (22d-e).
+    kind : {"gaussian", "uniform", "constant"}
+        Gaussian N(0, std^2) clipped to [-bound, bound]; uniform on [-bound, bound];
+        constant ``value`` (|value| <= bound).  Samples are held over the scenario's
+        ``disturbance_sample_time``.
+    std, bound, value : float
+    """
+
+    robot: int
+    channel: str = "v"
+    kind: str = "gaussian"
+    std: float = 0.5 / 3
+    bound: float = 0.5
+    value: float = 0.0
+
+    def __post_init__(self) -> None:
+        _int(self.robot, "disturbance.signals.robot", 1)
+        if self.kind not in DISTURBANCE_KINDS:
+            raise SpecError("disturbance.signals.kind",
+                            f"expected one of {', '.join(DISTURBANCE_KINDS)}, got {self.kind!r}")
+        if self.channel not in DISTURBANCE_CHANNELS["dynamic"]:
+            raise SpecError("disturbance.signals.channel", f"expected one of "
+                            f"{', '.join(DISTURBANCE_CHANNELS['dynamic'])}, got {self.channel!r}")
+        object.__setattr__(self, "std", _nonnegative(self.std, "disturbance.signals.std"))
+        object.__setattr__(self, "bound", _positive(self.bound, "disturbance.signals.bound"))
+        object.__setattr__(self, "value", _float(self.value, "disturbance.signals.value"))
+        if abs(self.value) > self.bound:
+            raise SpecError("disturbance.signals.value", f"|{self.value:g}| exceeds the bound {self.bound:g}")
+
+
+# -- scenario --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Scenario:
+    """Everything one simulation run needs.
+
+    Parameters
+    ----------
+    spec : Spec
+        Closed loop, reference, gains and the formation used from t = 0.
+    initial_poses : tuple of (x, y, th)
+        One row per robot R1..Rn.
+    r0_pose : (x, y, th)
+        Initial pose of the reference vehicle R0 (paper: not given; default (0, 0, 0)).
+    initial_velocities : tuple of (v, w)
+        Dynamic model only, one row per robot (default: at rest).
+    switches : tuple of Switch
+        Offsets switching at increasing times in (0, duration).
+    disturbances : tuple of Disturbance
+    disturbance_seed : int
+    disturbance_sample_time : float
+        Hold time of each disturbance sample [s]; a multiple of ``step``.
+    duration : float
+        Simulated time [s]; a multiple of ``output_step``.
+    method : {"dop853", "rk4"}
+        Fixed-step explicit Runge-Kutta method (:data:`~formation_verify.numeric.RK_METHODS`).
+    step : float
+        Integrator step h [s].
+    output_step : float
+        Spacing of the stored samples [s]; a multiple of ``step``.  Switch times must
+        lie on this grid.
+    formation_tolerance : float
+        A robot "is in formation" when max(|e_x|, |e_y|, |e_th|) <= this (m, rad).
+    steady_window : float
+        Steady-state errors are the largest over the last ``steady_window`` seconds of
+        each phase of the schedule.
+    name : str
+    """
+
+    spec: Spec
+    initial_poses: tuple[tuple[float, float, float], ...]
+    r0_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_velocities: tuple[tuple[float, float], ...] | None = None
+    switches: tuple[Switch, ...] = ()
+    disturbances: tuple[Disturbance, ...] = ()
+    disturbance_seed: int = 0
+    disturbance_sample_time: float = 0.01
+    duration: float = 120.0
+    method: str = "dop853"
+    step: float = 0.05
+    output_step: float = 0.05
+    formation_tolerance: float = 0.05
+    steady_window: float = 10.0
+    name: str = "scenario"
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.spec, Spec):
+            raise SpecError("spec", f"expected a Spec, got a {type(self.spec).__name__}")
+        n = self.spec.robots
+        S = "simulation"
+        object.__setattr__(self, "initial_poses", _rows(self.initial_poses, n, 3, f"{S}.initial_poses"))
+        object.__setattr__(self, "r0_pose", _rows([self.r0_pose], 1, 3, f"{S}.r0_pose")[0])
+        if self.spec.model == "dynamic":
+            vel = self.initial_velocities if self.initial_velocities is not None else [(0.0, 0.0)] * n
+            object.__setattr__(self, "initial_velocities", _rows(vel, n, 2, f"{S}.initial_velocities"))
+        elif self.initial_velocities is not None:
+            raise SpecError(f"{S}.initial_velocities", "only the dynamic model has velocity states")
+        duration = _positive(self.duration, f"{S}.duration")
+        if self.method not in RK_METHODS:
+            raise SpecError(f"{S}.method", f"expected one of {', '.join(RK_METHODS)}, got {self.method!r}")
+        step = _positive(self.step, f"{S}.step")
+        out = _positive(self.output_step, f"{S}.output_step")
+        if not _multiple(out, step):
+            raise SpecError(f"{S}.output_step", f"{out:g} s is not a multiple of the step {step:g} s")
+        if not _multiple(duration, out):
+            raise SpecError(f"{S}.duration", f"{duration:g} s is not a multiple of output_step {out:g} s")
+        if duration / step > 5e7:
+            raise SpecError(f"{S}.step", f"{duration / step:.3g} steps is too many; use a larger step")
+        object.__setattr__(self, "duration", duration)
+        object.__setattr__(self, "step", step)
+        object.__setattr__(self, "output_step", out)
+        object.__setattr__(self, "formation_tolerance", _positive(self.formation_tolerance,
+                                                                  f"{S}.formation_tolerance"))
+        object.__setattr__(self, "steady_window", _positive(self.steady_window, f"{S}.steady_window"))
+        last = 0.0
+        for k, sw in enumerate(self.switches):
+            key = f"schedule.switches[{k}]"
+            if not isinstance(sw, Switch):
+                raise SpecError(key, "expected a Switch")
+            if len(sw.offsets) != n:
+                raise SpecError(f"{key}.offsets", f"expected {n} rows (one per robot), got {len(sw.offsets)}")
+            if not sw.time > last or sw.time >= duration:
+                raise SpecError(f"{key}.time", f"{sw.time:g} s must be increasing and inside (0, {duration:g})")
+            if not _multiple(sw.time, out):
+                raise SpecError(f"{key}.time", f"{sw.time:g} s is not on the output grid (output_step {out:g} s)")
+            last = sw.time
+        channels = DISTURBANCE_CHANNELS[self.spec.model]
+        for k, dist in enumerate(self.disturbances):
+            key = f"disturbance.signals[{k}]"
+            if not isinstance(dist, Disturbance):
+                raise SpecError(key, "expected a Disturbance")
+            if dist.robot > n:
+                raise SpecError(f"{key}.robot", f"robot {dist.robot} does not exist; there are {n} robots")
+            if dist.channel not in channels:
+                raise SpecError(f"{key}.channel", f"the {self.spec.model} model has channels "
+                                                  f"{', '.join(channels)}, got {dist.channel!r}")
+        _int(self.disturbance_seed, "disturbance.seed", 0)
+        ts = _positive(self.disturbance_sample_time, "disturbance.sample_time")
+        if self.disturbances and not _multiple(ts, step):
+            raise SpecError("disturbance.sample_time", f"{ts:g} s is not a multiple of the step {step:g} s")
+        object.__setattr__(self, "disturbance_sample_time", ts)
+
+    # -- derived quantities --
+    @property
+    def n(self) -> int:
+        """Number of robots."""
+        return self.spec.robots
+
+    @property
+    def model(self) -> str:
+        """``"kinematic"`` or ``"dynamic"``."""
+        return self.spec.model
+
+    def phases(self) -> list[tuple[float, float, np.ndarray]]:
+        """``(start, end, offsets (n, 3))`` of each phase of the schedule."""
+        starts = [0.0] + [s.time for s in self.switches]
+        ends = starts[1:] + [self.duration]
+        offsets = [self.spec.formation.offsets_float] + [np.array(s.offsets, float) for s in self.switches]
+        return list(zip(starts, ends, offsets))
+
+    def with_options(self, **changes: Any) -> Scenario:
+        """A copy with some fields replaced (validated again)."""
+        return replace(self, **changes)
+
+    def describe(self) -> dict[str, Any]:
+        """Plain-data description (for the summary JSON)."""
+        return {
+            "name": self.name, "model": self.model, "robots": self.n,
+            "leaders": list(self.spec.formation.leaders),
+            "reference": self.spec.reference.as_dict(),
+            "duration": self.duration, "r0_pose": list(self.r0_pose),
+            "initial_poses": [list(r) for r in self.initial_poses],
+            "initial_velocities": None if self.initial_velocities is None else [list(r) for r in
+                                                                                self.initial_velocities],
+            "switches": [{"time": s.time, "offsets": [list(r) for r in s.offsets]} for s in self.switches],
+            "disturbance": {"seed": self.disturbance_seed, "sample_time": self.disturbance_sample_time,
+                            "signals": [{"robot": d.robot, "channel": d.channel, "kind": d.kind, "std": d.std,
+                                         "bound": d.bound, "value": d.value} for d in self.disturbances]},
+            "integrator": {"method": self.method, "step": self.step, "output_step": self.output_step},
+            "formation_tolerance": self.formation_tolerance, "steady_window": self.steady_window,
+        }
+
+
+# -- factories --------------------------------------------------------------------------
+def paper(model: str = "kinematic", disturbance: bool = False) -> Scenario:
+    """The simulation set-up of the paper's Section 4.
+
+    Five robots R0 -> R1 -> ... -> R5 with the printed initial poses, the triangle
+    offsets switching to the line at t = 70 s, v0 = 15 m/s, w0 = 3 rad/s, the printed
+    gains (:func:`~formation_verify.spec.paper_spec`), 120 s.  With ``disturbance``:
+    the robustness run, a zero-mean Gaussian delta_v on R2's kinematics (channel
+    ``v``: x_2' = (v_2 + delta_v) cos th_2, y_2' = (v_2 + delta_v) sin th_2), std 0.5/3,
+    clipped to +-0.5, held over 0.01 s, seed 0; the integrator step is then 0.01 s so
+    that each sample is held exactly.
+    """
+    spec = paper_spec(model)
+    line = tuple(tuple(float(v) for v in row) for row in PAPER_LINE_OFFSETS)
+    kw: dict[str, Any] = {}
+    if disturbance:
+        kw = {"disturbances": (Disturbance(robot=2, channel="v"),), "step": 0.01}
+    return Scenario(spec, PAPER_INITIAL_POSES, switches=(Switch(PAPER_SWITCH_TIME, line),),
+                    name=f"paper-{model}" + ("-disturbed" if disturbance else ""), **kw)
+
+
+def chain_formation(n: int, spacing: float = 1.0) -> Formation:
+    """Default formation of :func:`chain`: a column, R1 on R0, R_i ``spacing`` m below R_(i-1).
+
+    Offsets (13): (0, 0, 0) for R1 and (0, spacing, 0) for every other robot (global frame).
+    """
+    n = _int(n, "robots", 1)
+    offsets = [(0, 0, 0)] + [(0, parse_constant(spacing, key="spacing"), 0)] * (n - 1)
+    return Formation(tuple(range(n)), tuple(offsets))  # type: ignore[arg-type]
+
+
+def _desired_positions(formation: Formation, r0: Sequence[float]) -> np.ndarray:
+    pos = np.zeros((formation.n + 1, 2))
+    pos[0] = r0[:2]
+    offsets = formation.offsets_float
+    for i in formation.order:
+        pos[i] = pos[formation.leader(i)] - offsets[i - 1, :2]
+    return pos[1:]
+
+
+def seeded_initial_poses(formation: Formation, seed: int = 0, *, r0_pose: Sequence[float] = (0.0, 0.0, 0.0),
+                         position_spread: float = 0.5, heading_spread: float = math.pi / 4
+                         ) -> tuple[tuple[float, float, float], ...]:
+    """Initial poses near the formation: desired position + U(-0.5, 0.5) m, heading U(-pi/4, pi/4).
+
+    The desired positions follow the offsets (13) from R0's initial position; the
+    draw uses ``numpy.random.default_rng(seed)`` (positions first, then headings).
+    """
+    rng = np.random.default_rng(_int(seed, "simulation.seed", 0))
+    pos = _desired_positions(formation, r0_pose) + rng.uniform(-position_spread, position_spread,
+                                                               (formation.n, 2))
+    th = float(r0_pose[2]) + rng.uniform(-heading_spread, heading_spread, formation.n)
+    return tuple((float(p[0]), float(p[1]), float(h)) for p, h in zip(pos, th))
+
+
+def chain(n: int, model: str = "kinematic", duration: float = 120.0, *, seed: int = 0) -> Scenario:
+    """A chain R0 -> R1 -> ... -> Rn in a column (:func:`chain_formation`), seeded initial poses.
+
+    The paper's reference (15, 3) and gains (dynamic: c3 = 12 for R1 and 17 for the
+    others, c4 = 5, c5 = c6 = 10, m = j = 1); no schedule switch, no disturbance.
+    """
+    n = _int(n, "robots", 1)
+    base = paper_spec(model)
+    gains = {"kinematic": {"c1": 2, "c2": 5}, "dynamic": {"c3": [12] + [17] * (n - 1), "c4": 5, "c5": 10,
+                                                          "c6": 10}}[base.model]
+    formation = chain_formation(n)
+    spec = Spec(base.model, n, Reference("15", "3"), Gains.from_user(gains, n, base.model), formation,
+                source="chain")
+    return Scenario(spec, seeded_initial_poses(formation, seed), duration=duration, name=f"chain{n}-{model}")
+
+
+# -- from a spec file -------------------------------------------------------------------
+def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
+    """Build a :class:`Scenario` from a spec and its optional sections.
+
+    ``[simulation]``: ``duration``, ``method``, ``step``, ``output_step``, ``r0_pose``,
+    ``initial_poses`` (default: :func:`seeded_initial_poses` with ``seed``),
+    ``initial_velocities``, ``seed``, ``formation_tolerance``, ``steady_window``.
+    ``[schedule]``: ``switches = [{time = 70, offsets = [[dx, dy, dth], ...]}, ...]``.
+    ``[disturbance]``: ``seed``, ``sample_time``, ``signals = [{robot, channel, kind,
+    std, bound, value}, ...]``.  With signals and neither ``step`` nor ``output_step``
+    given, the step defaults to 0.01 s.  Every key is validated; errors name the dotted key.
+    """
+    extra = spec.extra
+    sim = _table(extra.get("simulation", {}), "simulation", _SIMULATION_KEYS)
+    sched = _table(extra.get("schedule", {}), "schedule", _SCHEDULE_KEYS)
+    dist = _table(extra.get("disturbance", {}), "disturbance", _DISTURBANCE_KEYS)
+    kw: dict[str, Any] = {}
+    for key in ("duration", "step", "output_step", "formation_tolerance", "steady_window"):
+        if key in sim:
+            kw[key] = _float(sim[key], f"simulation.{key}")
+    if "method" in sim:
+        kw["method"] = sim["method"] if isinstance(sim["method"], str) else repr(sim["method"])
+    r0 = _rows([sim["r0_pose"]], 1, 3, "simulation.r0_pose")[0] if "r0_pose" in sim else (0.0, 0.0, 0.0)
+    seed = _int(sim.get("seed", 0), "simulation.seed", 0)
+    if "initial_poses" in sim:
+        poses = _rows(sim["initial_poses"], spec.robots, 3, "simulation.initial_poses")
+    else:
+        poses = seeded_initial_poses(spec.formation, seed, r0_pose=r0)
+    if "initial_velocities" in sim:
+        if spec.model != "dynamic":
+            raise SpecError("simulation.initial_velocities", "only the dynamic model has velocity states")
+        kw["initial_velocities"] = _rows(sim["initial_velocities"], spec.robots, 2, "simulation.initial_velocities")
+    switches = []
+    raw_switches = sched.get("switches", [])
+    if not isinstance(raw_switches, (list, tuple)):
+        raise SpecError("schedule.switches", "expected a list of {time, offsets} tables")
+    for k, raw in enumerate(raw_switches):
+        key = f"schedule.switches[{k}]"
+        raw = _table(raw, key, _SWITCH_KEYS)
+        for need in _SWITCH_KEYS:
+            if need not in raw:
+                raise SpecError(f"{key}.{need}", "missing")
+        time = _positive(raw["time"], f"{key}.time")
+        switches.append(Switch(time, _rows(raw["offsets"], spec.robots, 3, f"{key}.offsets")))
+    signals = []
+    raw_signals = dist.get("signals", [])
+    if not isinstance(raw_signals, (list, tuple)):
+        raise SpecError("disturbance.signals", "expected a list of {robot, channel, ...} tables")
+    for k, raw in enumerate(raw_signals):
+        key = f"disturbance.signals[{k}]"
+        raw = _table(raw, key, _SIGNAL_KEYS)
+        if "robot" not in raw:
+            raise SpecError(f"{key}.robot", "missing")
+        robot = _int(raw["robot"], f"{key}.robot", 1)
+        if robot > spec.robots:
+            raise SpecError(f"{key}.robot", f"robot {robot} does not exist; there are {spec.robots} robots")
+        args: dict[str, Any] = {"robot": robot}
+        for name in ("channel", "kind"):
+            if name in raw:
+                if not isinstance(raw[name], str):
+                    raise SpecError(f"{key}.{name}", f"expected a string, got {raw[name]!r}")
+                args[name] = raw[name]
+        for name in ("std", "bound", "value"):
+            if name in raw:
+                args[name] = _float(raw[name], f"{key}.{name}")
+        try:
+            signals.append(Disturbance(**args))
+        except SpecError as err:
+            raise SpecError(err.key.replace("disturbance.signals", key), err.problem) from None
+    if signals and "step" not in kw and "output_step" not in kw:
+        kw["step"] = 0.01  # as paper(disturbance=True): each 0.01 s sample held exactly
+    if "seed" in dist:
+        kw["disturbance_seed"] = _int(dist["seed"], "disturbance.seed", 0)
+    if "sample_time" in dist:
+        kw["disturbance_sample_time"] = _positive(dist["sample_time"], "disturbance.sample_time")
+    return Scenario(spec, poses, r0_pose=r0, switches=tuple(switches), disturbances=tuple(signals),
+                    name=name or str(spec.source), **kw)

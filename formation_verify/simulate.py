@@ -1,0 +1,519 @@
+"""Simulation of a :class:`~formation_verify.scenarios.Scenario`: trajectories, summaries, Monte Carlo.
+
+The closed loop is :func:`~formation_verify.numeric.formation_rhs` (composed from
+the Functions translated from the sympy derivation), integrated by a fixed-step
+explicit Runge-Kutta method (:func:`~formation_verify.numeric.runge_kutta_step`,
+DOP853 by default) whose whole run - steps folded into output intervals, output
+intervals accumulated with ``mapaccum`` - is generated as C by CasADi, compiled with
+gcc and called on numpy buffers (:func:`~formation_verify.numeric.compile_function`).
+Schedule switches and disturbance samples fall on step boundaries by construction
+(the scenario validates the grid), so the integrator never steps across a jump.
+
+Accuracy is controlled by the step ``h`` and reported: with ``estimate_error=True``
+the run is repeated with ``h/2`` and the Richardson estimate
+``|y_h - y_(h/2)| * 2^p / (2^p - 1)`` (p = order) of the global error is stored in
+:attr:`Trajectory.integrator`.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any, Mapping
+
+import casadi as ca
+import numpy as np
+
+from formation_verify import numeric as N
+from formation_verify.errors import SpecError
+from formation_verify.scenarios import Scenario
+from formation_verify.symbolic.symbols import t as T_SYMBOL
+
+__all__ = [
+    "Trajectory",
+    "MonteCarloResult",
+    "simulate",
+    "monte_carlo",
+    "disturbance_samples",
+    "formation_times",
+    "summarize",
+    "NPZ_LAYOUT",
+    "save_npz",
+    "summary_rows",
+    "save_summary",
+]
+
+_SMALL = 30  # robots up to which the loop is expanded into one SX graph (faster C, slower compile)
+
+
+# -- compiled kernels --------------------------------------------------------------------
+@lru_cache(maxsize=32)
+def _kernel(leaders: tuple[int, ...], model: str, v0: str, w0: str, method: str, h: float,
+            steps: int, records: int) -> N.CompiledFunction:
+    """``run(z0, P, D) -> (Z, Y)``: ``records`` output intervals of ``steps`` RK steps each.
+
+    ``z = [t; x]``; ``P`` (n_par x records) holds the parameters of each interval,
+    ``D`` (n_dist x records*steps) the disturbance of each step; ``Z[:, k]`` is z at the
+    end of interval k and ``Y[:, k]`` the observation at its start: errors (13)/(2)
+    (3n), controller outputs (2n), velocities (2n).
+    """
+    from formation_verify.expr import parse_expression
+    v0e, w0e = parse_expression(v0, key="reference.v0"), parse_expression(w0, key="reference.w0")
+    rhs = N.formation_rhs(leaders, model, v0=v0e, w0=w0e, disturbance=True)
+    obs_e = N.formation_observation(leaders, model)
+    n = len(leaders)
+    if n <= _SMALL:
+        rhs, obs_e = rhs.expand(), obs_e.expand()
+    step = N.runge_kutta_step(rhs, h, method)
+    adv = step.fold(steps)
+    nz, npar, nd = rhs.numel_in(1) + 1, rhs.numel_in(2), rhs.numel_in(3)
+    z, p, d = ca.MX.sym("z", nz), ca.MX.sym("p", npar), ca.MX.sym("d", nd, steps)
+    x = z[1:]
+    e = obs_e(x, p)
+    u = rhs(z[0], x, p, ca.DM.zeros(nd, 1))[1]
+    vel = u if model == "kinematic" else ca.reshape(x[3:], 5, n)[3:5, :]
+    y = ca.vertcat(ca.vec(e), ca.vec(u), ca.vec(vel))
+    g = ca.Function("interval", [z, p, d], [adv(z, ca.repmat(p, 1, steps), d), y])
+    run = g.mapaccum("fv_run", records)
+    return N.compile_function(run)
+
+
+def _reference_function(scenario: Scenario) -> ca.Function:
+    t = ca.SX.sym("t")
+    ref = scenario.spec.reference
+    out = [N.to_casadi(e, {T_SYMBOL: t}) for e in (ref.v0_expr, ref.w0_expr)]
+    return ca.Function("reference", [t], [ca.vertcat(*[ca.SX(o) for o in out])])
+
+
+def _parameters(scenario: Scenario) -> list[np.ndarray]:
+    """Per-phase parameter vectors p of :func:`formation_rhs` (offsets then gains)."""
+    names = N.PARAMETER_NAMES[scenario.model][3:]
+    gains = np.column_stack([scenario.spec.gains.floats(g) for g in names])
+    return [np.column_stack([off, gains]).ravel() for _, _, off in scenario.phases()]
+
+
+def _initial_state(scenario: Scenario, poses: np.ndarray | None = None) -> np.ndarray:
+    poses = np.asarray(scenario.initial_poses if poses is None else poses, float)
+    if scenario.model == "dynamic":
+        poses = np.column_stack([poses, np.asarray(scenario.initial_velocities, float)])
+    return np.concatenate([[0.0], scenario.r0_pose, poses.ravel()])
+
+
+def disturbance_samples(scenario: Scenario, n_samples: int | None = None) -> np.ndarray:
+    """The disturbance samples, shape ``(n_samples, n, n_channels)``, each held ``sample_time`` s.
+
+    Drawn with ``numpy.random.default_rng(scenario.disturbance_seed)``, one signal after
+    the other in the scenario's order (``n_samples`` draws each); Gaussian draws are
+    clipped to the signal's bound.  Reproducible and bounded by construction.
+    """
+    channels = N.DISTURBANCE_CHANNELS[scenario.model]
+    count = n_samples if n_samples is not None else int(math.ceil(scenario.duration /
+                                                                  scenario.disturbance_sample_time - 1e-9)) + 1
+    out = np.zeros((count, scenario.n, len(channels)))
+    rng = np.random.default_rng(scenario.disturbance_seed)
+    for dist in scenario.disturbances:
+        if dist.kind == "gaussian":
+            values = np.clip(rng.normal(0.0, dist.std, count), -dist.bound, dist.bound)
+        elif dist.kind == "uniform":
+            values = rng.uniform(-dist.bound, dist.bound, count)
+        else:
+            values = np.full(count, dist.value)
+        out[:, dist.robot - 1, channels.index(dist.channel)] += values
+    return out
+
+
+def _grid(scenario: Scenario, record_step: float) -> tuple[int, int]:
+    """(steps per record, number of records after t = 0)."""
+    steps = int(round(record_step / scenario.step))
+    return steps, int(round(scenario.duration / record_step))
+
+
+def _columns(scenario: Scenario, record_step: float, steps: int, total: int) -> tuple[np.ndarray, np.ndarray]:
+    """Parameter columns (one per record interval) and disturbance columns (one per step)."""
+    params = _parameters(scenario)
+    starts = np.arange(total) * record_step
+    phase = np.zeros(total, dtype=int)
+    for k, sw in enumerate(scenario.switches, start=1):
+        phase[starts >= sw.time - 1e-9 * max(1.0, sw.time)] = k
+    P = np.column_stack([params[k] for k in phase]) if total else np.zeros((params[0].size, 0))
+    nd = len(N.DISTURBANCE_CHANNELS[scenario.model]) * scenario.n
+    if scenario.disturbances:
+        step_t = np.arange(total * steps) * scenario.step
+        index = np.floor(step_t / scenario.disturbance_sample_time + 1e-9).astype(int)
+        samples = disturbance_samples(scenario, int(index.max()) + 1)
+        D = samples.reshape(samples.shape[0], nd)[index].T
+    else:
+        D = np.zeros((nd, total * steps))
+    return np.asfortranarray(P), np.asfortranarray(D)
+
+
+def _progress(total: int, enabled: bool | None, desc: str) -> Any:
+    from tqdm import tqdm
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    return tqdm(total=total, disable=not enabled, desc=desc, unit="chunk", leave=False)
+
+
+def _run(scenario: Scenario, record_step: float, z0: np.ndarray, *, progress: bool | None = None,
+         chunks: int = 20, h: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Integrate one initial state; returns z at t_0..t_M (nz, M+1) and observations (ny, M+1)."""
+    sc = scenario if h is None else scenario.with_options(step=h)
+    steps, M = _grid(sc, record_step)
+    J = max(1, min(chunks, M + 1))
+    C = int(math.ceil((M + 1) / J))
+    P, D = _columns(sc, record_step, steps, J * C)
+    ref = sc.spec.reference
+    kernel = _kernel(tuple(sc.spec.formation.leaders), sc.model, ref.v0, ref.w0, sc.method, sc.step, steps, C)
+    Z, Y = [z0[:, None]], []
+    z = z0
+    with _progress(J, progress, sc.name) as bar:
+        for j in range(J):
+            Zc, Yc = kernel(z, P[:, j * C:(j + 1) * C], D[:, j * C * steps:(j + 1) * C * steps])
+            Z.append(Zc)
+            Y.append(Yc)
+            z = Zc[:, -1]
+            bar.update(1)
+    Zall = np.hstack(Z)[:, :M + 1]
+    Yall = np.hstack(Y)[:, :M + 1]
+    if not np.all(np.isfinite(Zall)):
+        raise SpecError("simulation", "the simulation diverged (non-finite state); reduce simulation.step")
+    return Zall, Yall
+
+
+# -- trajectory ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated run, time on the first axis of every array.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Sample times [s], ``T = duration / output_step + 1``.
+    states : ndarray, shape (T, n+1, k)
+        Global states; row 0 is R0, row i robot R_i.  Kinematic k = 3 (x, y, th);
+        dynamic k = 5 (x, y, th, v, w), R0's v, w being v0(t), w0(t).
+    errors : ndarray, shape (T, n, 3)
+        (e_x, e_y, e_th) of each robot, eqs. (13) rotated by (2), computed from
+        ``states`` by :func:`~formation_verify.numeric.pair_error_function` with the
+        offsets active at each time (the schedule is right-continuous).
+    commands : ndarray, shape (T, n, 2)
+        Controller outputs: (v, w) of (15) (kinematic) or (u1, u2) of (26) (dynamic).
+    velocities : ndarray, shape (T, n, 2)
+        Commanded velocities (v, w): kinematic = ``commands``, dynamic = the velocity
+        states (the dynamic controller commands forces).  Neither includes the disturbance.
+    disturbance : ndarray, shape (T, n, n_channels)
+        Disturbance active at each time, channels :data:`~formation_verify.numeric.DISTURBANCE_CHANNELS`.
+    offsets : ndarray, shape (T, n, 3)
+        Offsets (dx, dy, dth) of (13) active at each time.
+    scenario : Scenario
+    integrator : dict
+        ``method``, ``order``, ``step``, ``output_step``, ``steps``, ``wall_time`` [s] and,
+        when estimated, ``error_estimate_states`` / ``error_estimate_errors`` (max abs).
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    errors: np.ndarray
+    commands: np.ndarray
+    velocities: np.ndarray
+    disturbance: np.ndarray
+    offsets: np.ndarray
+    scenario: Scenario = field(repr=False)
+    integrator: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of robots."""
+        return self.errors.shape[1]
+
+
+def _split(scenario: Scenario, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = scenario.n
+    T = Y.shape[-1]
+    lead = Y.shape[:-2]
+    e = Y[..., 0:3 * n, :].reshape(*lead, n, 3, T)
+    u = Y[..., 3 * n:5 * n, :].reshape(*lead, n, 2, T)
+    v = Y[..., 5 * n:7 * n, :].reshape(*lead, n, 2, T)
+    move = lambda a: np.moveaxis(a, -1, -3)  # noqa: E731 - (..., n, c, T) -> (..., T, n, c)
+    return move(e), move(u), move(v)
+
+
+def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool | None = None) -> Trajectory:
+    """Integrate a scenario: the closed loop (1)+(15) or (22)+(26) in global coordinates.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    estimate_error : bool
+        Also run with half the step and store the Richardson error estimate.
+    progress : bool, optional
+        Show a tqdm progress bar (default: when stderr is a terminal).
+
+    Returns
+    -------
+    Trajectory
+    """
+    if not isinstance(scenario, Scenario):
+        raise SpecError("scenario", f"expected a Scenario, got a {type(scenario).__name__}")
+    start = time.perf_counter()
+    z0 = _initial_state(scenario)
+    Z, Y = _run(scenario, scenario.output_step, z0, progress=progress)
+    wall = time.perf_counter() - start
+    n, model = scenario.n, scenario.model
+    k = len(N.STATE_NAMES[model])
+    t = np.arange(Z.shape[1]) * scenario.output_step
+    robots = Z[4:].T.reshape(len(t), n, k)
+    r0 = Z[1:4].T
+    if model == "dynamic":
+        ref = np.array(_reference_function(scenario).map(len(t))(t[None, :])).T
+        r0 = np.column_stack([r0, ref])
+    states = np.concatenate([r0[:, None, :], robots], axis=1)
+    errors, commands, velocities = _split(scenario, Y)
+    integ: dict[str, Any] = {"method": scenario.method, "order": N.RK_METHODS[scenario.method],
+                             "step": scenario.step, "output_step": scenario.output_step,
+                             "steps": int(round(scenario.duration / scenario.step)), "wall_time": wall}
+    if estimate_error:
+        Z2, Y2 = _run(scenario, scenario.output_step, z0, progress=progress, h=scenario.step / 2)
+        factor = 2 ** integ["order"] / (2 ** integ["order"] - 1)
+        integ["error_estimate_states"] = float(np.max(np.abs(Z2[1:] - Z[1:])) * factor)
+        integ["error_estimate_errors"] = float(np.max(np.abs(Y2[:3 * n] - Y[:3 * n])) * factor)
+    P, _ = _columns(scenario, scenario.output_step, 1, len(t))
+    npar = len(N.PARAMETER_NAMES[model])
+    offsets = P.T.reshape(len(t), n, npar)[:, :, 0:3]
+    dist = np.zeros((len(t), n, len(N.DISTURBANCE_CHANNELS[model])))
+    if scenario.disturbances:
+        index = np.floor(t / scenario.disturbance_sample_time + 1e-9).astype(int)
+        dist = disturbance_samples(scenario, int(index.max()) + 1)[index]
+    return Trajectory(t, states, errors, commands, velocities, dist, offsets, scenario, integ)
+
+
+# -- summary ------------------------------------------------------------------------------
+def formation_times(t: np.ndarray, errors: np.ndarray, start: float, end: float, tol: float,
+                    *, closed: bool = True) -> np.ndarray:
+    """Time after ``start`` from which each robot stays in formation until ``end``.
+
+    A robot is in formation when max(|e_x|, |e_y|, |e_th|) <= ``tol``.  Returns, per
+    robot (last axis of ``errors[..., n, 3]``), the first sample time t* in the phase
+    such that the condition holds at every later sample of the phase, minus ``start``;
+    NaN when it does not hold at the phase's last sample.  The phase is [start, end]
+    (``closed``) or [start, end) (a phase ending at a switch: the sample at the switch
+    already uses the new offsets).  ``errors`` has shape (T, ..., n, 3).
+    """
+    mask = (t >= start - 1e-9) & ((t <= end + 1e-9) if closed else (t < end - 1e-9))
+    tt, ee = t[mask], np.max(np.abs(errors[mask]), axis=-1)  # (T', ..., n)
+    bad = ee > tol
+    last_bad = np.where(bad.any(axis=0), bad.shape[0] - 1 - np.argmax(bad[::-1], axis=0), -1)
+    out = np.full(last_bad.shape, np.nan)
+    ok = last_bad < bad.shape[0] - 1
+    out[ok] = tt[last_bad[ok] + 1] - start
+    return out
+
+
+def summarize(traj: Trajectory) -> dict[str, Any]:
+    """Per-robot summary: formation times, peak and steady-state errors, peak commands.
+
+    * ``formation_time`` per phase: :func:`formation_times` with the scenario's
+      ``formation_tolerance`` (relative to the phase start; ``None`` if not reached);
+    * ``peak_error``: max |e_x|, |e_y|, |e_th| over the run;
+    * ``steady_state_error`` per phase: max |e_x|, |e_y|, |e_th| over the last
+      ``steady_window`` seconds of the phase;
+    * ``peak_velocity``: max |v|, |w| of :attr:`Trajectory.velocities`;
+      dynamic also ``peak_force`` (max |u1|, |u2|).
+    """
+    sc = traj.scenario
+    phases = []
+    for start, end, _ in sc.phases():
+        ft = formation_times(traj.t, traj.errors, start, end, sc.formation_tolerance, closed=end >= sc.duration)
+        window = (traj.t >= max(start, end - sc.steady_window) - 1e-9) & (traj.t <= end + 1e-9)
+        if end < sc.duration:  # the sample at a switch already belongs to the next phase
+            window &= traj.t < end - 1e-9
+        steady = np.max(np.abs(traj.errors[window]), axis=0)
+        phases.append({"start": start, "end": end, "formation_time": ft, "steady": steady})
+    robots = []
+    peak = np.max(np.abs(traj.errors), axis=0)
+    peak_vel = np.max(np.abs(traj.velocities), axis=0)
+    peak_u = np.max(np.abs(traj.commands), axis=0)
+    nan = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
+    for i in range(traj.n):
+        row: dict[str, Any] = {
+            "robot": i + 1,
+            "formation_time": [nan(p["formation_time"][i]) for p in phases],
+            "peak_error": dict(zip(("x", "y", "th"), map(float, peak[i]))),
+            "steady_state_error": [dict(zip(("x", "y", "th"), map(float, p["steady"][i]))) for p in phases],
+            "peak_velocity": dict(zip(("v", "w"), map(float, peak_vel[i]))),
+        }
+        if sc.model == "dynamic":
+            row["peak_force"] = dict(zip(("u1", "u2"), map(float, peak_u[i])))
+        robots.append(row)
+    all_ft = [p["formation_time"] for p in phases]
+    return {
+        "scenario": sc.describe(),
+        "integrator": dict(traj.integrator),
+        "definitions": {
+            "formation_time": f"first time after the phase start from which max(|e_x|,|e_y|,|e_th|) <= "
+                              f"{sc.formation_tolerance:g} until the phase end (null: not reached)",
+            "steady_state_error": f"max |e| over the last {sc.steady_window:g} s of each phase",
+        },
+        "phases": [{"start": p["start"], "end": p["end"],
+                    "formation_time": None if np.isnan(ft).any() else float(np.max(ft))}
+                   for p, ft in zip(phases, all_ft)],
+        "robots": robots,
+    }
+
+
+# -- Monte Carlo ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Runs of one scenario from many initial poses.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Recording times (every ``record_step`` s).
+    initial_poses : ndarray, shape (N, n, 3)
+    errors : ndarray, shape (N, T, n, 3)
+    commands, velocities : ndarray, shape (N, T, n, 2)
+    final_states : ndarray, shape (N, n_state)
+        ``x`` of :func:`~formation_verify.numeric.formation_rhs` at the end.
+    formation_time : ndarray, shape (N, n)
+        :func:`formation_times` of the first phase on the recording grid (NaN: not reached).
+    peak_errors : ndarray, shape (N, n, 3)
+        On the recording grid.
+    wall_time : float
+    """
+
+    t: np.ndarray
+    initial_poses: np.ndarray
+    errors: np.ndarray
+    commands: np.ndarray
+    velocities: np.ndarray
+    final_states: np.ndarray
+    formation_time: np.ndarray
+    peak_errors: np.ndarray
+    scenario: Scenario = field(repr=False)
+    seed: int = 0
+    wall_time: float = 0.0
+
+
+def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_spread: float = 0.5,
+                heading_spread: float = math.pi / 4, record_step: float | None = None, threads: int = 2,
+                batch: int = 100, progress: bool | None = None) -> MonteCarloResult:
+    """Run ``scenario`` from ``n_samples`` random initial poses, in parallel threads.
+
+    The initial poses are the scenario's plus U(-position_spread, position_spread) m
+    on x, y and U(-heading_spread, heading_spread) rad on th, drawn with
+    ``numpy.random.default_rng(seed)``.  The compiled run (the same C as
+    :func:`simulate`) is loaded with ``casadi.external`` and evaluated by
+    ``Function.map(batch, "thread", threads)``.  Every sample sees the same
+    disturbance realisation.
+
+    Parameters
+    ----------
+    record_step : float, optional
+        Recording interval (default: 0.5 s, or ``output_step`` if larger); a multiple of
+        the step that divides the duration and the switch times.
+    """
+    if not isinstance(scenario, Scenario):
+        raise SpecError("scenario", f"expected a Scenario, got a {type(scenario).__name__}")
+    if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
+        raise SpecError("n_samples", f"expected a positive integer, got {n_samples!r}")
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise SpecError("threads", f"expected a positive integer, got {threads!r}")
+    record = float(record_step) if record_step is not None else max(0.5, scenario.output_step)
+    try:
+        sc = scenario.with_options(output_step=record)
+    except SpecError as err:
+        raise SpecError("record_step", err.problem) from None
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    n = sc.n
+    base = np.asarray(sc.initial_poses, float)
+    poses = np.empty((n_samples, n, 3))
+    poses[:, :, :2] = base[None, :, :2] + rng.uniform(-position_spread, position_spread, (n_samples, n, 2))
+    poses[:, :, 2] = base[None, :, 2] + rng.uniform(-heading_spread, heading_spread, (n_samples, n))
+    steps, M = _grid(sc, record)
+    P, D = _columns(sc, record, steps, M + 1)
+    ref = sc.spec.reference
+    kernel = _kernel(tuple(sc.spec.formation.leaders), sc.model, ref.v0, ref.w0, sc.method, sc.step, steps, M + 1)
+    batch = max(1, min(batch, n_samples))
+    mapped = kernel.external.map(batch, "thread", threads)
+    Pd, Dd = ca.DM(P), ca.DM(D)
+    Ys, Zs = [], []
+    with _progress(int(math.ceil(n_samples / batch)), progress, f"monte carlo {sc.name}") as bar:
+        for b0 in range(0, n_samples, batch):
+            chunk = poses[b0:b0 + batch]
+            k = chunk.shape[0]
+            Z0 = np.column_stack([_initial_state(sc, c) for c in chunk] +
+                                 [_initial_state(sc, chunk[-1])] * (batch - k))
+            Zb, Yb = mapped(ca.DM(Z0), Pd, Dd)
+            ny = Yb.size1()
+            Ys.append(Yb.full().reshape(ny, batch, M + 1)[:, :k])
+            Zs.append(Zb.full().reshape(Zb.size1(), batch, M + 1)[:, :k, -2 if M + 1 > 1 else -1])
+            bar.update(1)
+    Y = np.concatenate(Ys, axis=1).transpose(1, 0, 2)  # (N, ny, T)
+    t = np.arange(M + 1) * record
+    errors, commands, velocities = _split(sc, Y)
+    final = np.concatenate(Zs, axis=1).T[:, 1:]
+    phases = sc.phases()
+    ft = formation_times(t, np.moveaxis(errors, 1, 0), phases[0][0], phases[0][1], sc.formation_tolerance,
+                         closed=phases[0][1] >= sc.duration)
+    return MonteCarloResult(t, poses, errors, commands, velocities, final, ft, np.max(np.abs(errors), axis=1),
+                            scenario, seed, time.perf_counter() - start)
+
+
+# -- files ----------------------------------------------------------------------------------
+#: Arrays of the trajectory npz file, in order, with their shapes (see :class:`Trajectory`).
+NPZ_LAYOUT = {
+    "t": "(T,) sample times [s]",
+    "states": "(T, n+1, k) global states, row 0 = R0; k = 3 (x, y, th) or 5 (x, y, th, v, w)",
+    "errors": "(T, n, 3) e_x, e_y, e_th of each robot, eqs. (13) and (2)",
+    "commands": "(T, n, 2) controller outputs: (v, w) of (15) or (u1, u2) of (26)",
+    "velocities": "(T, n, 2) commanded velocities v, w (dynamic: the velocity states)",
+    "disturbance": "(T, n, c) disturbance per channel (numeric.DISTURBANCE_CHANNELS[model])",
+    "offsets": "(T, n, 3) offsets dx, dy, dth of (13) active at each time",
+    "leaders": "(n,) leader of each robot (0 = R0)",
+    "state_names": "(k,) names of the last axis of states",
+    "channels": "(c,) disturbance channel names",
+    "model": "() 'kinematic' or 'dynamic'",
+}
+
+
+def save_npz(traj: Trajectory, path: Any) -> None:
+    """Write the trajectory as a compressed npz with the arrays of :data:`NPZ_LAYOUT`."""
+    model = traj.scenario.model
+    np.savez_compressed(path, t=traj.t, states=traj.states, errors=traj.errors, commands=traj.commands,
+                        velocities=traj.velocities, disturbance=traj.disturbance, offsets=traj.offsets,
+                        leaders=np.array(traj.scenario.spec.formation.leaders),
+                        state_names=np.array(N.STATE_NAMES[model]),
+                        channels=np.array(N.DISTURBANCE_CHANNELS[model]), model=np.array(model))
+
+
+def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The per-robot summary flattened to one row per robot and phase (the CSV file)."""
+    rows = []
+    for r in summary["robots"]:
+        for k, ph in enumerate(summary["phases"]):
+            row = {"robot": r["robot"], "phase": k, "phase_start": ph["start"], "phase_end": ph["end"],
+                   "formation_time": r["formation_time"][k]}
+            row.update({f"peak_e_{c}": v for c, v in r["peak_error"].items()})
+            row.update({f"steady_e_{c}": v for c, v in r["steady_state_error"][k].items()})
+            row.update({f"peak_{c}": v for c, v in r["peak_velocity"].items()})
+            row.update({f"peak_{c}": v for c, v in r.get("peak_force", {}).items()})
+            rows.append(row)
+    return rows
+
+
+def save_summary(summary: Mapping[str, Any], json_path: Any, csv_path: Any) -> None:
+    """Write the summary as JSON and as CSV (one row per robot and phase)."""
+    import csv
+    import json
+    with open(json_path, "w") as fh:
+        json.dump(summary, fh, indent=2)
+        fh.write("\n")
+    rows = summary_rows(summary)
+    with open(csv_path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
