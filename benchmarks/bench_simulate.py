@@ -4,7 +4,7 @@ Run with ``python benchmarks/bench_simulate.py [--quick]``.  For the paper scena
 (5 robots, kinematic, triangle -> line at 70 s, 120 s) and chains of 100 and 1000
 robots (120 s, :func:`formation_verify.scenarios.chain`) it times
 
-* the toolkit: :func:`formation_verify.simulate.simulate` (compiled DOP853 fixed step;
+* the toolkit: :func:`formation_verify.simulation.simulate` (compiled DOP853 fixed step;
   compilation is timed separately - it is cached on disk and paid once);
 * the baseline: ``scipy.integrate.solve_ivp(method="RK45", rtol=1e-8, atol=1e-10)``
   with the vectorized numpy right-hand side :func:`numpy_rhs`;
@@ -26,7 +26,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from formation_verify import scenarios
-from formation_verify.simulate import monte_carlo, simulate
+from formation_verify.simulation import monte_carlo, simulate
 
 
 def numpy_rhs(offsets: np.ndarray, c1: np.ndarray, c2: np.ndarray, v0: float, w0: float):

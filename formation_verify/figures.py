@@ -16,7 +16,7 @@ import numpy as np
 
 from formation_verify import plots
 from formation_verify.scenarios import Scenario, chain, paper
-from formation_verify.simulate import Trajectory, simulate, summarize
+from formation_verify.simulation import Trajectory, simulate, summarize
 from formation_verify.spec import Reference, Spec
 
 __all__ = ["Outcome", "PAPER_STEADY_STATE", "paper_runs", "compare", "reproduce", "format_outcomes"]

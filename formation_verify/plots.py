@@ -1,6 +1,6 @@
 """PNG plots of simulated trajectories (matplotlib, Agg backend).
 
-Every function takes a :class:`~formation_verify.simulate.Trajectory` (or several)
+Every function takes a :class:`~formation_verify.simulation.Trajectory` (or several)
 and a path, writes one PNG and returns the path.
 """
 from __future__ import annotations

@@ -109,7 +109,7 @@ def test_existing_folder_needs_force(tmp_path, capsys):
 
 
 def test_failure_during_the_run_leaves_the_folder_untouched(tmp_path, capsys, monkeypatch):
-    import formation_verify.simulate as sim
+    import formation_verify.simulation as sim
 
     def boom(*args, **kwargs):
         raise SpecError("simulation", "the simulation diverged (test)")

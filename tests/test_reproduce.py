@@ -8,7 +8,7 @@ import pytest
 from formation_verify import figures
 from formation_verify.cli import main
 from formation_verify.scenarios import Disturbance, paper
-from formation_verify.simulate import simulate
+from formation_verify.simulation import simulate
 
 FIGURES = ["fig03_paths", "fig04_kinematic_ex", "fig05_kinematic_ey", "fig06_kinematic_eth",
            "fig07_kinematic_disturbed_ex", "fig08_kinematic_disturbed_ey", "fig09_dynamic_ex", "fig10_dynamic_ey",

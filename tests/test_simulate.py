@@ -1,4 +1,4 @@
-"""Tests of formation_verify.simulate: formation reached, the two views agree, disturbance, Monte Carlo."""
+"""Tests of formation_verify.simulation: formation reached, the two views agree, disturbance, Monte Carlo."""
 from __future__ import annotations
 
 import casadi as ca
@@ -8,7 +8,7 @@ import pytest
 from formation_verify import numeric as N
 from formation_verify import scenarios as S
 from formation_verify.errors import SpecError
-from formation_verify.simulate import (NPZ_LAYOUT, disturbance_samples, formation_times, monte_carlo, save_npz,
+from formation_verify.simulation import (NPZ_LAYOUT, disturbance_samples, formation_times, monte_carlo, save_npz,
                                        save_summary, simulate, summarize)
 
 

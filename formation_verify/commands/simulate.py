@@ -125,7 +125,7 @@ def scenario_from_args(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from formation_verify import plots
-    from formation_verify.simulate import save_npz, save_summary, simulate, summarize
+    from formation_verify.simulation import save_npz, save_summary, simulate, summarize
     scenario = scenario_from_args(args)
     with atomic_output_dir(args.out, args.force) as tmp:
         traj = simulate(scenario, estimate_error=args.estimate_error,
