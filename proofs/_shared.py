@@ -123,5 +123,19 @@ def reference_bounds(spec) -> tuple[Check, sp.Expr | None]:
     return Check(VERIFIED, f"b_mu = max(sup|v0|, sup|w0|, sup|w0'|) <= {b}"), b
 
 
+def necessity_check(model: str) -> Check:
+    """The "only if": with w_0 = 0 (not PE) the derived f1 has the eigenvalue 0, so (20)/(32) is not UGES."""
+    from formation_verify.cascade import pair_f1
+    f1 = pair_f1(model)
+    x1 = list(f1)
+    A = sp.Matrix([[sp.diff(row, x) for x in x1] for row in f1.values()]).subs(PAIR.w0, 0)
+    s = sp.Symbol("s")
+    cp = A.charpoly(s)
+    if cp.eval(0) == 0:
+        return Check(VERIFIED, f"with w_0 = 0 the derived f1 has char. poly {sp.sstr(cp.as_expr())}: eigenvalue 0, "
+                               "the states along its kernel never decay")
+    return Check(REFUTED, f"with w_0 = 0 the derived f1 has no eigenvalue 0: char. poly {sp.sstr(cp.as_expr())}")
+
+
 def reference_pe(spec) -> Check:
     return persistently_exciting(spec.reference.w0_expr, t)[0]

@@ -134,6 +134,9 @@ def claims(ctx, earlier=None) -> list:
     out.append(claim("P31.gains", ["Prop. 3.1"], "c1i, c2i > 0", sh.gains_positive(spec, ("c1", "c2"))))
     b, _ = sh.reference_bounds(spec)
     out.append(claim("P31.eq19", ["(19)"], "max{sup|v_0(t)|, sup|w_0(t)|, sup|w_0'(t)|} <= b_mu", b))
+    out.append(claim("P31.necessity", ["(20)", "(11)", "Prop. 3.1"],
+                     "only if: without persistency of excitation (w_0 = 0) the origin is not UGES",
+                     sh.necessity_check("kinematic")))
     out.append(claim("P31.eq11", ["(11)"], "w_0 is persistently exciting: mu <= int_t^{t+T} |w_0|^2 for all t >= 0",
                      sh.reference_pe(spec)))
     return out

@@ -163,6 +163,9 @@ def claims(ctx, earlier=None) -> list:
                      sh.gains_positive(spec, ("c3", "c4", "c5", "c6"))))
     b, _ = sh.reference_bounds(spec)
     out.append(claim("P32.eq19", ["(19)"], "v_0, w_0 satisfy (19)", b))
+    out.append(claim("P32.necessity", ["(32)", "(11)", "Prop. 3.2"],
+                     "only if: without persistency of excitation (w_0 = 0) the origin is not UGES",
+                     sh.necessity_check("dynamic")))
     out.append(claim("P32.eq11", ["(11)"], "(11) holds: w_0 is persistently exciting", sh.reference_pe(spec)))
     return out
 

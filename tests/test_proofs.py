@@ -137,3 +137,16 @@ def test_heading_subsystem_depending_on_x1_breaks_the_cascade(monkeypatch):
 
     monkeypatch.setattr(Stack, "closed_loop", broken)
     assert sh.cascade_check(stack).verdict == "refuted"
+
+
+def test_necessity_check_rejects_a_system_that_decays_without_excitation(monkeypatch):
+    import sympy as sp
+
+    from formation_verify import cascade
+    from formation_verify.proofs import _shared as sh
+    from formation_verify.symbolic.symbols import PAIR as P
+
+    assert sh.necessity_check("kinematic").verdict == "verified"
+    damped = {P.e_x: -P.c2 * P.e_x + P.w0 * P.e_y, P.e_y: -P.w0 * P.e_x - P.e_y}  # e_y damped: no PE needed
+    monkeypatch.setattr(cascade, "pair_f1", lambda model: damped)
+    assert sh.necessity_check("kinematic").verdict == "refuted"
