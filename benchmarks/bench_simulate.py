@@ -4,15 +4,16 @@ Run with ``python benchmarks/bench_simulate.py [--quick]``.  For the paper scena
 (5 robots, kinematic, triangle -> line at 70 s, 120 s) and chains of 100 and 1000
 robots (120 s, :func:`formation_verify.scenarios.chain`) it times
 
-* the toolkit: :func:`formation_verify.simulation.simulate` (compiled DOP853 fixed step;
+* the toolkit: :func:`formation_verify.simulation.simulate` (compiled DOP853: fixed step
+  for the paper scenario, error-controlled ``dop853-adaptive`` for the chains;
   compilation is timed separately - it is cached on disk and paid once);
 * the baseline: ``scipy.integrate.solve_ivp(method="RK45", rtol=1e-8, atol=1e-10)``
   with the vectorized numpy right-hand side :func:`numpy_rhs`;
 
 compares both with a tight reference (``solve_ivp`` DOP853, rtol = atol = 1e-13, on
 the same numpy right-hand side) on the toolkit's output grid, prints the errors, and
-prints the speed ratio.  For the chains the toolkit's step is the largest of a few
-candidates whose error does not exceed the baseline's (matched accuracy).  Last, it
+prints the speed ratio.  The toolkit's step (paper) or tolerance (chains) is the
+loosest of a few candidates whose error does not exceed the baseline's (matched accuracy).  Last, it
 times a Monte Carlo of 1000 initial conditions of the paper scenario.
 """
 from __future__ import annotations
@@ -84,7 +85,9 @@ def timed(fn, repeat: int):
     return statistics.median(times), result
 
 
-def bench_case(label: str, sc: scenarios.Scenario, steps: list[float], output_step: float, repeat: int) -> dict:
+def bench_case(label: str, sc: scenarios.Scenario, steps: list, output_step: float, repeat: int) -> dict:
+    """``steps``: fixed steps [s], or (rtol, atol) pairs for ``sc.method == "dop853-adaptive"``
+    (largest step = ``output_step``); the first candidate at least as accurate as the baseline wins."""
     grid = np.arange(int(round(sc.duration / output_step)) + 1) * output_step
     t0 = time.perf_counter()
     ref = scipy_run(sc, grid, "DOP853", 1e-13, 1e-13)
@@ -92,15 +95,20 @@ def bench_case(label: str, sc: scenarios.Scenario, steps: list[float], output_st
     t_base, base = timed(lambda: scipy_run(sc, grid, "RK45", 1e-8, 1e-10), max(1, repeat // 2))
     err_base = float(np.max(np.abs(base - ref)))
     chosen = None
+    adaptive = sc.method == "dop853-adaptive"
     for h in steps:
-        run_sc = sc.with_options(step=h, output_step=output_step)
+        run_sc = (sc.with_options(step=output_step, output_step=output_step, rtol=h[0], atol=h[1]) if adaptive
+                  else sc.with_options(step=h, output_step=output_step))
         t0 = time.perf_counter()
         simulate(run_sc, progress=False)  # compile (or load from the disk cache) and warm up
         t_first = time.perf_counter() - t0
         t_tool, traj = timed(lambda: simulate(run_sc, progress=False), repeat)
         err_tool = float(np.max(np.abs(toolkit_states(traj) - ref)))
-        print(f"  {label}: toolkit step {h:g} s: {t_tool * 1e3:9.1f} ms (first call incl. compile "
+        what = (f"adaptive rtol {h[0]:g} atol {h[1]:g} ({traj.integrator['steps']} steps, "
+                f"{traj.integrator['rejected_steps']} rejected)" if adaptive else f"step {h:g} s")
+        print(f"  {label}: toolkit {what}: {t_tool * 1e3:9.1f} ms (first call incl. compile "
               f"{t_first:.1f} s), max state error {err_tool:.2e}")
+        h = f"rtol {h[0]:g}" if adaptive else f"{h:g}"
         chosen = (h, t_tool, err_tool)
         if err_tool <= err_base:
             break
@@ -108,7 +116,7 @@ def bench_case(label: str, sc: scenarios.Scenario, steps: list[float], output_st
     matched = err_tool <= err_base
     print(f"  {label}: baseline RK45 {t_base * 1e3:9.1f} ms, max state error {err_base:.2e} "
           f"(reference DOP853 1e-13 took {t_ref:.1f} s)")
-    print(f"  {label}: ratio baseline/toolkit = {t_base / t_tool:.1f}x at step {h:g} s "
+    print(f"  {label}: ratio baseline/toolkit = {t_base / t_tool:.1f}x at step {h} "
           + ("(toolkit at least as accurate)" if matched else "(ACCURACY NOT MATCHED: toolkit less accurate)"))
     return {"label": label, "toolkit_s": t_tool, "baseline_s": t_base, "ratio": t_base / t_tool,
             "toolkit_error": err_tool, "baseline_error": err_base, "step": h, "matched": matched}
@@ -124,7 +132,8 @@ def main() -> None:
     sizes = (100,) if args.quick else (100, 1000)
     for n in sizes:
         print(f"chain of {n} robots (kinematic, 120 s):")
-        results.append(bench_case(f"chain{n}", scenarios.chain(n), [0.1, 0.05, 0.02, 0.01], 0.5, 3))
+        results.append(bench_case(f"chain{n}", scenarios.chain(n), [(1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)],
+                                  0.5, 5))
     samples = 200 if args.quick else 1000
     sc = scenarios.paper("kinematic")
     monte_carlo(sc, 4, 1, progress=False)  # compile
@@ -138,7 +147,7 @@ def main() -> None:
     for r in results:
         print(f"  {r['label']:9s} toolkit {r['toolkit_s'] * 1e3:9.1f} ms  baseline {r['baseline_s'] * 1e3:9.1f} ms"
               f"  ratio {r['ratio']:6.1f}x  errors {r['toolkit_error']:.1e} / {r['baseline_error']:.1e}"
-              f"  step {r['step']:g}{'' if r['matched'] else '  (not matched)'}")
+              f"  step {r['step']}{'' if r['matched'] else '  (not matched)'}")
     print(f"  monte carlo {samples}: {t_mc:.1f} s")
 
 

@@ -48,6 +48,9 @@ __all__ = [
     "RK_METHODS",
     "butcher_tableau",
     "runge_kutta_step",
+    "ADAPTIVE_METHODS",
+    "dop853_error_weights",
+    "embedded_runge_kutta_step",
     "CompiledFunction",
     "compile_function",
 ]
@@ -403,6 +406,56 @@ def _link_function(model: str) -> ca.Function:
                        ["pose_out", "vel_out", "acc_out", "state_dot", "u"], {"cse": True})
 
 
+#: Robots per block of the chain fold: :func:`_chain_block` expands this many links into one
+#: SX Function, which is then folded along the chain (fewer calls and copies per robot).
+CHAIN_BLOCK = 10
+
+
+@lru_cache(maxsize=None)
+def _chain_block(model: str, size: int) -> ca.Function:
+    """``size`` consecutive links of a chain (:func:`_link_function` folded), expanded to one SX Function.
+
+    Inputs as the link, with the robot inputs (state, par, d) for ``size`` robots side
+    by side; outputs: what the last robot sends (pose, velocities[, acceleration]),
+    then the state derivatives and controller outputs of the ``size`` robots.
+    """
+    link = _link_function(model)
+    k = 3 if model == "dynamic" else 2  # accumulated leader data: pose, vel[, acc]
+    acc = link.mapaccum(f"{link.name()}_acc", size, list(range(k)), list(range(k)))
+    ins = [ca.SX.sym(link.name_in(i), link.size1_in(i), 1 if i < k else size) for i in range(link.n_in())]
+    out = acc.call(ins)
+    outs = [o[:, -1] for o in out[:k]] + [out[-2], out[-1]]  # last robot's data, then all robots' xdot, u
+    return ca.Function(f"{link.name()}_block{size}", ins, outs, link.name_in(),
+                       link.name_out()[:k] + link.name_out()[-2:], {"cse": True})
+
+
+def _fold_chain(model: str, lead: list[Any], X: Any, Pm: Any, D: Any) -> tuple[Any, Any]:
+    """Fold the links along a chain: blocks of :data:`CHAIN_BLOCK` robots, then the remainder.
+
+    Returns the state derivatives (ns x n) and controller outputs (2 x n).
+    """
+    n = X.size2()
+    k = len(lead)
+    q, r = divmod(n, CHAIN_BLOCK)
+    parts_dot, parts_u = [], []
+    if q:
+        block = _chain_block(model, CHAIN_BLOCK)
+        acc = block.mapaccum(f"chain_{model}_blocks", q, list(range(k)), list(range(k)))
+        m = q * CHAIN_BLOCK
+        out = acc(*lead, X[:, :m], Pm[:, :m], D[:, :m])
+        lead = [o[:, -1] for o in out[:k]]
+        parts_dot.append(out[-2])
+        parts_u.append(out[-1])
+    if r:
+        link = _link_function(model)
+        acc = link.mapaccum(f"chain_{model}", r, list(range(k)), list(range(k)))
+        m = q * CHAIN_BLOCK
+        out = acc(*lead, X[:, m:], Pm[:, m:], D[:, m:])
+        parts_dot.append(out[-2])
+        parts_u.append(out[-1])
+    return ca.horzcat(*parts_dot), ca.horzcat(*parts_u)
+
+
 def _is_chain(leaders: Sequence[int]) -> bool:
     return all(leader == i for i, leader in enumerate(leaders))
 
@@ -462,13 +515,9 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
     dynamic = model == "dynamic"
     if fold:
         X, Pm, D = ca.reshape(x[3:], ns, n), ca.reshape(p, npar, n), ca.reshape(d, nd, n)
-        if dynamic:
-            acc = link.mapaccum("chain_dynamic", n, [0, 1, 2], [0, 1, 2])
-            out = acc(x[0:3], ref_vel, ref_acc, X, Pm, D)
-        else:
-            acc = link.mapaccum("chain_kinematic", n, [0, 1], [0, 1])
-            out = acc(x[0:3], ref_vel, X, Pm, D)
-        xdot, u = ca.vertcat(r0_dot, ca.vec(out[-2])), out[-1]
+        lead = [x[0:3], ref_vel] + ([ref_acc] if dynamic else [])
+        xdot_cols, u_cols = _fold_chain(model, lead, X, Pm, D)
+        xdot, u = ca.vertcat(r0_dot, ca.vec(xdot_cols)), u_cols
     else:
         state = [x[0:3]] + [x[3 + (i - 1) * ns: 3 + i * ns] for i in range(1, n + 1)]
         par = [None] + [p[(i - 1) * npar: i * npar] for i in range(1, n + 1)]
@@ -519,8 +568,12 @@ def formation_observation(leaders: Sequence[int], model: str) -> ca.Function:
 
 
 # -- fixed-step Runge-Kutta -----------------------------------------------------------
-#: Explicit Runge-Kutta methods of :func:`runge_kutta_step` and their order.
-RK_METHODS: dict[str, int] = {"rk4": 4, "dop853": 8}
+#: Explicit Runge-Kutta methods of :func:`runge_kutta_step` and their order.  The
+#: adaptive ones (:data:`ADAPTIVE_METHODS`) use the same propagation formula with an
+#: embedded error estimate (:func:`embedded_runge_kutta_step`) and step-size control.
+RK_METHODS: dict[str, int] = {"rk4": 4, "dop853": 8, "dop853-adaptive": 8}
+#: Methods integrated with error control (:mod:`formation_verify.integrators`).
+ADAPTIVE_METHODS: tuple[str, ...] = ("dop853-adaptive",)
 
 
 def butcher_tableau(method: str) -> tuple[list[list[float]], list[float], list[float]]:
@@ -535,7 +588,7 @@ def butcher_tableau(method: str) -> tuple[list[list[float]], list[float], list[f
     if method == "rk4":
         return [[0, 0, 0, 0], [0.5, 0, 0, 0], [0, 0.5, 0, 0], [0, 0, 1, 0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6], \
             [0, 0.5, 0.5, 1]
-    if method == "dop853":
+    if method in ("dop853", "dop853-adaptive"):
         from scipy.integrate._ivp import dop853_coefficients as dop
         s = dop.N_STAGES
         return [[float(v) for v in row[:s]] for row in dop.A[:s]], [float(v) for v in dop.B], \
@@ -583,6 +636,75 @@ def runge_kutta_step(rhs: ca.Function, h: float, method: str = "dop853",
             xn = xn + (h * b[s]) * k[s]
     opts = {"cse": True} if sym is ca.SX else {}
     return ca.Function("rk_step", [z, p, d], [ca.vertcat(t + h, xn)], ["z", "p", "d"], ["z_next"], opts)
+
+
+def dop853_error_weights() -> tuple[list[float], list[float]]:
+    """Weights ``(E5, E3)`` (13 each, the last for f(t+h, x_next)) of DOP853's two error estimates.
+
+    From SciPy's table ``scipy.integrate._ivp.dop853_coefficients`` (Hairer, Norsett &
+    Wanner, *Solving ODEs I*, Section II.10).
+    """
+    from scipy.integrate._ivp import dop853_coefficients as dop
+    return [float(v) for v in dop.E5], [float(v) for v in dop.E3]
+
+
+def embedded_runge_kutta_step(rhs: ca.Function, method: str = "dop853-adaptive",
+                              tableau: tuple[Any, Any, Any] | None = None,
+                              error_weights: tuple[Any, Any] | None = None) -> ca.Function:
+    """One DOP853 step with its error estimate, for step-size control; the step ``h`` is an input.
+
+    ``x_next`` is the 8th-order propagation formula (as :func:`runge_kutta_step`); the
+    error norm is DOP853's (as SciPy's ``DOP853``): with ``sc = atol + rtol *
+    max(|x|, |x_next|)``, ``e5 = h sum_j E5_j k_j / sc``, ``e3 = h sum_j E3_j k_j / sc``,
+    ``err = |e5|^2 / sqrt((|e5|^2 + 0.01 |e3|^2) * nx)`` (0 when both vanish), where
+    ``k_12 = f(t + h, x_next)`` is also returned (first stage of the next step, FSAL).
+    A step is acceptable when ``err <= 1``.
+
+    Parameters
+    ----------
+    rhs : casadi.Function
+        ``(t, x, p, d) -> (xdot, ...)`` as for :func:`runge_kutta_step`.
+    method : str
+        ``"dop853-adaptive"`` (the only embedded pair).
+    tableau, error_weights : optional
+        Overrides of ``(A, b, c)`` and ``(E5, E3)`` (used by the tests).
+
+    Returns
+    -------
+    casadi.Function
+        ``astep(z, p, d, h, k0, tol) -> (z_next, k_next, err)`` with ``z = [t; x]``,
+        ``k0 = f(t, x)``, ``tol = [rtol, atol]``.  SX when ``rhs`` is an SX Function.
+    """
+    if method not in ADAPTIVE_METHODS:
+        raise SpecError("simulation.method", f"expected one of {', '.join(ADAPTIVE_METHODS)}, got {method!r}")
+    A, b, c = tableau if tableau is not None else butcher_tableau(method)
+    E5, E3 = error_weights if error_weights is not None else dop853_error_weights()
+    sym = ca.SX if rhs.is_a("SXFunction") else ca.MX
+    nx = rhs.numel_in(1)
+    z, p, d = sym.sym("z", nx + 1), sym.sym("p", rhs.numel_in(2)), sym.sym("d", rhs.numel_in(3))
+    h, k0, tol = sym.sym("h"), sym.sym("k0", nx), sym.sym("tol", 2)
+    t, x = z[0], z[1:]
+
+    def combine(base: Any, weights: Sequence[float], ks: Sequence[Any]) -> Any:
+        terms = [(h * float(w)) * kk for w, kk in zip(weights, ks) if w != 0]
+        total = reduce(operator.add, terms) if terms else 0
+        return total if base is None else base + total
+
+    k: list[Any] = [k0]
+    for s in range(1, len(b)):
+        xs = combine(x, A[s][:s], k)
+        k.append(rhs.call([t + float(c[s]) * h, xs, p, d])[0])
+    xn = combine(x, b, k)
+    kn = rhs.call([t + h, xn, p, d])[0]
+    ks = k + [kn]
+    scale = tol[1] + tol[0] * ca.fmax(ca.fabs(x), ca.fabs(xn))
+    e5 = ca.sumsqr(combine(None, E5, ks) / scale)
+    e3 = ca.sumsqr(combine(None, E3, ks) / scale)
+    denom = e5 + 0.01 * e3
+    err = ca.if_else(denom > 0, e5 / ca.sqrt(denom * nx), 0)
+    opts = {"cse": True} if sym is ca.SX else {}
+    return ca.Function("astep", [z, p, d, h, k0, tol], [ca.vertcat(t + h, xn), kn, err],
+                       ["z", "p", "d", "h", "k0", "tol"], ["z_next", "k_next", "err"], opts)
 
 
 # -- compiled functions (CasADi C code generation + gcc + ctypes) ---------------------

@@ -27,7 +27,7 @@ import numpy as np
 
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant
-from formation_verify.numeric import DISTURBANCE_CHANNELS, RK_METHODS
+from formation_verify.numeric import ADAPTIVE_METHODS, DISTURBANCE_CHANNELS, RK_METHODS
 from formation_verify.spec import (PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
 
 __all__ = [
@@ -53,7 +53,7 @@ PAPER_SWITCH_TIME = 70.0
 #: Disturbance signal kinds.
 DISTURBANCE_KINDS = ("gaussian", "uniform", "constant")
 
-_SIMULATION_KEYS = ("duration", "method", "step", "output_step", "r0_pose", "initial_poses",
+_SIMULATION_KEYS = ("duration", "method", "step", "output_step", "rtol", "atol", "r0_pose", "initial_poses",
                     "initial_velocities", "seed", "formation_tolerance", "steady_window")
 _DISTURBANCE_KEYS = ("seed", "sample_time", "signals")
 _SIGNAL_KEYS = ("robot", "channel", "kind", "std", "bound", "value")
@@ -200,10 +200,15 @@ class Scenario:
         Hold time of each disturbance sample [s]; a multiple of ``step``.
     duration : float
         Simulated time [s]; a multiple of ``output_step``.
-    method : {"dop853", "rk4"}
-        Fixed-step explicit Runge-Kutta method (:data:`~formation_verify.numeric.RK_METHODS`).
+    method : {"dop853", "rk4", "dop853-adaptive"}
+        Explicit Runge-Kutta method (:data:`~formation_verify.numeric.RK_METHODS`):
+        fixed step, or DOP853 with error control (:mod:`formation_verify.integrators`).
     step : float
-        Integrator step h [s].
+        Integrator step h [s]; for ``"dop853-adaptive"`` the largest step (and the first
+        trial step).
+    rtol, atol : float
+        Relative and absolute local error tolerances of ``"dop853-adaptive"`` (unused
+        by the fixed-step methods).
     output_step : float
         Spacing of the stored samples [s]; a multiple of ``step``.  Switch times must
         lie on this grid.
@@ -227,6 +232,8 @@ class Scenario:
     method: str = "dop853"
     step: float = 0.05
     output_step: float = 0.05
+    rtol: float = 1e-8
+    atol: float = 1e-10
     formation_tolerance: float = 0.05
     steady_window: float = 10.0
     name: str = "scenario"
@@ -248,7 +255,8 @@ class Scenario:
             raise SpecError(f"{S}.method", f"expected one of {', '.join(RK_METHODS)}, got {self.method!r}")
         step = _positive(self.step, f"{S}.step")
         out = _positive(self.output_step, f"{S}.output_step")
-        if not _multiple(out, step):
+        adaptive = self.method in ADAPTIVE_METHODS  # step = largest step; events are hit by segments
+        if not adaptive and not _multiple(out, step):
             raise SpecError(f"{S}.output_step", f"{out:g} s is not a multiple of the step {step:g} s")
         if not _multiple(duration, out):
             raise SpecError(f"{S}.duration", f"{duration:g} s is not a multiple of output_step {out:g} s")
@@ -257,6 +265,8 @@ class Scenario:
         object.__setattr__(self, "duration", duration)
         object.__setattr__(self, "step", step)
         object.__setattr__(self, "output_step", out)
+        object.__setattr__(self, "rtol", _positive(self.rtol, f"{S}.rtol"))
+        object.__setattr__(self, "atol", _positive(self.atol, f"{S}.atol"))
         object.__setattr__(self, "formation_tolerance", _positive(self.formation_tolerance,
                                                                   f"{S}.formation_tolerance"))
         object.__setattr__(self, "steady_window", _positive(self.steady_window, f"{S}.steady_window"))
@@ -284,7 +294,7 @@ class Scenario:
                                                   f"{', '.join(channels)}, got {dist.channel!r}")
         _int(self.disturbance_seed, "disturbance.seed", 0)
         ts = _positive(self.disturbance_sample_time, "disturbance.sample_time")
-        if self.disturbances and not _multiple(ts, step):
+        if self.disturbances and not adaptive and not _multiple(ts, step):
             raise SpecError("disturbance.sample_time", f"{ts:g} s is not a multiple of the step {step:g} s")
         object.__setattr__(self, "disturbance_sample_time", ts)
 
@@ -324,7 +334,8 @@ class Scenario:
             "disturbance": {"seed": self.disturbance_seed, "sample_time": self.disturbance_sample_time,
                             "signals": [{"robot": d.robot, "channel": d.channel, "kind": d.kind, "std": d.std,
                                          "bound": d.bound, "value": d.value} for d in self.disturbances]},
-            "integrator": {"method": self.method, "step": self.step, "output_step": self.output_step},
+            "integrator": {"method": self.method, "step": self.step, "output_step": self.output_step,
+                           **({"rtol": self.rtol, "atol": self.atol} if self.method in ADAPTIVE_METHODS else {})},
             "formation_tolerance": self.formation_tolerance, "steady_window": self.steady_window,
         }
 
@@ -389,6 +400,9 @@ def chain(n: int, model: str = "kinematic", duration: float = 120.0, *, seed: in
 
     The paper's reference (15, 3) and gains (dynamic: c3 = 12 for R1 and 17 for the
     others, c4 = 5, c5 = c6 = 10, m = j = 1); no schedule switch, no disturbance.
+    Integrated with ``"dop853-adaptive"`` (rtol 1e-8, atol 1e-10, largest step 0.05 s):
+    a long chain has a short fast transient that a fixed step must resolve for the
+    whole run.
     """
     n = _int(n, "robots", 1)
     base = paper_spec(model)
@@ -397,7 +411,8 @@ def chain(n: int, model: str = "kinematic", duration: float = 120.0, *, seed: in
     formation = chain_formation(n)
     spec = Spec(base.model, n, Reference("15", "3"), Gains.from_user(gains, n, base.model), formation,
                 source="chain")
-    return Scenario(spec, seeded_initial_poses(formation, seed), duration=duration, name=f"chain{n}-{model}")
+    return Scenario(spec, seeded_initial_poses(formation, seed), duration=duration, name=f"chain{n}-{model}",
+                    method="dop853-adaptive")
 
 
 # -- from a spec file -------------------------------------------------------------------
@@ -417,7 +432,7 @@ def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
     sched = _table(extra.get("schedule", {}), "schedule", _SCHEDULE_KEYS)
     dist = _table(extra.get("disturbance", {}), "disturbance", _DISTURBANCE_KEYS)
     kw: dict[str, Any] = {}
-    for key in ("duration", "step", "output_step", "formation_tolerance", "steady_window"):
+    for key in ("duration", "step", "output_step", "rtol", "atol", "formation_tolerance", "steady_window"):
         if key in sim:
             kw[key] = _float(sim[key], f"simulation.{key}")
     if "method" in sim:

@@ -182,6 +182,118 @@ def _run(scenario: Scenario, record_step: float, z0: np.ndarray, *, progress: bo
     return Zall, Yall
 
 
+# -- adaptive integration ---------------------------------------------------------------------
+@lru_cache(maxsize=32)
+def _observer(leaders: tuple[int, ...], model: str, v0: str, w0: str, records: int) -> N.CompiledFunction:
+    """``obs(Z, P) -> Y``: the observation of :func:`_kernel` (errors, controls, velocities) at
+    ``records`` states ``Z`` (nz x records, z = [t; x]) with parameters ``P`` (npar x records)."""
+    from formation_verify.expr import parse_expression
+    v0e, w0e = parse_expression(v0, key="reference.v0"), parse_expression(w0, key="reference.w0")
+    rhs = N.formation_rhs(leaders, model, v0=v0e, w0=w0e, disturbance=True)
+    obs_e = N.formation_observation(leaders, model)
+    n = len(leaders)
+    if n <= _SMALL:
+        rhs, obs_e = rhs.expand(), obs_e.expand()
+    nz, npar, nd = rhs.numel_in(1) + 1, rhs.numel_in(2), rhs.numel_in(3)
+    z, p = ca.MX.sym("z", nz), ca.MX.sym("p", npar)
+    x = z[1:]
+    u = rhs(z[0], x, p, ca.DM.zeros(nd, 1))[1]
+    vel = u if model == "kinematic" else ca.reshape(x[3:], 5, n)[3:5, :]
+    y = ca.vertcat(ca.vec(obs_e(x, p)), ca.vec(u), ca.vec(vel))
+    one = ca.Function("observe", [z, p], [y])
+    Z, P = ca.MX.sym("Z", nz, records), ca.MX.sym("P", npar, records)
+    return N.compile_function(ca.Function("fv_observe", [Z, P], [one.map(records)(Z, P)]))
+
+
+def _segments(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Segment ends (output times, switches, disturbance sample times), their parameter and
+    disturbance columns, the record flags, and the columns ``P`` (per phase) and ``D`` (per sample)."""
+    out, T = scenario.output_step, scenario.duration
+    M = int(round(T / out))
+    ends = [np.arange(1, M + 1) * out]
+    ends.append(np.array([sw.time for sw in scenario.switches]))
+    ts = scenario.disturbance_sample_time
+    nsamples = 1
+    if scenario.disturbances:
+        nsamples = int(math.ceil(T / ts - 1e-9))
+        ends.append(np.arange(1, nsamples) * ts)
+    allends = np.sort(np.concatenate(ends))
+    keep = np.concatenate([[True], np.diff(allends) > 1e-9 * max(1.0, T)])
+    seg_end = allends[keep]
+    seg_end = seg_end[seg_end <= T + 1e-9 * max(1.0, T)]
+    seg_end[-1] = T
+    starts = np.concatenate([[0.0], seg_end[:-1]])
+    tol = 1e-9 * max(1.0, T)
+    seg_p = np.zeros(len(seg_end), dtype=np.int64)
+    for k, sw in enumerate(scenario.switches, start=1):
+        seg_p[starts >= sw.time - tol] = k
+    seg_d = np.floor(starts / ts + 1e-9).astype(np.int64) if scenario.disturbances else np.zeros_like(seg_p)
+    rec = np.abs(seg_end / out - np.round(seg_end / out)) < 1e-7
+    P = np.column_stack(_parameters(scenario))
+    nd = len(N.DISTURBANCE_CHANNELS[scenario.model]) * scenario.n
+    if scenario.disturbances:
+        samples = disturbance_samples(scenario, max(nsamples, int(seg_d.max()) + 1))
+        D = samples.reshape(samples.shape[0], nd).T
+    else:
+        D = np.zeros((nd, 1))
+    return seg_end, seg_p, seg_d, rec.astype(np.int64), np.asfortranarray(P), np.asfortranarray(D)
+
+
+def _run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = None, chunks: int = 20,
+                  rtol: float | None = None, atol: float | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, dict[str, float], np.ndarray]:
+    """:func:`_run` with the error-controlled DOP853 (:mod:`formation_verify.integrators`).
+
+    Returns z at the output times (nz, M+1), the observations (ny, M+1), the driver's
+    statistics and the parameter column of each output time."""
+    from formation_verify import integrators
+    sc = scenario
+    rtol = sc.rtol if rtol is None else rtol
+    atol = sc.atol if atol is None else atol
+    ref = sc.spec.reference
+    leaders = tuple(sc.spec.formation.leaders)
+    kernel = integrators.closed_loop_kernel(leaders, sc.model, ref.v0, ref.w0, sc.method, _SMALL)
+    seg_end, seg_p, seg_d, rec, P, D = _segments(sc)
+    S = len(seg_end)
+    J = max(1, min(chunks, S))
+    bounds = np.linspace(0, S, J + 1).round().astype(int)
+    t, x, h = 0.0, z0[1:].copy(), sc.step
+    records = [z0[1:, None]]
+    stats: dict[str, float] = {}
+    with _progress(J, progress, sc.name) as bar:
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if b <= a:
+                continue
+            X, h, st = kernel.run(t, x, seg_end[a:b], seg_p[a:b], seg_d[a:b], rec[a:b], P, D, rtol=rtol, atol=atol,
+                                  h0=h, hmax=sc.step)
+            records.append(X)
+            for key, v in st.items():
+                if key in ("min_step",):
+                    stats[key] = min(stats.get(key, math.inf), v)
+                elif key in ("max_step_taken",):
+                    stats[key] = max(stats.get(key, 0.0), v)
+                elif key == "last_step":
+                    stats[key] = v
+                else:
+                    stats[key] = stats.get(key, 0.0) + v
+            t = float(seg_end[b - 1])
+            x = X[:, -1] if X.shape[1] else x
+            bar.update(1)
+    Xall = np.hstack(records)
+    if not np.all(np.isfinite(Xall)):
+        raise SpecError("simulation", "the simulation diverged (non-finite state)")
+    M = Xall.shape[1] - 1
+    tgrid = np.arange(M + 1) * sc.output_step
+    Z = np.vstack([tgrid[None, :], Xall])
+    phase = np.zeros(M + 1, dtype=int)
+    for k, sw in enumerate(sc.switches, start=1):
+        phase[tgrid >= sw.time - 1e-9 * max(1.0, sw.time)] = k
+    Pcols = np.asfortranarray(P[:, phase])  # right-continuous: the sample at a switch uses the new offsets
+    obs = _observer(leaders, sc.model, ref.v0, ref.w0, M + 1)
+    Y = obs(Z, Pcols)[0]
+    return Z, Y, stats, Pcols
+
+
 # -- trajectory ---------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Trajectory:
@@ -259,7 +371,11 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
         raise SpecError("scenario", f"expected a Scenario, got a {type(scenario).__name__}")
     start = time.perf_counter()
     z0 = _initial_state(scenario)
-    Z, Y = _run(scenario, scenario.output_step, z0, progress=progress)
+    adaptive = scenario.method in N.ADAPTIVE_METHODS
+    if adaptive:
+        Z, Y, stats, P_out = _run_adaptive(scenario, z0, progress=progress)
+    else:
+        Z, Y = _run(scenario, scenario.output_step, z0, progress=progress)
     wall = time.perf_counter() - start
     n, model = scenario.n, scenario.model
     k = len(N.STATE_NAMES[model])
@@ -274,12 +390,26 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
     integ: dict[str, Any] = {"method": scenario.method, "order": N.RK_METHODS[scenario.method],
                              "step": scenario.step, "output_step": scenario.output_step,
                              "steps": int(round(scenario.duration / scenario.step)), "wall_time": wall}
-    if estimate_error:
+    if adaptive:
+        integ.update({"step": scenario.step, "max_step": scenario.step, "rtol": scenario.rtol, "atol": scenario.atol,
+                      "steps": int(stats["accepted_steps"]), "rejected_steps": int(stats["rejected_steps"]),
+                      "rhs_evaluations": int(stats["rhs_evaluations"]), "min_step": stats["min_step"],
+                      "max_step_taken": stats["max_step_taken"],
+                      "error_control": "DOP853 embedded error estimate per step: accepted when err <= 1 with "
+                                       "scale atol + rtol max(|x|, |x_next|); restarts at every output time, "
+                                       "switch and disturbance sample"})
+    if estimate_error and adaptive:
+        Z2, Y2, _, _ = _run_adaptive(scenario, z0, progress=progress, rtol=scenario.rtol / 1000,
+                                  atol=scenario.atol / 1000)
+        integ["error_estimate_states"] = float(np.max(np.abs(Z2[1:] - Z[1:])))
+        integ["error_estimate_errors"] = float(np.max(np.abs(Y2[:3 * n] - Y[:3 * n])))
+        integ["error_estimate_method"] = "difference to a run with rtol and atol / 1000"
+    elif estimate_error:
         Z2, Y2 = _run(scenario, scenario.output_step, z0, progress=progress, h=scenario.step / 2)
         factor = 2 ** integ["order"] / (2 ** integ["order"] - 1)
         integ["error_estimate_states"] = float(np.max(np.abs(Z2[1:] - Z[1:])) * factor)
         integ["error_estimate_errors"] = float(np.max(np.abs(Y2[:3 * n] - Y[:3 * n])) * factor)
-    P, _ = _columns(scenario, scenario.output_step, 1, len(t))
+    P = P_out if adaptive else _columns(scenario, scenario.output_step, 1, len(t))[0]
     npar = len(N.PARAMETER_NAMES[model])
     offsets = P.T.reshape(len(t), n, npar)[:, :, 0:3]
     dist = np.zeros((len(t), n, len(N.DISTURBANCE_CHANNELS[model])))

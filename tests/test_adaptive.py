@@ -1,0 +1,135 @@
+"""Tests of the error-controlled DOP853 (formation_verify.integrators): accuracy against a tight
+scipy reference, events hit exactly, a broken error estimator is caught (no timing assertions)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from formation_verify import integrators as I
+from formation_verify import numeric as N
+from formation_verify import scenarios as S
+from formation_verify.simulation import _initial_state, _parameters, _segments, monte_carlo, simulate
+
+
+def _rhs_numpy(sc):
+    """The toolkit's own closed loop (the CasADi Function, not a second copy), for scipy."""
+    f = N.formation_rhs(tuple(sc.spec.formation.leaders), sc.model, v0=15, w0=3).expand()
+    return lambda p: (lambda t, x: np.array(f(t, x, p)[0]).ravel())
+
+
+def _reference(sc, grid):
+    rhs = _rhs_numpy(sc)
+    params = _parameters(sc)
+    z = _initial_state(sc)[1:]
+    out = np.empty((z.size, grid.size))
+    for k, (start, end, _) in enumerate(sc.phases()):
+        last = end >= sc.duration
+        mask = (grid >= start - 1e-9) & ((grid <= end + 1e-9) if last else (grid < end - 1e-9))
+        sol = solve_ivp(rhs(params[k]), (start, end), z, method="DOP853", rtol=1e-13, atol=1e-13,
+                        t_eval=grid[mask], dense_output=True)
+        out[:, mask] = sol.y
+        z = sol.sol(end)
+    return out
+
+
+@pytest.fixture(scope="module")
+def chain20():
+    sc = S.chain(20, duration=20.0).with_options(step=0.5, output_step=0.5)
+    grid = np.arange(41) * 0.5
+    return sc, grid, _reference(sc, grid)
+
+
+def _states(traj):
+    return traj.states[:, :, :3].reshape(len(traj.t), -1).T
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-9])
+def test_adaptive_matches_tight_reference_on_a_chain_of_20(chain20, rtol):
+    sc, grid, ref = chain20
+    traj = simulate(sc.with_options(rtol=rtol, atol=rtol * 1e-2), estimate_error=True, progress=False)
+    err = np.max(np.abs(_states(traj) - ref))
+    scale = np.max(np.abs(ref))
+    # global error within a modest multiple of the requested local tolerance (relative to the state size)
+    assert err < 50 * rtol * scale
+    assert traj.integrator["method"] == "dop853-adaptive" and traj.integrator["rtol"] == rtol
+    assert traj.integrator["steps"] > 0 and traj.integrator["rhs_evaluations"] >= 12 * traj.integrator["steps"]
+    # the reported estimate (difference to a tighter run) is the actual error to within a factor 3
+    assert err / 3 < traj.integrator["error_estimate_states"] < 3 * err + 1e-12
+
+
+def test_tighter_tolerance_is_more_accurate_and_takes_more_steps(chain20):
+    sc, grid, ref = chain20
+    loose = simulate(sc.with_options(rtol=1e-5, atol=1e-7), progress=False)
+    tight = simulate(sc.with_options(rtol=1e-10, atol=1e-12), progress=False)
+    e_loose = np.max(np.abs(_states(loose) - ref))
+    e_tight = np.max(np.abs(_states(tight) - ref))
+    assert e_tight < e_loose / 100
+    assert tight.integrator["steps"] > loose.integrator["steps"]
+
+
+def test_broken_error_estimator_is_detected(chain20):
+    """Deliberately broken: the error forced to 0, so every step is accepted at the largest step."""
+    sc, grid, ref = chain20
+    rhs = N.formation_rhs(tuple(sc.spec.formation.leaders), "kinematic", v0=15, w0=3, disturbance=True).expand()
+    good = I.compile_adaptive(rhs)
+    zero = [0.0] * 13
+    broken = I.compile_adaptive(rhs, error_weights=(zero, zero))
+    seg_end, seg_p, seg_d, rec, P, D = _segments(sc)
+    z0 = _initial_state(sc)
+    errs = {}
+    for name, kernel in (("good", good), ("broken", broken)):
+        X, _, stats = kernel.run(0.0, z0[1:], seg_end, seg_p, seg_d, rec, P, D, rtol=1e-8, atol=1e-10,
+                                 h0=sc.step, hmax=sc.step)
+        errs[name] = np.max(np.abs(np.column_stack([z0[1:], X]) - ref))
+        errs[name + "_steps"] = stats["accepted_steps"]
+    assert errs["good"] < 1e-6
+    assert errs["broken"] > 1e3 * errs["good"]  # the comparison with the reference catches it
+    assert errs["broken_steps"] == len(seg_end)  # one step per segment: no control at all
+
+
+def test_switches_and_disturbance_samples_are_hit_exactly():
+    sc = S.paper("kinematic", disturbance=True).with_options(duration=1.0, switches=(), output_step=0.05,
+                                                             step=0.05, disturbance_sample_time=0.01,
+                                                             method="dop853-adaptive")
+    seg_end, seg_p, seg_d, rec, P, D = _segments(sc)
+    np.testing.assert_allclose(seg_end, np.arange(1, 101) * 0.01, atol=1e-12)
+    assert list(seg_d[:6]) == [0, 1, 2, 3, 4, 5] and rec.sum() == 20
+    paper = S.paper("kinematic").with_options(method="dop853-adaptive", step=0.5, output_step=0.5)
+    seg_end, seg_p, _, rec, _, _ = _segments(paper)
+    k = int(np.argmin(np.abs(seg_end - 70.0)))
+    assert seg_end[k] == 70.0 and seg_p[k] == 0 and seg_p[k + 1] == 1
+    # the adaptive run agrees with the fixed-step run (both accurate) across the switch and the noise
+    dist = S.paper("kinematic", disturbance=True).with_options(duration=10.0, switches=())
+    a = simulate(dist.with_options(method="dop853-adaptive"), progress=False)
+    f = simulate(dist, progress=False)
+    np.testing.assert_allclose(a.errors, f.errors, atol=1e-8, rtol=0)
+    sw = simulate(paper, progress=False)
+    fx = simulate(S.paper("kinematic").with_options(step=0.1, output_step=0.5), progress=False)
+    np.testing.assert_allclose(sw.errors, fx.errors, atol=1e-6, rtol=0)  # rtol 1e-8 vs h = 0.1 s
+
+
+def test_dynamic_chain_adaptive_agrees_with_fixed_step():
+    sc = S.chain(12, model="dynamic", duration=10.0)
+    a = simulate(sc, progress=False)
+    f = simulate(sc.with_options(method="dop853", step=0.01), progress=False)
+    assert a.integrator["method"] == "dop853-adaptive"
+    np.testing.assert_allclose(a.states, f.states, atol=1e-6, rtol=0)
+
+
+def test_long_chain_uses_the_blocked_fold_and_stays_accurate():
+    sc = S.chain(45, duration=5.0).with_options(step=0.5, output_step=0.5)  # > 30 robots: MX step, blocked fold
+    grid = np.arange(11) * 0.5
+    ref = _reference(sc, grid)
+    traj = simulate(sc, progress=False)
+    assert np.max(np.abs(_states(traj) - ref)) < 1e-6
+
+
+def test_adaptive_rejects_bad_tolerances():
+    from formation_verify.errors import SpecError
+    with pytest.raises(SpecError, match="rtol"):
+        S.chain(3).with_options(rtol=-1.0)
+    with pytest.raises(SpecError, match="atol"):
+        S.chain(3).with_options(atol=math.nan)
