@@ -34,6 +34,18 @@ def main() -> None:
                           "gains": {"c3": 12, "c4": 5, "c5": 10, "c6": 10}})
     pc, _ = _time("certify periodic w0 = 3 sin t (dynamic, route (c))", lambda: certify(per))
     _time("check (exact re-check, no solver), periodic certificate", lambda: recheck(pc))
+    qp = spec_from_dict({"model": "kinematic", "robots": 2, "reference": {"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"},
+                         "gains": {"c1": 2, "c2": 5}})
+    qc, _ = _time("certify quasi-periodic w0 (kinematic, route (d) pe-bound)", lambda: certify(qp))
+    _time("check, pe-bound certificate", lambda: recheck(qc))
+    print(f"  route (d): certified nominal rate {qc.nominal_rate:.4g} (conservative={qc.conservative}), "
+          f"log10 K {qc.log10_overshoot:.4g}")
+    nonpe = spec_from_dict({"model": "kinematic", "robots": 5, "reference": {"v0": "15", "w0": "0"},
+                            "gains": {"c1": 2, "c2": 5}})
+    nc, _ = _time("certify w0 = 0 (refused, with the necessity simulation)", lambda: certify(nonpe))
+    print(f"  necessity: e_y(0) = {nc.necessity['e_y'][0]:.3g}, e_y({nc.necessity['t_end']:g}) = "
+          f"{nc.necessity['e_y'][1]:.3g}")
+    _time("certify paper kinematic with the mu(T) curve", lambda: certify(paper_spec("kinematic"), pe_curve=True))
     for m, c in certs.items():
         print(f"  {m}: nominal {c.nominal_rate:.5g}, heading {c.heading_rate:.5g}, closed loop "
               f"{c.closed_loop_rate:.5g}, log10 K (robot 1 .. 5) "

@@ -48,6 +48,11 @@ class LyapunovCertificate:
         The period T of the periodic route (sympy text, e.g. ``"2*pi"``).
     segments : list of [str, str]
         Enclosures of ``w_0`` on the N periodic segments.
+    pe_bound : dict or None
+        Route ``"pe-bound"`` (d) only: the constants ``mu, T, bw, bd, delta, a, fraction``
+        of :func:`formation_verify.exact.pe_bound` (rational text; ``T`` sympy text), the
+        transition bound ``lambda, k`` and ``conservative: true``.  ``nodes`` is empty: the
+        Lyapunov matrix is the converse one of that proof, known only through its bounds.
     """
 
     model: str
@@ -65,6 +70,7 @@ class LyapunovCertificate:
     interval: list = field(default_factory=lambda: ["0", "0"])
     period: str | None = None
     segments: list = field(default_factory=list)
+    pe_bound: dict | None = None
 
     @property
     def rate_float(self) -> float:
@@ -139,6 +145,8 @@ class Certificate:
     margins: dict = field(default_factory=dict)
     composition: dict = field(default_factory=dict)
     gains: dict = field(default_factory=dict)
+    conservative: bool = False
+    necessity: dict | None = None
     format: str = FORMAT
 
     def to_json(self) -> dict:

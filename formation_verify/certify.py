@@ -73,7 +73,8 @@ from formation_verify.lmi import (family, floquet_rate, solve_constant, solve_pe
 from formation_verify.pe import pe_constants, period_of, sup_bound
 from formation_verify.spec import REQUIRED_GAINS, Spec
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "interconnection_structure",
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "interconnection_structure", "necessity_demo",
+           "pe_curve_data",
            "disturbance_gains", "subsystem_certificate", "compose_envelopes", "certify", "render",
            "recheck", "simulate_errors"]
 
@@ -221,7 +222,8 @@ def subsystem_certificate(model: str, subsystem: str, gains: Mapping[str, Any],
 
     Route: no w dependence or constant rational ``w_0`` -> (a); ``w_0`` enclosed in an interval
     excluding 0 -> (b) (also tried for periodic signals, the better one is kept); periodic
-    ``w_0`` -> (c); anything else -> refused (route (d) is not implemented, see docs).
+    ``w_0`` -> (c); anything else -> (d) ``pe-bound`` (:func:`_pe_bound_certificate`:
+    conservative, kinematic (20) only, refused with the reason otherwise).
     """
     fam = family(model, subsystem, gains)
     key = (model, subsystem, tuple(sorted((k, str(v)) for k, v in fam.gains.items())),
@@ -257,8 +259,7 @@ def subsystem_certificate(model: str, subsystem: str, gains: Mapping[str, Any],
             if cand.found:
                 candidates.append((cand, (flint.fmpq(0), flint.fmpq(0)), period, store[len(cand.nodes)]))
         if not candidates:
-            out = (None, f"route (d): w0 = {w0} is neither constant, sign-definite on t >= 0, nor periodic; "
-                         "no LMI route applies (the conservative PE-based bound is not implemented)")
+            out = _pe_bound_certificate(fam, w0)
             _CACHE[key] = out
             return out
     best, reason = None, "no candidate"
@@ -276,6 +277,73 @@ def subsystem_certificate(model: str, subsystem: str, gains: Mapping[str, Any],
     out = (best, "exact re-check passed" if best is not None else reason)
     _CACHE[key] = out
     return out
+
+
+def _floor_q(x: flint.arb, digits: int = 12) -> flint.fmpq:
+    lo = ball_bounds(x)[0]
+    return flint.fmpq((lo * 10**digits).floor(), 10**digits)
+
+
+def _ceil_q(x: flint.arb, digits: int = 12) -> flint.fmpq:
+    hi = ball_bounds(x)[1]
+    return flint.fmpq((hi * 10**digits).ceil(), 10**digits)
+
+
+PE_BOUND_THEOREM = ("explicit UCO/PE decay bound for x' = [[-c, w], [-w, 0]] x (Theorem 2.1 structure, Q = 2c > 0), "
+                    "proved in formation_verify.exact.pe_bound (method of Narendra & Annaswamy 1989; "
+                    "Loria & Panteley, Systems & Control Letters 47 (2002) 13-24); conservative")
+
+
+def _pe_bound_certificate(fam, w0: sp.Expr) -> tuple[LyapunovCertificate | None, str]:
+    """Route (d): the conservative bound of :func:`formation_verify.exact.pe_bound`, or the reason for refusing.
+
+    Used only when routes (a)-(c) do not apply.  Its hypotheses are checked here, in this
+    order, and re-checked exactly by :func:`check_lyapunov`: (H1) the kinematic nominal
+    structure (20) -- for the dynamic (32) Theorem 2.1's hypotheses fail (the proofs show
+    no P with ``P B = C^T`` gives ``A^T P + P A < 0``: ``P = diag(1, 1/c3)`` gives only
+    ``Q = diag(0, 2 c4 / c3) >= 0``), so (32) is refused on this route; (H2) the bounds (19);
+    (H3) PE (11) with a validated lower bound over *all* t >= 0.
+    """
+    from formation_verify.exact import PE_BOUND_FRACTION, pe_bound
+    from formation_verify.lmi import solve_pe_bound
+
+    pre = f"route (d) pe-bound for w0 = {w0} (neither constant, sign-definite on t >= 0, nor periodic)"
+    if fam.model != "kinematic" or fam.subsystem != "nominal":
+        return None, (f"{pre}: refused for {fam.equation}: the explicit PE bound needs the Theorem 2.1 structure "
+                      "A^T P + P A = -Q < 0 with P B = C^T, and for the dynamic model no such P exists "
+                      "(P = diag(1, 1/c3) gives only Q = diag(0, 2 c4/c3) >= 0; Theorem 2.1's hypotheses fail "
+                      "for (32), as the proofs show)")
+    pe = pe_constants(w0, t)
+    if not pe.check.holds:
+        return None, f"{pre}: PE (11) not validated over all t >= 0: {pe.check.evidence}"
+    chk_w, bw = sup_bound(w0, t, label="w0")
+    chk_d, bd = sup_bound(sp.diff(w0, t), t, label="w0'")
+    if not (chk_w.holds and chk_d.holds):
+        return None, f"{pre}: bounds (19) not established: {chk_w.evidence}; {chk_d.evidence}"
+    c = fam.A0[0, 0] * -1
+    bw_q, bd_q = _rational_upper(bw), _rational_upper(bd)
+    mu_q = ball_bounds(arb_eval(pe.mu, flint.arb(0)))[0]
+    T_arb = arb_eval(pe.T, flint.arb(0))
+    delta, a, _ = solve_pe_bound(float(c), float(mu_q), float(pe.T), float(bw_q), float(bd_q))
+    delta_q, a_q = rational_down(delta, 6), rational_down(a, 6)
+    c_q = flint.fmpq(int(sp.Rational(c).p), int(sp.Rational(c).q))
+    try:
+        got = pe_bound(c_q, mu_q, T_arb, bw_q, bd_q, delta_q, a_q, PE_BOUND_FRACTION)
+    except ValueError as err:
+        return None, f"{pre}: {err}"
+    data = {"mu": q_str(mu_q), "T": sp.sstr(pe.T), "bw": q_str(bw_q), "bd": q_str(bd_q), "delta": q_str(delta_q),
+            "a": q_str(a_q), "fraction": q_str(PE_BOUND_FRACTION), "lambda": q_str(_floor_q(got["lambda"])),
+            "k": q_str(_ceil_q(got["k"])), "pe_method": pe.method, "conservative": True,
+            "theorem": PE_BOUND_THEOREM}
+    cert = LyapunovCertificate(fam.model, fam.subsystem, fam.equation, "pe-bound",
+                               {k: q_str(sp.Rational(v)) for k, v in fam.gains.items()},
+                               _matrix_text(fam.A0), _matrix_text(fam.A1), q_str(_floor_q(got["lambda_prime"])),
+                               q_str(_floor_q(got["pmin"])), q_str(_ceil_q(got["pmax"])), [], sp.sstr(w0),
+                               ["0", "0"], None, [], data)
+    chk = check_lyapunov(cert)
+    if not chk.holds:
+        return None, f"{pre}: exact re-check failed: {chk.evidence}"
+    return cert, f"{pre}: conservative bound, exact re-check passed"
 
 
 # -- composition ------------------------------------------------------------------------
@@ -346,8 +414,78 @@ def _not_certified(spec: Spec, hyps: list, reason: str, **kw) -> Certificate:
                        [h.__dict__ for h in hyps], kw.pop("pe", {}), kw.pop("bounds", {}), **kw)
 
 
-def certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
-    """Certify the closed loop of ``spec`` (see the module docstring); never raises for a failed hypothesis."""
+def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: bool | None = None,
+            pe_curve: bool = False) -> Certificate:
+    """Certify the closed loop of ``spec`` (see the module docstring); never raises for a failed hypothesis.
+
+    ``necessity``: attach :func:`necessity_demo` (True: always; None: only when refusing because
+    the reference is not PE; False: never).  ``pe_curve``: attach the mu(T) curve
+    (:func:`pe_curve_data`) as ``pe["curve"]``.
+    """
+    cert = _certify(spec, options)
+    pe_refuted = any(h["name"] == "w0 persistently exciting" and h["verdict"] == REFUTED for h in cert.hypotheses)
+    if necessity or (necessity is None and pe_refuted):
+        cert.necessity = necessity_demo(spec)
+    if pe_curve:
+        cert.pe = dict(cert.pe)
+        cert.pe["curve"], cert.pe["curve_note"] = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
+    return cert
+
+
+#: Horizon and step of the necessity demonstration.
+NECESSITY_T_END, NECESSITY_DT = 20.0, 0.1
+
+
+def necessity_demo(spec: Spec, t_end: float = NECESSITY_T_END, dt: float = NECESSITY_DT) -> dict:
+    """The paper's "only if", numerically: robot 1 starts with a lateral error ``e_y = 1`` (all else 0).
+
+    With a reference that is not PE the nominal lateral error need not converge: for
+    ``w0 = 0`` and ``e_th = 0``, (8) gives ``e_y' = -w0 e_x = 0``, so ``e_y`` stays at 1; for
+    ``exp(-t)`` it settles at a non-zero value.  This is a simulation (the numeric layer,
+    :func:`simulate_errors`), an illustration and not a proof; the refusal itself rests on
+    the PE analysis.
+    """
+    ns = 3 if spec.model == "kinematic" else 5
+    e0 = np.zeros((spec.robots, ns))
+    e0[0, 1] = 1.0
+    out = {"robot": 1, "component": "e_y", "e0": e0[0].tolist(), "t_end": t_end, "w0": spec.reference.as_dict()["w0"],
+           "note": "numeric illustration of the 'only if' of Propositions 3.1/3.2 (simulation, not a proof)"}
+    try:
+        times, E = simulate_errors(spec, e0, t_end, dt=dt)
+    except Exception as err:  # noqa: BLE001 -- a demonstration must never break certify
+        out["error"] = f"simulation failed: {err}"
+        return out
+    n0, n1 = float(np.linalg.norm(E[0, 0])), float(np.linalg.norm(E[-1, 0]))
+    half = len(times) // 2
+    out.update({"e_y": [float(E[0, 0, 1]), float(E[-1, 0, 1])], "norm": [n0, n1],
+                "norm_second_half_min": float(np.min(np.linalg.norm(E[half:, 0], axis=1))),
+                "converged": bool(n1 <= 1e-3 * n0)})
+    return out
+
+
+def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | None, str]:
+    """The mu(T) curve for the JSON and ``--pe-curve``: ``([{"T", "mu", "exact"}], note)``.
+
+    Periodic / constant ``w0``: :func:`formation_verify.pe.mu_curve` (exact at multiples of
+    the period, validated lower bounds elsewhere); a trigonometric polynomial: the torus
+    lower bound.  A reference refuted as not PE has ``mu(T) = 0`` for every T (that is what
+    each refutation proves), reported exactly.  Otherwise ``(None, why)``.
+    """
+    from formation_verify.pe import mu_curve
+
+    w0 = sp.sympify(w0)
+    if refuted:
+        return [{"T": float(T), "mu": 0.0, "exact": True} for T in (0.5, 1, 2, 4, 8, 16, 32)], \
+            "not PE: inf_t int_t^(t+T) w0^2 = 0 for every T (the refutation)"
+    try:
+        Ts = None if w0.has(t) else [sp.Rational(k, 4) for k in range(1, 17)]
+        curve = mu_curve(w0, t, Ts)
+    except (ValueError, NotImplementedError) as err:
+        return None, f"no mu(T) curve: {err}"
+    return curve, "mu(T) = inf_t int_t^(t+T) w0^2: exact points, elsewhere validated lower bounds"
+
+
+def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
     opts = options or options_from_spec(spec)
     model, n, g = spec.model, spec.robots, spec.gains
     prop = "Proposition 3.1" if model == "kinematic" else "Proposition 3.2"
@@ -413,13 +551,16 @@ def certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
                 eq = fam.equation
                 if cert is None:
                     hyps.append(_hyp(f"{subsystem} subsystem exponentially stable", eq, Check(INCONCLUSIVE, why)))
-                    return _not_certified(spec, hyps, f"solver could not certify {eq} for robot {i}: {why}",
+                    lead = "no certificate" if why.startswith("route (d)") else "solver could not certify"
+                    return _not_certified(spec, hyps, f"{lead} {eq} for robot {i}: {why}",
                                           pe=pe_json, bounds=bounds)
                 ids[k] = f"{subsystem}-{len([x for x in ids if x[0] == subsystem]) + 1}"
                 lyap[ids[k]] = cert
+                note = (" (CONSERVATIVE: explicit PE bound, far below the true rate; " + PE_BOUND_THEOREM + ")"
+                        if cert.route == "pe-bound" else "")
                 hyps.append(_hyp(f"{subsystem} subsystem {ids[k]} exponentially stable", eq,
                                  Check(VERIFIED, f"route {cert.route}: rate {float(Fraction(cert.rate)):.6g}, "
-                                                 f"k = {cert.overshoot:.4g}; exact re-check passed")))
+                                                 f"k = {cert.overshoot:.4g}; exact re-check passed{note}")))
             per[subsystem][i] = lyap[ids[k]]
             per_id[subsystem][i] = ids[k]
     # 7. envelope
@@ -462,6 +603,7 @@ def certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
         closed_loop_rate=cl, overshoot=worst.overshoot, log10_overshoot=worst.log10_overshoot,
         ball_radius=sp.sstr(opts.ball_radius), route=", ".join(sorted({c.route for c in lyap.values()})),
         per_robot=[r.__dict__ for r in robots], lyapunov=lyap, robustness=robust, margins=margins,
+        conservative=any(c.route == "pe-bound" for c in lyap.values()),
         composition={"bv0": q_str(bv0), "om": {str(i): q_str(v) for i, v in om.items()},
                      "nu": {str(i): q_str(v) for i, v in nu.items()}, "leaders": list(spec.formation.leaders)},
         gains={name: [sp.sstr(v) for v in g[name]] for name in g.names})
@@ -553,6 +695,9 @@ def render(cert: Certificate) -> str:
     if cert.certified or cert.closed_loop_rate is not None:
         lines.append(f"rates: nominal {cert.nominal_rate:.6g}, heading {cert.heading_rate:.6g}, "
                      f"closed loop {cert.closed_loop_rate:.6g} (route {cert.route})")
+        if cert.conservative:
+            lines.append("CONSERVATIVE: route pe-bound (d) -- an explicit bound from the PE constants (mu, T) and "
+                         "(19), valid but typically orders of magnitude below the true rate")
         k = "inf" if cert.overshoot is None else f"{cert.overshoot:.4g}"
         lines.append(f"envelope: |e_i(t)| <= K e^(-lambda (t-t0)) |e_i(t0)| on the ball |e_j(t0)| <= "
                      f"{cert.ball_radius}: K = {k} (log10 K = {cert.log10_overshoot:.4g})")
@@ -568,6 +713,18 @@ def render(cert: Certificate) -> str:
                          + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
         m = cert.margins
         lines.append(f"margins: closed-loop rate - target = {m.get('rate_margin', 0):.6g}")
+    nec = cert.necessity
+    if nec:
+        if "error" in nec:
+            lines.append(f"necessity (numeric): {nec['error']}")
+        else:
+            verdict = "converges" if nec["converged"] else "does NOT converge"
+            lines.append(f"necessity (simulation, not a proof): w0 = {nec['w0']}, robot 1 from e_y = 1: "
+                         f"e_y(0) = {nec['e_y'][0]:.4g}, e_y({nec['t_end']:g}) = {nec['e_y'][1]:.4g}, "
+                         f"|e_1| {nec['norm'][0]:.4g} -> {nec['norm'][1]:.4g}: {verdict}")
+    if cert.pe and cert.pe.get("curve"):
+        pts = ", ".join(f"mu({c['T']:.3g}) {'=' if c['exact'] else '>='} {c['mu']:.4g}" for c in cert.pe["curve"][:6])
+        lines.append(f"mu(T) curve ({len(cert.pe['curve'])} points): {pts}, ...")
     lines.append("CERTIFIED" if cert.certified else f"NOT CERTIFIED: {cert.reason}")
     return "\n".join(lines) + "\n"
 
@@ -634,6 +791,13 @@ def simulate_errors(spec: Spec, e0: np.ndarray, t_end: float, *, dt: float = 0.0
     out = np.zeros((steps + 1, n, ns))
     xk = np.asarray(e0, dtype=float).reshape(n * ns)
     out[0] = xk.reshape(n, ns)
+    if disturbance is None and _needs_time(spec):
+        # time-varying reference, no disturbance: one integrator with an output grid
+        Fg = ca.integrator("F", "cvodes", {"x": x, "p": d, "t": tt, "ode": ode}, float(grid[0]), list(grid[1:]),
+                           {"abstol": 1e-10, "reltol": 1e-9})
+        xs = np.asarray(Fg(x0=xk, p=np.zeros(n))["xf"])
+        out[1:] = xs.T.reshape(steps, n, ns)
+        return grid, out
     for k in range(steps):
         dk = np.zeros(n) if disturbance is None else np.asarray(disturbance(grid[k]), dtype=float)
         Fk = ca.integrator("F", "cvodes", {"x": x, "p": d, "t": tt, "ode": ode}, float(grid[k]), float(grid[k + 1]),

@@ -15,7 +15,11 @@ The solver's matrices are rounded to rationals (:func:`to_rational`, a dyadic gr
   ``[k T/N, (k+1) T/N]`` the ball-arithmetic enclosure of ``w_0`` (natural extension
   intersected with the mean-value form) lies in the stored ``[lo_k, hi_k]``; the step
   ``h = T/N`` (irrational for ``T = 2 pi``) is enclosed by rationals ``[h_lo, h_hi]``
-  and the condition, multi-affine in ``(s, w, h)``, is checked at all 8 vertices.
+  and the condition, multi-affine in ``(s, w, h)``, is checked at all 8 vertices;
+* pe-bound route (d): no matrix at all -- the hypotheses (H1)-(H3) of :func:`pe_bound`
+  are re-established (structure of A(w), the bounds (19) by enclosure, the PE window bound
+  by :func:`formation_verify.pe.window_bound_holds`) and the explicit constants are
+  recomputed in ball arithmetic; the stated rate and ``p_min, p_max`` must be implied.
 
 No solver is involved; :func:`check_lyapunov` is the whole checker used by
 ``formation-verify check``.
@@ -46,6 +50,8 @@ __all__ = [
     "principal_minors_nonneg",
     "leading_minors_pos",
     "check_lyapunov",
+    "pe_bound",
+    "PE_BOUND_FRACTION",
 ]
 
 #: Rounding grid of the certificate matrices: multiples of 2^-GRID_BITS.
@@ -288,6 +294,8 @@ def check_lyapunov(cert: Any) -> Check:
         return _fail(f"rate {cert.rate} is not positive")
     if pmin <= 0 or pmax < pmin:
         return _fail("p_min must be positive and p_max >= p_min")
+    if cert.route == "pe-bound":
+        return _check_pe_bound(cert, fam, A0, A1, lam, pmin, pmax)
     nodes = [_mat(P) for P in cert.nodes]
     if not nodes or any(len(P) != n or any(len(r) != n for r in P) for P in nodes):
         return _fail("node matrices have the wrong shape")
@@ -379,3 +387,127 @@ def _check_periodic(cert, fam, A0, A1, lam, nodes, w0) -> Check:
 def float_matrix(rows: Sequence[Sequence[Any]]) -> np.ndarray:
     """A stored rational matrix as floats (for reports and simulations)."""
     return np.array([[float(Fraction(str(x))) for x in r] for r in rows], dtype=float)
+
+
+# -- route (d): the explicit decay bound from the PE constants and (19) ------------------
+#: Fraction lambda' / lambda of the transition-matrix rate used for the converse Lyapunov function.
+PE_BOUND_FRACTION = flint.fmpq(1, 2)
+
+
+def pe_bound(c: Any, mu: Any, T: Any, bw: Any, bd: Any, delta: Any, a: Any,
+             fraction: Any = PE_BOUND_FRACTION) -> dict[str, flint.arb]:
+    """Route (d), "pe-bound": an explicit, conservative decay rate of ``x' = [[-c, w(t)], [-w(t), 0]] x``.
+
+    This is the structure of Theorem 2.1 of the paper (Narendra & Annaswamy, *Stable
+    Adaptive Systems*, 1989, the PE/uniform-complete-observability argument; see also
+    A. Loria, E. Panteley, "Uniform exponential stability of linear time-varying systems:
+    revisited", Systems & Control Letters 47 (2002) 13-24) with ``A = -c``, ``P = 1``,
+    ``B = C^T = w`` and ``Q = 2c > 0``.  The published constants could not be transcribed
+    from a source available here, so the bound is *derived below in full* in that style
+    (UCO of the pair (A(t), [1 0]) from PE, then decay of V over each window) and every
+    constant is computed from this proof, not from a citation.
+
+    Hypotheses (each is checked before this is used, and again by :func:`check_lyapunov`):
+
+    (H1) ``x = (e, y)``, ``e' = -c e + w y``, ``y' = -w e`` with ``c > 0`` -- the exact matrices
+         ``A0 = [[-c, 0], [0, 0]]``, ``A1 = [[0, 1], [-1, 0]]`` of (20) (the kinematic model;
+         for (32) no P with ``P B = C^T`` gives ``Q > 0``, so this route refuses it);
+    (H2) (19): ``|w(t)| <= bw``, ``|w'(t)| <= bd`` for all t >= 0 (w absolutely continuous);
+    (H3) (11): ``int_tau^{tau+T} w^2 >= mu > 0`` for *every* tau >= 0.
+
+    Proof.  ``V = |x|^2 / 2`` has ``V' = -c e^2``, so ``|x|`` is non-increasing.  Fix t, scale
+    ``|x(t)| = 1`` (linearity), let ``delta > 0``, ``T' = T + 2 delta`` and
+    ``eps = int_t^{t+T'} e^2``.
+
+    1. For ``s in [t, t+T']``: ``|y(s) - y(t)| <= int_t^s |w||e| <= bw sqrt((s-t) eps)`` (Cauchy-Schwarz).
+    2. There are ``s1 in [t, t+delta]``, ``s2 in [t+T+delta, t+T']`` with ``e(s_i)^2 <= eps/delta``
+       (mean value), and ``[s1, s2]`` contains ``[t+delta, t+delta+T]``, so
+       ``int_{s1}^{s2} w^2 >= mu`` by (H3).
+    3. ``d/ds (e w) = -c w e + w^2 y + w' e``.  Integrating over ``[s1, s2]`` and writing
+       ``y = y(t) + (y - y(t))``:
+       ``|y(t)| mu <= |[e w]_{s1}^{s2}| + int |c w - w'| |e| + int w^2 |y - y(t)|
+       <= sqrt(eps) G``, ``G = 2 bw / sqrt(delta) + (c bw + bd) sqrt(T') + (2/3) bw^3 T'^(3/2)``
+       (step 1 for the last term: ``int_0^{T'} w^2 bw sqrt(u eps) du <= bw^3 sqrt(eps) (2/3) T'^(3/2)``).
+       Hence ``eps >= mu^2 y(t)^2 / G^2``.
+    4. ``|e'| <= c|e| + |w||y| <= L |x| <= L``, ``L = sqrt(c^2 + bw^2)``, so
+       ``|e(s)| >= |e(t)| - L (s - t)`` and ``eps >= phi(|e(t)|)``,
+       ``phi(a) = int_0^tau (a - L u)^2 du = (a^3 - (a - L tau)^3) / (3L)`` for any
+       ``tau <= min(T', a/L)``; phi is increasing in a.
+    5. For any fixed ``a in (0, 1)``: if ``|e(t)| >= a`` then ``eps >= phi(a)``, else
+       ``y(t)^2 > 1 - a^2`` and ``eps >= mu^2 (1 - a^2) / G^2``.  So ``eps >= beta :=
+       min(phi(a), mu^2 (1 - a^2) / G^2)`` for every unit ``x(t)``: the UCO constant.
+    6. ``V(t+T') = V(t) - c eps <= (1 - 2 c beta) V(t)``; with ``q = sqrt(1 - 2 c beta)``,
+       ``|x(t0 + j T')| <= q^j |x(t0)|`` and, ``|x|`` being non-increasing,
+       ``|Phi(t, t0)| <= k e^{-lambda (t - t0)}`` with ``lambda = -ln(q) / T'``, ``k = 1/q``,
+       uniformly in ``t0 >= 0``.
+    7. Converse Lyapunov function (for the cascade envelope, which needs ``V' <= -2 l V``):
+       ``P(t) = int_t^oo e^{2 lambda' (s-t)} Phi(s,t)^T Phi(s,t) ds``, ``lambda' = fraction * lambda``,
+       is C^1 with ``P' + A^T P + P A + 2 lambda' P = -I``, so ``V = x^T P x`` has
+       ``V' <= -2 lambda' V``; ``P <= k^2 / (2 (lambda - lambda')) I`` by step 6 and
+       ``P >= 1/(2c) I`` because ``d/ds |x|^2 = -2 c e^2 >= -2 c |x|^2``.  []
+
+    All quantities are returned as arb balls; callers use the *lower* endpoints of
+    ``lambda, lambda_prime, pmin`` and the *upper* endpoints of ``k, pmax``.
+    """
+    A = lambda q: q if isinstance(q, flint.arb) else flint.arb(q if isinstance(q, flint.fmpq) else parse_q(q))  # noqa: E731
+    c, mu, T, bw, bd, delta, a, fraction = (A(x) for x in (c, mu, T, bw, bd, delta, a, fraction))
+    Tp = T + 2 * delta
+    G = 2 * bw / delta.sqrt() + (c * bw + bd) * Tp.sqrt() + bw ** 3 * Tp * Tp.sqrt() * 2 / 3
+    L = (c * c + bw * bw).sqrt()
+    tau_lo = min(ball_bounds(Tp)[0], ball_bounds(a / L)[0])
+    tau = flint.arb(tau_lo)
+    phi = (a ** 3 - (a - L * tau) ** 3) / (3 * L)
+    obs = mu * mu * (1 - a * a) / (G * G)
+    beta = flint.arb(min(ball_bounds(phi)[0], ball_bounds(obs)[0]))
+    q2 = 1 - 2 * c * beta
+    if not (q2 > 0 and beta > 0):
+        raise ValueError("pe-bound: the UCO constant is not in (0, 1/(2c)) -- hypotheses violated")
+    lam = -q2.log() / (2 * Tp)
+    k = 1 / q2.sqrt()
+    lam_p = fraction * lam
+    pmin = 1 / (2 * c)
+    pmax = k * k / (2 * (lam - lam_p))
+    return {"T_window": Tp, "G": G, "beta": beta, "lambda": lam, "k": k, "lambda_prime": lam_p,
+            "pmin": pmin, "pmax": pmax}
+
+
+def _check_pe_bound(cert, fam, A0, A1, lam, pmin, pmax) -> Check:
+    """Re-check a route-(d) certificate: hypotheses (H1)-(H3) of :func:`pe_bound` and its constants."""
+    from formation_verify.pe import sup_bound, window_bound_holds
+
+    q = flint.fmpq
+    n = len(A0)
+    if fam.model != "kinematic" or fam.subsystem != "nominal" or n != 2:
+        return _fail(f"route pe-bound applies only to the kinematic nominal subsystem (20), not {fam.equation}: "
+                     "it needs the Theorem 2.1 structure with Q > 0, which (32) lacks")
+    c = -A0[0][0]
+    if not (c > 0 and A0[0][1] == 0 and A0[1][0] == 0 and A0[1][1] == 0
+            and A1 == [[q(0), q(1)], [q(-1), q(0)]]):
+        return _fail("(H1) fails: A(w) is not [[-c, w], [-w, 0]] with c > 0")
+    data = cert.pe_bound or {}
+    try:
+        mu, bw, bd, delta, a, frac = (parse_q(data[k]) for k in ("mu", "bw", "bd", "delta", "a", "fraction"))
+        T = parse_constant(str(data["T"]), key="certificate.pe_bound.T")
+    except (KeyError, ValueError, TypeError) as err:
+        return _fail(f"malformed pe_bound data: {err}")
+    if not (delta > 0 and 0 < a < 1 and 0 < frac < 1 and mu > 0):
+        return _fail("pe_bound parameters out of range (delta > 0, 0 < a < 1, 0 < fraction < 1, mu > 0)")
+    w0 = parse_expression(str(cert.w0), key="certificate.w0")
+    for label, expr, b in (("w0", w0, bw), ("w0'", sp.diff(w0, _T), bd)):
+        chk, bound = sup_bound(expr, _T, label=label)
+        if not chk.holds or ball_bounds(arb_eval(bound, flint.arb(0)))[1] > b:
+            return _fail(f"(H2) fails: sup|{label}| <= {q_str(b)} is not established ({chk.evidence})")
+    if not window_bound_holds(w0, _T, T, sp.Rational(q_str(mu))):
+        return _fail(f"(H3) fails: int_t^(t+{T}) w0^2 >= {q_str(mu)} for all t >= 0 is not established")
+    try:
+        got = pe_bound(c, mu, arb_eval(T, flint.arb(0)), bw, bd, delta, a, frac)
+    except ValueError as err:
+        return _fail(str(err))
+    # exact rational comparisons against the ball endpoints (arb(q) of a non-dyadic q is itself a ball)
+    if not (lam <= ball_bounds(got["lambda_prime"])[0] and pmin <= ball_bounds(got["pmin"])[0]
+            and pmax >= ball_bounds(got["pmax"])[1]):
+        return _fail(f"stated rate/p_min/p_max are not implied by the pe-bound constants (recomputed rate "
+                     f">= {float(ball_bounds(got['lambda_prime'])[0]):.6g})")
+    return Check(VERIFIED, f"(20): route pe-bound (conservative): (H1) structure, (H2) sup|w0| <= {q_str(bw)}, "
+                           f"sup|w0'| <= {q_str(bd)}, (H3) mu = {q_str(mu)} over T = {T}; "
+                           f"rate {q_str(lam)} <= recomputed lambda' (exact/ball arithmetic)")

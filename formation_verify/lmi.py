@@ -50,9 +50,13 @@ All routes certify ``V(t, x) = x^T P(t) x`` with ``P(t) >= I`` and
     :mod:`formation_verify.exact`.  V is continuous and piecewise C^1 with
     ``V' <= -2 lambda V`` on each open segment, so ``V(t) <= e^{-2 lambda (t - t0)}
     V(t0)``.
-(d) anything else (PE but neither constant, in a sign-definite interval, nor
-    periodic): not handled by an LMI; :func:`formation_verify.certify` refuses with
-    the reason (see there).
+(d) ``pe-bound``: anything else that is PE with validated constants (mu, T) and the
+    bounds (19) -- e.g. the quasi-periodic ``sin t + sin(sqrt(2) t)``.  No LMI: the
+    explicit, *conservative* bound of :func:`formation_verify.exact.pe_bound` (proof and
+    literature there), whose hypotheses are the Theorem 2.1 structure with ``Q > 0``
+    (kinematic (20) only: for (32) no P with ``P B = C^T`` gives ``Q > 0``, so the dynamic
+    model is refused on this route), (19) and (11).  :func:`solve_pe_bound` only picks the
+    free proof parameters ``delta, a``; the exact module computes and re-checks the constants.
 
 Soundness of the float stage is irrelevant (the exact check decides); the bisection
 tolerance and the final back-off ``RATE_BACKOFF`` trade tightness for an exact-check
@@ -61,6 +65,7 @@ with slack ``2 backoff lambda_f P >= 2 backoff lambda_f I``.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Callable, Mapping, Sequence
@@ -87,6 +92,7 @@ __all__ = [
     "solve_polytopic",
     "solve_periodic",
     "periodic_vertex_margin",
+    "solve_pe_bound",
 ]
 
 #: (model, subsystem) -> equation number of the subsystem in the paper.
@@ -462,3 +468,28 @@ def solve_periodic(fam: Family, w0: Callable[[float], float], period: float,
                     scale = 1.0 / min(float(np.min(np.linalg.eigvalsh(P))) for P in nodes)
                     return LmiCandidate("periodic", lam, [scale * P for P in nodes], cache[N], "optimal", tries)
     return LmiCandidate("periodic", 0.0, [], [], "no periodic piecewise-linear P(t) found", tries)
+
+
+def solve_pe_bound(c: float, mu: float, T: float, bw: float, bd: float) -> tuple[float, float, float]:
+    """Route (d): free parameters ``(delta, a)`` of :func:`formation_verify.exact.pe_bound` maximizing
+    its rate (a float grid search; the bound itself is computed rigorously there).
+
+    Returns ``(delta, a, lambda_estimate)``.  Any ``delta > 0``, ``a in (0, 1)`` gives a valid
+    bound, so the search needs no rigour.
+    """
+    best = (1.0, 0.5, 0.0)
+    L = math.sqrt(c * c + bw * bw)
+    for delta in np.geomspace(1e-3 * max(T, 1e-3), 2 * max(T, 1e-3), 48):
+        Tp = T + 2 * delta
+        G = 2 * bw / math.sqrt(delta) + (c * bw + bd) * math.sqrt(Tp) + bw**3 * Tp**1.5 * 2 / 3
+        for a in np.linspace(0.02, 0.98, 49):
+            tau = min(Tp, a / L)
+            phi = (a**3 - (a - L * tau) ** 3) / (3 * L)
+            beta = min(phi, mu * mu * (1 - a * a) / (G * G))
+            q2 = 1 - 2 * c * beta
+            if not 0 < q2 < 1:
+                continue
+            lam = -math.log(q2) / (2 * Tp)
+            if lam > best[2]:
+                best = (float(delta), float(a), lam)
+    return best

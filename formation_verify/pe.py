@@ -7,7 +7,10 @@
   exactly, T_p the period), by the bound ``mu(T) >= a^2 T`` when an exact enclosure
   ``|w_0| >= a > 0`` holds on ``[0, oo)``; refuted for ``w_0 = 0``, for signals whose
   window integral tends to 0 (``exp(-t)``, ``1/(1 + t)``) and for time-warped periodic
-  signals with growing gaps (:func:`growing_gaps`).
+  signals with growing gaps (:func:`growing_gaps`); for a trigonometric polynomial with
+  arbitrary (e.g. incommensurate) frequencies, ``sin t + sin(sqrt(2) t)``, by a validated
+  lower bound of the window integral over the whole torus of phases (:func:`trig_pe`),
+  which covers *every* t >= 0, not a finite horizon.
 * :func:`mu_of_T` / :func:`mu_curve` / :func:`plot_mu_curve` -- the curve ``mu(T) = inf_t
   int_t^{t+T} w_0^2`` of a periodic ``w_0``: exact at multiples of the period, a validated
   lower bound elsewhere (the derivative bound ``|d/dt int_t^{t+T} w_0^2| <= sup w_0^2``
@@ -30,7 +33,8 @@ from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 
 __all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
-           "mu_of_T", "mu_curve", "plot_mu_curve", "period_of"]
+           "mu_of_T", "mu_curve", "plot_mu_curve", "period_of", "trig_terms", "trig_pe",
+           "torus_window_bound", "window_bound_holds"]
 
 _TAU = sp.Symbol("tau", real=True)
 
@@ -44,6 +48,15 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
     if box is not None and box[0].is_finite and box[1].is_finite:
         b = sp.Max(sp.Abs(box[0]), sp.Abs(box[1]))
         return Check(VERIFIED, f"|{label}| <= {b} for t >= 0 (interval enclosure)"), b
+    trig = trig_terms(expr, t)
+    if trig is not None:  # |c0 + sum r_k sin(.)| <= |c0| + sum r_k (triangle inequality)
+        b = sp.Abs(trig[0]) + sum(r for _, r in trig[1])
+        return Check(VERIFIED, f"|{label}| <= {b} for all t (trigonometric polynomial: |c0| + sum of "
+                               "amplitudes)"), b
+    b = _oscillation_bound(expr, t)
+    if b is not None:
+        return Check(VERIFIED, f"|{label}| <= {b} for t >= 0 (each sin/cos of a real argument enclosed in "
+                               "[-1, 1], ball arithmetic)"), b
     try:
         lim = sp.limit(sp.Abs(expr), t, sp.oo)
     except (NotImplementedError, ValueError, TypeError):
@@ -54,6 +67,45 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
     if witness is not None:
         return Check(REFUTED, f"|{label}| is unbounded: {witness}"), None
     return Check(INCONCLUSIVE, f"could not bound |{label}| over t >= 0"), None
+
+
+def _oscillation_bound(expr: sp.Expr, t: sp.Symbol) -> sp.Expr | None:
+    """A rational upper bound of |expr| when t occurs only inside sin/cos (each enclosed in [-1, 1]).
+
+    Every oscillation atom ``sin(u)``/``cos(u)`` (u real) becomes the ball ``[-1, 1]`` and the
+    remaining +, *, integer powers are evaluated in ball arithmetic (arb); repeated atoms are
+    treated as independent, which only over-approximates.  None when t occurs elsewhere.
+    """
+    import flint
+
+    from formation_verify.exact import arb_eval, ball_bounds
+
+    atoms = {f for f in expr.atoms(sp.sin, sp.cos) if f.args[0].is_real}
+    if not atoms:
+        return None
+    unit = flint.arb(0, 1)
+
+    def ev(e):
+        if e in atoms:
+            return unit
+        if not e.has(t):
+            return arb_eval(e, flint.arb(0))
+        if e.is_Add or e.is_Mul:
+            out = flint.arb(0) if e.is_Add else flint.arb(1)
+            for a in e.args:
+                out = out + ev(a) if e.is_Add else out * ev(a)
+            return out
+        if e.is_Pow and e.exp.is_Integer and e.exp > 0:
+            return ev(e.base) ** int(e.exp)
+        raise ValueError(e)
+
+    try:
+        val = ev(sp.sympify(expr))
+        lo, hi = ball_bounds(val)
+    except (ValueError, TypeError):
+        return None
+    top = max(abs(lo), abs(hi))
+    return sp.Rational(int(top.p), int(top.q))
 
 
 def _unbounded_along_sequence(expr: sp.Expr, t: sp.Symbol) -> str | None:
@@ -173,6 +225,9 @@ def pe_constants(w0: sp.Expr, t: sp.Symbol) -> PEResult:
             return PEResult(Check(VERIFIED, f"|w0| >= {a} > 0 for t >= 0 (enclosure [{lo}, {hi}]): "
                                             f"int_t^(t+1) w0^2 >= {a**2} =: mu, T = 1 (lower bound)"),
                             sp.simplify(a**2), sp.Integer(1), False, "enclosure")
+    trig = trig_pe(w0, t)
+    if trig is not None:
+        return trig
     window = sp.integrate(w0.subs(t, _TAU) ** 2, (_TAU, t, t + 1))
     try:
         tail = sp.limit(window, t, sp.oo)
@@ -185,6 +240,7 @@ def pe_constants(w0: sp.Expr, t: sp.Symbol) -> PEResult:
     if gaps is not None:
         return PEResult(gaps)
     return PEResult(Check(INCONCLUSIVE, "PE of w0 not decided: neither constant, periodic, bounded away from 0, "
+                                        "a trigonometric polynomial with a validated torus bound, "
                                         "nor of a recognized non-PE form"))
 
 
@@ -203,7 +259,8 @@ def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[
     of ``grid`` points over one period; since ``|F'(t)| = |w0(t+T)^2 - w0(t)^2| <= B``
     with ``B = sup w0^2``, ``inf F >= min_k F(t_k) - B Delta / 2``.  ``F(t_k)`` comes from a
     verified sympy antiderivative, or from midpoint quadrature with error
-    ``<= T h^2 sup|(w0^2)''| / 24``.
+    ``<= T h^2 sup|(w0^2)''| / 24``.  A non-periodic trigonometric polynomial gets the
+    torus lower bound of :func:`trig_pe` (never exact).
     """
     import flint
 
@@ -214,7 +271,10 @@ def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[
         return float(w0**2 * T), True
     period = period_of(w0, t)
     if period is None:
-        raise ValueError("mu(T) curves are computed for periodic w0 only")
+        parsed = trig_terms(w0, t)
+        if parsed is None or len(parsed[1]) > TRIG_MAX_FREQUENCIES:
+            raise ValueError("mu(T) curves are computed for periodic w0 and trigonometric polynomials only")
+        return _trig_mu(parsed, T), False
     full = sp.simplify(T / period)
     if full.is_Integer:
         return float(full * sp.integrate(w0**2, (t, 0, period))), True
@@ -235,6 +295,19 @@ def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[
     delta = ball_bounds(P_arb / grid)[1]
     bound = min(values) - B * delta / 2
     return max(float(bound), 0.0), False
+
+
+def _trig_mu(parsed, T) -> float:
+    """Validated lower bound of ``mu(T)`` of a trigonometric polynomial (torus bound, see :func:`trig_pe`)."""
+    from formation_verify.exact import rational_down
+
+    est = torus_min_estimate(parsed[0], parsed[1], float(T))
+    for frac in (0.95, 0.8, 0.5, 0.2):
+        q = rational_down(frac * est, 6)
+        mu = sp.Rational(int(q.p), int(q.q))
+        if mu > 0 and torus_window_bound(parsed[0], parsed[1], T, mu):
+            return float(mu)
+    return 0.0
 
 
 def _sup_on(expr: sp.Expr, t: sp.Symbol, ball) -> "object":
@@ -273,6 +346,11 @@ def mu_curve(w0: sp.Expr, t: sp.Symbol, Ts: Sequence[float] | None = None, *, gr
     """``[{"T": T, "mu": mu(T), "exact": bool}, ...]`` for a periodic (or constant) ``w0``."""
     w0 = sp.sympify(w0)
     period = period_of(w0, t) if w0.has(t) else sp.Integer(1)
+    if period is None:
+        parsed = trig_terms(w0, t)
+        if parsed is None:
+            raise ValueError("mu(T) curves are computed for periodic w0 and trigonometric polynomials only")
+        period = 2 * sp.pi / parsed[1][0][0]
     if Ts is None:
         Ts = [sp.Rational(k, 8) * period for k in range(1, 25)]
     out = []
@@ -306,3 +384,236 @@ def plot_mu_curve(curve: Sequence[dict], path: str | Path, *, title: str = "PE c
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+# -- trigonometric polynomials with arbitrary frequencies (quasi-periodic w0) --------------
+#: Largest number of distinct frequencies handled by the torus bound.
+TRIG_MAX_FREQUENCIES = 3
+#: Budget of box evaluations of the torus branch-and-bound.
+TORUS_BUDGET = 60000
+
+
+def trig_terms(w0: sp.Expr, t: sp.Symbol) -> tuple[sp.Expr, list[tuple[sp.Expr, sp.Expr]]] | None:
+    """``w0 = c0 + sum_k r_k sin(omega_k t + phi_k)`` with distinct ``omega_k > 0``: ``(c0, [(omega_k, r_k)])``.
+
+    Recognized syntactically from ``sp.expand(w0)``: every summand is a constant, or a constant
+    times ``sin``/``cos`` of an argument ``omega t + phi`` (omega, phi constants).  Summands of
+    the same frequency are combined exactly (``a sin + b cos = r sin(. + phi)``,
+    ``r = sqrt(a^2 + b^2)``).  Anything else (products of oscillations, other functions)
+    returns None.  The phases are dropped: the torus bound below minimizes over all phases.
+    """
+    w0 = sp.expand(sp.sympify(w0))
+    if not w0.has(t):
+        return None
+    c0 = sp.Integer(0)
+    coef: dict[sp.Expr, list[sp.Expr]] = {}
+    for term in sp.Add.make_args(w0):
+        if not term.has(t):
+            c0 += term
+            continue
+        const, rest = term.as_independent(t, as_Add=False)
+        if not isinstance(rest, (sp.sin, sp.cos)):
+            return None
+        arg = sp.expand(rest.args[0])
+        om = arg.coeff(t, 1)
+        phi = sp.expand(arg - om * t)
+        if om.has(t) or phi.has(t) or not (om.is_real and om.is_nonzero and const.is_real and phi.is_real):
+            return None
+        sign = 1
+        if om.is_negative:
+            om, phi = -om, -phi
+            sign = -1 if isinstance(rest, sp.sin) else 1
+        # const * sin(om t + phi) = const cos(phi) sin(om t) + const sin(phi) cos(om t); likewise cos
+        if isinstance(rest, sp.sin):
+            a, b = sign * const * sp.cos(phi), sign * const * sp.sin(phi)
+        else:
+            a, b = -const * sp.sin(phi), const * sp.cos(phi)
+        ab = coef.setdefault(om, [sp.Integer(0), sp.Integer(0)])
+        ab[0] += a
+        ab[1] += b
+    terms = []
+    for om, (a, b) in coef.items():
+        r = sp.sqrt(sp.simplify(a**2 + b**2))
+        if r != 0:
+            terms.append((om, r))
+    if not terms:
+        return None
+    return sp.nsimplify(c0) if c0.is_Float else c0, sorted(terms, key=lambda p: float(p[0]))
+
+
+class _ArbOps:
+    """sin/cos for the torus formulas in ball arithmetic."""
+
+    @staticmethod
+    def sin(x):
+        return x.sin()
+
+    @staticmethod
+    def cos(x):
+        return x.cos()
+
+
+def _window_integral(c0, terms, T, theta, ops):
+    """``G(theta) = int_0^T (c0 + sum_k r_k sin(theta_k + omega_k s))^2 ds`` and its gradient.
+
+    Closed form from ``sin A sin B = (cos(A-B) - cos(A+B)) / 2`` and
+    ``sin A cos B = (sin(A+B) + sin(A-B)) / 2`` with
+    ``int_0^T cos(al + be s) ds = (sin(al + be T) - sin al) / be`` (``T cos al`` for be = 0) and
+    ``int_0^T sin(al + be s) ds = (cos al - cos(al + be T)) / be`` (``T sin al`` for be = 0).
+    Works for floats/numpy arrays (``ops = numpy``) and for arb balls (``ops = _ArbOps``).
+    """
+    def C(al, be):
+        return T * ops.cos(al) if be is None else (ops.sin(al + be * T) - ops.sin(al)) / be
+
+    def S(al, be):
+        return T * ops.sin(al) if be is None else (ops.cos(al) - ops.cos(al + be * T)) / be
+
+    m = len(terms)
+    G = c0 * c0 * T
+    grad = []
+    for k in range(m):
+        om, r = terms[k]
+        G = G + 2 * c0 * r * S(theta[k], om)
+        for j in range(m):
+            oj, rj = terms[j]
+            diff = None if j == k else oj - om
+            G = G + rj * r * (C(theta[j] - theta[k], diff) - C(theta[j] + theta[k], oj + om)) / 2
+    for k in range(m):
+        om, r = terms[k]
+        d = c0 * C(theta[k], om)
+        for j in range(m):
+            oj, rj = terms[j]
+            diff = None if j == k else oj - om
+            d = d + rj * (S(theta[j] + theta[k], oj + om) + S(theta[j] - theta[k], diff)) / 2
+        grad.append(2 * r * d)
+    return G, grad
+
+
+def _float_terms(c0, terms):
+    return float(c0), [(float(om), float(r)) for om, r in terms]
+
+
+def torus_min_estimate(c0, terms, T: float, n: int | None = None) -> float:
+    """Grid minimum (floats) of ``G`` over the torus: an estimate, *not* a bound."""
+    import numpy as np
+
+    c0f, tf = _float_terms(c0, terms)
+    m = len(tf)
+    n = n or {1: 512, 2: 160, 3: 40}[m]
+    axes = np.meshgrid(*[np.linspace(0, 2 * np.pi, n, endpoint=False)] * m, indexing="ij")
+    G, _ = _window_integral(c0f, tf, float(T), axes, np)
+    return float(np.min(G))
+
+
+def torus_window_bound(c0, terms, T: sp.Expr, target: sp.Expr, *, budget: int = TORUS_BUDGET) -> bool:
+    """Rigorous: ``G(theta) >= target`` for every theta of the torus ``[0, 2 pi)^m``.
+
+    Branch and bound in ball arithmetic (arb): a box with centre c and half-widths h is
+    accepted when the mean-value form ``G(c) + sum_k dG/dtheta_k(box) [-h_k, h_k]`` (the
+    gradient enclosed on the whole box) lies above ``target``; it is split into ``2^m``
+    halves otherwise.  Returns False when a centre has ``G(c) < target`` (the target is
+    wrong) or the budget is exhausted -- never True unless every box was accepted.
+    """
+    import flint
+
+    from formation_verify.exact import arb_eval
+
+    zero = flint.arb(0)
+    c0a = arb_eval(c0, zero)
+    ta = [(arb_eval(om, zero), arb_eval(r, zero)) for om, r in terms]
+    Ta = arb_eval(T, zero)
+    tgt = arb_eval(target, zero)
+    m = len(terms)
+    two_pi = 2 * flint.arb.pi()
+    n0 = 16
+    width = two_pi / n0
+    stack = [tuple(width * (i + flint.arb(1) / 2) for i in idx) + (width / 2,)
+             for idx in __import__("itertools").product(range(n0), repeat=m)]
+    evals = 0
+    while stack:
+        *centre, h = stack.pop()
+        evals += 1
+        if evals > budget:
+            return False
+        Gc, _ = _window_integral(c0a, ta, Ta, centre, _ArbOps)
+        if Gc < tgt:
+            return False
+        box = [c.union(c - h).union(c + h) for c in centre]
+        _, grad = _window_integral(c0a, ta, Ta, box, _ArbOps)
+        lower = Gc
+        for g in grad:
+            lower = lower + g * flint.arb(0, 1) * h
+        if lower > tgt:
+            continue
+        if not (lower.is_finite()):
+            return False
+        h2 = h / 2
+        for signs in __import__("itertools").product((-1, 1), repeat=m):
+            stack.append(tuple(c + s * h2 for c, s in zip(centre, signs)) + (h2,))
+    return True
+
+
+def trig_pe(w0: sp.Expr, t: sp.Symbol) -> "PEResult | None":
+    """PE of a trigonometric polynomial with arbitrary (e.g. incommensurate) frequencies.
+
+    Argument: ``w0(t + s) = c0 + sum_k r_k sin(theta_k(t) + omega_k s)`` with
+    ``theta_k(t) = omega_k t + phi_k``, so ``int_t^{t+T} w0^2 = G(theta(t))`` and
+    ``inf_{t >= 0} int_t^{t+T} w0^2 >= min_{theta in torus} G(theta)`` -- for *all* t >= 0
+    (indeed all real t), because the orbit ``theta(t)`` lies in the torus; no finite
+    horizon is involved.  The minimum is bounded from below rigorously by
+    :func:`torus_window_bound`.  T is chosen among ``f * 2 pi / omega_min``,
+    ``f in {1/2, 1, 3/2, 2, 3}``, maximizing the estimate ``mu^2 / T^4`` (the quantity the
+    route-(d) decay bound grows with); mu is then the largest of ``0.95, 0.8, 0.5`` times the
+    grid estimate that the branch and bound validates (rounded down to a rational).
+    """
+    from formation_verify.exact import rational_down
+
+    parsed = trig_terms(w0, t)
+    if parsed is None:
+        return None
+    c0, terms = parsed
+    if len(terms) > TRIG_MAX_FREQUENCIES or not c0.is_real:
+        return None
+    om_min = terms[0][0]
+    best = None
+    for f in (sp.Rational(1, 2), 1, sp.Rational(3, 2), 2, 3):
+        T = f * 2 * sp.pi / om_min
+        est = torus_min_estimate(c0, terms, float(T))
+        if est > 0 and (best is None or est**2 / float(T) ** 4 > best[0]):
+            best = (est**2 / float(T) ** 4, T, est)
+    if best is None:
+        return None
+    _, T, est = best
+    for frac in (0.95, 0.8, 0.5):
+        q = rational_down(frac * est, 6)
+        mu = sp.Rational(int(q.p), int(q.q))
+        if mu > 0 and torus_window_bound(c0, terms, T, mu):
+            desc = " + ".join(f"{r} sin({om} t + phi)" for om, r in terms)
+            return PEResult(Check(VERIFIED, f"w0 = {c0} + {desc} (trigonometric polynomial, frequencies not "
+                                            f"assumed commensurate): int_t^(t+T) w0^2 = G(theta(t)) with theta on "
+                                            f"the torus, and min G >= {mu} (ball-arithmetic branch and bound): "
+                                            f"mu = {mu}, T = {T} for every t >= 0 (lower bound)"),
+                            mu, sp.sympify(T), False, "torus")
+    return None
+
+
+def window_bound_holds(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, mu: sp.Expr) -> bool:
+    """Independent re-check of ``int_t^{t+T} w0^2 >= mu`` for all t >= 0 (used by the checker).
+
+    Exact for a constant (``w0^2 T``) and for a periodic w0 when T is a multiple of its
+    period; by the torus bound for a trigonometric polynomial; False otherwise.
+    """
+    w0, T, mu = sp.sympify(w0), sp.sympify(T), sp.sympify(mu)
+    if not (T.is_positive and mu.is_positive):
+        return False
+    if not w0.has(t):
+        return bool(sp.simplify(w0**2 * T - mu) >= 0)
+    period = period_of(w0, t)
+    if period is not None:
+        full = sp.simplify(T / period)
+        if full.is_Integer and full > 0:
+            return bool(sp.simplify(full * sp.integrate(w0**2, (t, 0, period)) - mu) >= 0)
+    parsed = trig_terms(w0, t)
+    if parsed is None or len(parsed[1]) > TRIG_MAX_FREQUENCIES:
+        return False
+    return torus_window_bound(parsed[0], parsed[1], T, mu)

@@ -144,3 +144,54 @@ def test_thousand_robot_chain():
     cert = certify(chain_spec(1000, "kinematic"))
     assert cert.certified and len(cert.lyapunov) == 2 and len(cert.per_robot) == 1000
     json.dumps(cert.to_json())
+
+
+def test_route_d_quasi_periodic_kinematic_conservative():
+    cert = certify(spec(reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
+    assert cert.certified and cert.conservative and "pe-bound" in cert.route
+    data = cert.to_json()
+    assert data["conservative"] is True and data["lyapunov"]["nominal-1"]["pe_bound"]["conservative"] is True
+    assert "CONSERVATIVE" in render(cert)
+    assert 0 < cert.nominal_rate < 0.05  # far below the truth (~ c2/2-ish), and labelled so
+    assert recheck(Certificate.from_json(json.loads(json.dumps(data))))[0]
+    bad = json.loads(json.dumps(data))
+    bad["lyapunov"]["nominal-1"]["rate"] = "1/10"
+    assert not recheck(Certificate.from_json(bad))[0]
+
+
+def test_route_d_refusals():
+    dyn = certify(spec("dynamic", reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
+    assert not dyn.certified and "Theorem 2.1" in dyn.reason
+    und = certify(spec(reference={"v0": "1", "w0": "sin(t)*(2 + sin(sqrt(2)*t))"}))
+    assert not und.certified and "not decided" in und.reason
+
+
+@pytest.mark.parametrize("w0", ["0", "exp(-t)"])
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_necessity_demo_on_non_pe_refusal(w0, model):
+    import time
+    t0 = time.perf_counter()
+    cert = certify(spec(model, reference={"v0": "15", "w0": w0}))
+    assert time.perf_counter() - t0 < 2.5
+    nec = cert.to_json()["necessity"]
+    assert not cert.certified and "not PE" in cert.reason
+    assert nec["e_y"][0] == 1.0 and not nec["converged"]
+    assert abs(nec["e_y"][1]) > 0.5 and nec["norm_second_half_min"] > 0.5  # e_y does not converge
+    if w0 == "0" and model == "kinematic":
+        assert nec["e_y"][1] == pytest.approx(1.0)  # e_y' = -w0 e_x = 0
+    assert "necessity" in render(cert)
+
+
+def test_necessity_default_off_when_certified_and_forced_on():
+    assert certify(spec()).necessity is None
+    forced = certify(spec(reference={"v0": "15", "w0": "3"}), necessity=True)
+    assert forced.necessity["converged"]  # with a PE reference the same experiment converges
+    assert certify(spec(reference={"v0": "15", "w0": "0"}), necessity=False).necessity is None
+
+
+def test_pe_curve_data():
+    cert = certify(spec(reference={"v0": "1", "w0": "3*sin(t)"}), pe_curve=True)
+    curve = cert.pe["curve"]
+    assert any(c["exact"] for c in curve) and all(c["mu"] >= 0 for c in curve)
+    refused = certify(spec(reference={"v0": "1", "w0": "exp(-t)"}), pe_curve=True)
+    assert all(c["mu"] == 0 for c in refused.pe["curve"])

@@ -107,3 +107,33 @@ def test_check_never_evaluates_expressions_from_a_certificate(tmp_path, capsys, 
     err = capsys.readouterr().err
     assert "not an allowed name" in err and err.count("\n") == 1
     assert not marker.exists()
+
+
+def test_certify_pe_curve_png_and_json(tmp_path, capsys):
+    cfg = write(tmp_path, KIN + '[reference]\nv0 = "1"\nw0 = "3*sin(t)"\n')
+    png, out = tmp_path / "mu.png", tmp_path / "k.json"
+    assert main(["certify", cfg, "--pe-curve", str(png), "--json", str(out)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    data = json.loads(out.read_text())
+    assert data["pe"]["curve"] and {"T", "mu", "exact"} <= set(data["pe"]["curve"][0])
+    assert "mu(T) curve" in capsys.readouterr().out
+
+
+def test_certify_necessity_flag(tmp_path, capsys):
+    body = 'model = "kinematic"\nrobots = 2\n[reference]\nw0 = "0"\n[gains]\nc1 = 2\nc2 = 5\n'
+    out = tmp_path / "n.json"
+    assert main(["certify", write(tmp_path, body), "--json", str(out)]) == 1
+    assert "does NOT converge" in capsys.readouterr().out
+    nec = json.loads(out.read_text())["necessity"]
+    assert nec["e_y"] == [1.0, pytest.approx(1.0)] and nec["converged"] is False
+    assert main(["certify", write(tmp_path, body), "--no-necessity", "--json", str(out)]) == 1
+    assert json.loads(out.read_text())["necessity"] is None
+
+
+def test_certify_route_d_json(tmp_path):
+    cfg = write(tmp_path, KIN + '[reference]\nv0 = "1"\nw0 = "sin(t) + sin(sqrt(2)*t)"\n')
+    out = tmp_path / "d.json"
+    assert main(["certify", cfg, "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["conservative"] is True and "pe-bound" in data["route"]
+    assert main(["check", str(out)]) == 0

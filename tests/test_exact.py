@@ -85,3 +85,36 @@ def test_semidefinite_check():
     assert principal_minors_nonneg([[q(1), q(1)], [q(1), q(1)]])
     assert not principal_minors_nonneg([[q(1), q(2)], [q(2), q(1)]])
     assert not principal_minors_nonneg([[q(0), q(0)], [q(0), q(-1)]])  # leading minors alone would pass
+
+
+@pytest.fixture(scope="module")
+def pe_bound_cert():
+    w0 = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
+    cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5}, w0)
+    assert cert is not None and cert.route == "pe-bound", why
+    return cert
+
+
+def test_pe_bound_certificate_checks(pe_bound_cert):
+    assert check_lyapunov(pe_bound_cert).holds
+
+
+@pytest.mark.parametrize("change", [
+    {"rate": "1/100"},                       # a better rate than the bound gives
+    {"pmax": "1"},                           # a smaller overshoot
+    {"pmin": "1"},
+    {"route": "pe-bound", "w0": "sin(t)*(2 + sin(sqrt(2)*t))"},  # a reference whose PE is not validated
+    {"model": "dynamic", "gains": {"c3": "12", "c4": "5"},
+     "A0": [["0", "-1", "0"], ["12", "-5", "0"], ["0", "0", "0"]],
+     "A1": [["0", "0", "1"], ["0", "0", "0"], ["-1", "0", "0"]], "equation": "(32)"},  # (H1) fails
+])
+def test_pe_bound_tampering_rejected(pe_bound_cert, change):
+    bad = dataclasses.replace(pe_bound_cert, **change)
+    assert not check_lyapunov(bad).holds
+
+
+@pytest.mark.parametrize("key,value", [("mu", "12"), ("bw", "1"), ("bd", "1"), ("T", "pi"), ("a", "1")])
+def test_pe_bound_constants_tampering_rejected(pe_bound_cert, key, value):
+    data = dict(pe_bound_cert.pe_bound)
+    data[key] = value
+    assert not check_lyapunov(dataclasses.replace(pe_bound_cert, pe_bound=data)).holds

@@ -93,3 +93,64 @@ def test_no_common_quadratic_lyapunov_for_sign_changing_w0():
 
 def test_unstable_constant_not_found():
     assert not solve_constant(family("kinematic", "nominal", {"c2": 5}), 0.0).found
+
+
+# -- route (d): the explicit PE bound never exceeds the true rate -----------------------------
+def _pe_bound_rates(c, mu, T, bw, bd):
+    """Route (d) constants for exact (sympy) c, mu, T, bw, bd: (upper endpoints as floats, balls)."""
+    import flint
+
+    from formation_verify.exact import arb_eval, ball_bounds, pe_bound, rational_down
+    from formation_verify.lmi import solve_pe_bound
+    delta, a, _ = solve_pe_bound(*(float(x) for x in (c, mu, T, bw, bd)))
+    ev = lambda x: arb_eval(sp.sympify(x), flint.arb(0))  # noqa: E731
+    got = pe_bound(ev(c), ev(mu), ev(T), ev(bw), ev(bd), rational_down(delta, 6), rational_down(a, 6))
+    return {k: float(ball_bounds(v)[1]) for k, v in got.items()}, got
+
+
+@pytest.mark.parametrize("c", [sp.Rational(1, 2), 2, 5])
+@pytest.mark.parametrize("w", [sp.Rational(1, 2), 3])
+@pytest.mark.parametrize("T", [1, 2])
+def test_pe_bound_below_eigenvalue_rate(c, w, T):
+    """Route (d) applied to a constant w0 (mu = w^2 T exactly): below -alpha(A), and positive."""
+    rates, _ = _pe_bound_rates(c, w**2 * T, T, w, 0)
+    true = -max(np.linalg.eigvals(kin(float(c))(float(w))).real)
+    assert 0 < rates["lambda_prime"] < rates["lambda"] <= true
+
+
+@pytest.mark.parametrize("c", [1, 5])
+@pytest.mark.parametrize("amp", [1, 3])
+def test_pe_bound_below_floquet_rate(c, amp):
+    """Route (d) applied to amp*sin t (mu = amp^2 pi exactly over T = 2 pi): below the Floquet rate."""
+    rates, _ = _pe_bound_rates(c, amp**2 * sp.pi, 2 * sp.pi, amp, amp)
+    true = monodromy_rate(kin(float(c)), lambda s: amp * np.sin(s), 2 * np.pi)
+    assert 0 < rates["lambda"] <= true
+
+
+def test_pe_bound_transition_bound_holds_quasi_periodic():
+    """The claimed |Phi(t, t0)| <= k e^{-lambda (t - t0)} on sin t + sin(sqrt 2 t), several t0 (simulation)."""
+    from formation_verify.pe import pe_constants
+    w0 = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
+    pe = pe_constants(w0, t)
+    rates, _ = _pe_bound_rates(5, pe.mu, pe.T, 2, 1 + sp.sqrt(2))
+    lam, k = rates["lambda"], rates["k"]
+    A = kin(5.0)
+    f = lambda s: np.sin(s) + np.sin(np.sqrt(2) * s)  # noqa: E731
+    for t0 in (0.0, 3.7, 111.0):
+        ts = np.linspace(t0, t0 + 60, 121)
+        sol = solve_ivp(lambda s, y: (A(f(s)) @ y.reshape(2, 2)).ravel(), (t0, t0 + 60), np.eye(2).ravel(),
+                        t_eval=ts, rtol=1e-10, atol=1e-12)
+        norms = [np.linalg.norm(sol.y[:, j].reshape(2, 2), 2) for j in range(len(ts))]
+        assert np.all(np.array(norms) <= k * np.exp(-lam * (ts - t0)) * (1 + 1e-9))
+
+
+def test_pe_bound_route_refusals():
+    """The dynamic (32) fails the Theorem 2.1 hypotheses: refused; an undecided PE reference: refused."""
+    q = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
+    cert, why = subsystem_certificate("dynamic", "nominal", {"c3": 12, "c4": 5}, q)
+    assert cert is None and "Theorem 2.1" in why
+    cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5},
+                                      parse_expression("sin(t)*(2 + sin(sqrt(2)*t))", key="w0"))
+    assert cert is None and "PE (11) not validated" in why
+    cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5}, q)
+    assert cert is not None and cert.route == "pe-bound" and cert.pe_bound["conservative"] is True

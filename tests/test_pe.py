@@ -31,8 +31,45 @@ def test_non_pe_refused(text):
 
 
 def test_undecided_is_not_verified():
-    # quasi-periodic: PE in truth, but not decided by the exact rules -> never verified
-    assert pe_constants(w("sin(t) + sin(sqrt(2)*t)"), t).check.verdict != VERIFIED
+    # a product of incommensurate oscillations: PE in truth, but not of a form the module can bound
+    assert pe_constants(w("sin(t)*(2 + sin(sqrt(2)*t))"), t).check.verdict != VERIFIED
+
+
+def _brute_inf(f, T, horizon=4000.0, n=1_000_001):
+    from scipy.integrate import cumulative_trapezoid
+    ts = np.linspace(0, horizon, n)
+    F = cumulative_trapezoid(f(ts) ** 2, ts, initial=0)
+    k = int(round(T / (ts[1] - ts[0])))
+    return float(np.min(F[k:] - F[:-k]))
+
+
+@pytest.mark.parametrize("text,f", [
+    ("sin(t) + sin(sqrt(2)*t)", lambda s: np.sin(s) + np.sin(np.sqrt(2) * s)),
+    ("2 + sin(t) + cos(sqrt(3)*t)", lambda s: 2 + np.sin(s) + np.cos(np.sqrt(3) * s)),
+    ("sin(t + 1) - 3*cos(sqrt(5)*t)/2", lambda s: np.sin(s + 1) - 1.5 * np.cos(np.sqrt(5) * s)),
+])
+def test_quasi_periodic_validated_lower_bound(text, f):
+    """Incommensurate frequencies: mu is a validated lower bound for ALL t (torus), below brute force."""
+    from formation_verify.pe import window_bound_holds
+    r = pe_constants(w(text), t)
+    assert r.check.verdict == VERIFIED and not r.exact and r.method == "torus"
+    brute = _brute_inf(f, float(r.T))
+    assert 0 < float(r.mu) <= brute
+    assert float(r.mu) >= 0.5 * brute  # and not uselessly loose
+    assert window_bound_holds(w(text), t, r.T, r.mu)
+    assert not window_bound_holds(w(text), t, r.T, sp.nsimplify(1.05 * brute))  # a false claim is rejected
+
+
+def test_trig_sup_bound():
+    chk, b = sup_bound(w("sin(t) + sin(sqrt(2)*t)"), t, label="w0")
+    assert chk.holds and b == 2
+
+
+def test_mu_curve_quasi_periodic():
+    f = lambda s: np.sin(s) + np.sin(np.sqrt(2) * s)  # noqa: E731
+    curve = mu_curve(w("sin(t) + sin(sqrt(2)*t)"), t, [sp.pi, 4 * sp.pi])
+    for c in curve:
+        assert not c["exact"] and 0 <= c["mu"] <= _brute_inf(f, c["T"])
 
 
 def test_bounds_19():
