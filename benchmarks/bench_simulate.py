@@ -105,7 +105,8 @@ def bench_case(label: str, sc: scenarios.Scenario, steps: list, output_step: flo
         t_tool, traj = timed(lambda: simulate(run_sc, progress=False), repeat)
         err_tool = float(np.max(np.abs(toolkit_states(traj) - ref)))
         what = (f"adaptive rtol {h[0]:g} atol {h[1]:g} ({traj.integrator['steps']} steps, "
-                f"{traj.integrator['rejected_steps']} rejected)" if adaptive else f"step {h:g} s")
+                f"{traj.integrator['rejected_steps']} rejected, {traj.integrator['rhs_evaluations']} RHS evaluations, "
+                f"{traj.integrator['interpolated_outputs']} outputs interpolated)" if adaptive else f"step {h:g} s")
         print(f"  {label}: toolkit {what}: {t_tool * 1e3:9.1f} ms (first call incl. compile "
               f"{t_first:.1f} s), max state error {err_tool:.2e}")
         h = f"rtol {h[0]:g}" if adaptive else f"{h:g}"
@@ -122,6 +123,13 @@ def bench_case(label: str, sc: scenarios.Scenario, steps: list, output_step: flo
             "toolkit_error": err_tool, "baseline_error": err_base, "step": h, "matched": matched}
 
 
+#: Candidate (rtol, atol) of the chains, loosest first; the first whose error does not exceed the
+#: baseline's is reported.  With dense output the steps are no longer cut at the output times, so
+#: a given tolerance gives larger steps and a larger global error than before: the ladder has
+#: intermediate rungs (5e-8, 3e-8) between the decades.
+CHAIN_TOLERANCES = [(1e-7, 1e-9), (5e-8, 5e-10), (3e-8, 3e-10), (1e-8, 1e-10), (1e-9, 1e-11)]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip the 1000-robot chain, 200 Monte Carlo samples")
@@ -132,8 +140,7 @@ def main() -> None:
     sizes = (100,) if args.quick else (100, 1000)
     for n in sizes:
         print(f"chain of {n} robots (kinematic, 120 s):")
-        results.append(bench_case(f"chain{n}", scenarios.chain(n), [(1e-7, 1e-9), (1e-8, 1e-10), (1e-9, 1e-11)],
-                                  0.5, 5))
+        results.append(bench_case(f"chain{n}", scenarios.chain(n), CHAIN_TOLERANCES, 0.5, 5))
     samples = 200 if args.quick else 1000
     sc = scenarios.paper("kinematic")
     monte_carlo(sc, 4, 1, progress=False)  # compile

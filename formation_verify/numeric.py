@@ -45,11 +45,13 @@ __all__ = [
     "formation_rhs",
     "DISTURBANCE_CHANNELS",
     "formation_observation",
+    "formation_outputs",
     "RK_METHODS",
     "butcher_tableau",
     "runge_kutta_step",
     "ADAPTIVE_METHODS",
     "dop853_error_weights",
+    "dop853_dense_coefficients",
     "embedded_runge_kutta_step",
     "CompiledFunction",
     "compile_function",
@@ -412,12 +414,12 @@ CHAIN_BLOCK = 10
 
 
 @lru_cache(maxsize=None)
-def _chain_block(model: str, size: int) -> ca.Function:
+def _chain_block(model: str, size: int, controls: bool = True) -> ca.Function:
     """``size`` consecutive links of a chain (:func:`_link_function` folded), expanded to one SX Function.
 
     Inputs as the link, with the robot inputs (state, par, d) for ``size`` robots side
     by side; outputs: what the last robot sends (pose, velocities[, acceleration]),
-    then the state derivatives and controller outputs of the ``size`` robots.
+    then the state derivatives and (``controls``) controller outputs of the ``size`` robots.
     """
     link = _link_function(model)
     k = 3 if model == "dynamic" else 2  # accumulated leader data: pose, vel[, acc]
@@ -425,27 +427,31 @@ def _chain_block(model: str, size: int) -> ca.Function:
     ins = [ca.SX.sym(link.name_in(i), link.size1_in(i), 1 if i < k else size) for i in range(link.n_in())]
     out = acc.call(ins)
     outs = [o[:, -1] for o in out[:k]] + [out[-2], out[-1]]  # last robot's data, then all robots' xdot, u
-    return ca.Function(f"{link.name()}_block{size}", ins, outs, link.name_in(),
-                       link.name_out()[:k] + link.name_out()[-2:], {"cse": True})
+    names = link.name_out()[:k] + link.name_out()[-2:]
+    if not controls:  # without u: no dead outputs to compute and copy
+        outs, names = outs[:-1], names[:-1]
+    return ca.Function(f"{link.name()}_block{size}{'' if controls else '_x'}", ins, outs, link.name_in(), names,
+                       {"cse": True})
 
 
-def _fold_chain(model: str, lead: list[Any], X: Any, Pm: Any, D: Any) -> tuple[Any, Any]:
+def _fold_chain(model: str, lead: list[Any], X: Any, Pm: Any, D: Any, controls: bool = True) -> tuple[Any, Any]:
     """Fold the links along a chain: blocks of :data:`CHAIN_BLOCK` robots, then the remainder.
 
-    Returns the state derivatives (ns x n) and controller outputs (2 x n).
+    Returns the state derivatives (ns x n) and controller outputs (2 x n; None without ``controls``).
     """
     n = X.size2()
     k = len(lead)
     q, r = divmod(n, CHAIN_BLOCK)
     parts_dot, parts_u = [], []
     if q:
-        block = _chain_block(model, CHAIN_BLOCK)
-        acc = block.mapaccum(f"chain_{model}_blocks", q, list(range(k)), list(range(k)))
+        block = _chain_block(model, CHAIN_BLOCK, controls)
+        acc = block.mapaccum(f"chain_{model}_blocks{'' if controls else '_x'}", q, list(range(k)), list(range(k)))
         m = q * CHAIN_BLOCK
         out = acc(*lead, X[:, :m], Pm[:, :m], D[:, :m])
         lead = [o[:, -1] for o in out[:k]]
-        parts_dot.append(out[-2])
-        parts_u.append(out[-1])
+        parts_dot.append(out[k])
+        if controls:
+            parts_u.append(out[-1])
     if r:
         link = _link_function(model)
         acc = link.mapaccum(f"chain_{model}", r, list(range(k)), list(range(k)))
@@ -453,7 +459,7 @@ def _fold_chain(model: str, lead: list[Any], X: Any, Pm: Any, D: Any) -> tuple[A
         out = acc(*lead, X[:, m:], Pm[:, m:], D[:, m:])
         parts_dot.append(out[-2])
         parts_u.append(out[-1])
-    return ca.horzcat(*parts_dot), ca.horzcat(*parts_u)
+    return ca.horzcat(*parts_dot), (ca.horzcat(*parts_u) if controls else None)
 
 
 def _is_chain(leaders: Sequence[int]) -> bool:
@@ -461,7 +467,7 @@ def _is_chain(leaders: Sequence[int]) -> bool:
 
 
 def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, disturbance: bool = False,
-                  composition: str = "auto") -> ca.Function:
+                  composition: str = "auto", controls: bool = True) -> ca.Function:
     """Closed loop of n robots in global coordinates: (1)+(15) or (22)+(26) on a tree.
 
     Composed from :func:`kinematic_controller_function` / :func:`dynamic_controller_function`
@@ -485,6 +491,9 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
         undisturbed (see :func:`_link_function`).
     composition : {"auto", "levels", "fold"}
         ``"fold"`` needs a chain; ``"auto"`` folds chains of more than 8 robots.
+    controls : bool
+        ``False``: only the output ``xdot`` (for integrators: the controller outputs are
+        then neither stored nor copied).
 
     Returns
     -------
@@ -516,7 +525,7 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
     if fold:
         X, Pm, D = ca.reshape(x[3:], ns, n), ca.reshape(p, npar, n), ca.reshape(d, nd, n)
         lead = [x[0:3], ref_vel] + ([ref_acc] if dynamic else [])
-        xdot_cols, u_cols = _fold_chain(model, lead, X, Pm, D)
+        xdot_cols, u_cols = _fold_chain(model, lead, X, Pm, D, controls)
         xdot, u = ca.vertcat(r0_dot, ca.vec(xdot_cols)), u_cols
     else:
         state = [x[0:3]] + [x[3 + (i - 1) * ns: 3 + i * ns] for i in range(1, n + 1)]
@@ -539,6 +548,8 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
                     accel[i] = out[2][:, k]
         xdot, u = ca.vertcat(*dot), ca.horzcat(*uu[1:])
     inputs, names = [t, x, p] + ([d] if disturbance else []), ["t", "x", "p"] + (["d"] if disturbance else [])
+    if not controls:
+        return ca.Function(f"formation_rhs_{model}_x", inputs, [xdot], names, ["xdot"])
     return ca.Function(f"formation_rhs_{model}", inputs, [xdot, u], names, ["xdot", "u"])
 
 
@@ -565,6 +576,70 @@ def formation_observation(leaders: Sequence[int], model: str) -> ca.Function:
     offsets = ca.reshape(p, npar, n)[0:3, :]
     e = pair_error_function().map(n)(lead, own, offsets)
     return ca.Function(f"formation_errors_{model}", [x, p], [e], ["x", "p"], ["e"])
+
+
+@lru_cache(maxsize=None)
+def _observation_link(model: str) -> ca.Function:
+    """:func:`_link_function` with the robot's formation error (:func:`pair_error_function`) as an
+    extra output: ``(...) -> (what the robot sends, e, u)`` (shares the trigonometry with the controller)."""
+    link = _link_function(model)
+    k = 3 if model == "dynamic" else 2
+    ins = [ca.SX.sym(link.name_in(i), link.sparsity_in(i)) for i in range(link.n_in())]
+    out = link.call(ins)
+    e = pair_error_function()(ins[0], ins[k][0:3], ins[k + 1][0:3])
+    return ca.Function(f"observe_link_{model}", ins, out[:k] + [e, out[-1]], link.name_in(),
+                       link.name_out()[:k] + ["e", "u"], {"cse": True})
+
+
+@lru_cache(maxsize=None)
+def _observation_block(model: str, size: int) -> ca.Function:
+    """``size`` consecutive :func:`_observation_link` folded and expanded (as :func:`_chain_block`)."""
+    link = _observation_link(model)
+    k = 3 if model == "dynamic" else 2
+    acc = link.mapaccum(f"{link.name()}_acc", size, list(range(k)), list(range(k)))
+    ins = [ca.SX.sym(link.name_in(i), link.size1_in(i), 1 if i < k else size) for i in range(link.n_in())]
+    out = acc.call(ins)
+    outs = [o[:, -1] for o in out[:k]] + [out[-2], out[-1]]
+    return ca.Function(f"{link.name()}_block{size}", ins, outs, link.name_in(), link.name_out(), {"cse": True})
+
+
+def formation_outputs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -> ca.Function:
+    """Formation errors and controller outputs of every robot from the global state, in one pass.
+
+    ``(t, x, p) -> (e, u)`` with ``e`` as :func:`formation_observation` (3 x n) and ``u``
+    as the second output of :func:`formation_rhs` without disturbance (2 x n).  For a chain
+    of more than 8 robots, one fold of :func:`_observation_link` along the chain (errors
+    and controls share their trigonometry); otherwise the two Functions composed.
+    """
+    if model not in MODELS:
+        raise SpecError("model", f"expected 'kinematic' or 'dynamic', got {model!r}")
+    leaders = tuple(int(v) for v in getattr(leaders, "leaders", leaders))
+    n, ns, npar = len(leaders), len(STATE_NAMES[model]), len(PARAMETER_NAMES[model])
+    nd = len(DISTURBANCE_CHANNELS[model])
+    t, x, p = ca.MX.sym("t"), ca.MX.sym("x", 3 + n * ns), ca.MX.sym("p", n * npar)
+    if not (_is_chain(leaders) and n > 8):
+        e = formation_observation(leaders, model)(x, p)
+        u = formation_rhs(leaders, model, v0=v0, w0=w0)(t, x, p)[1]
+        return ca.Function(f"formation_outputs_{model}", [t, x, p], [e, u], ["t", "x", "p"], ["e", "u"])
+    _levels(leaders)
+    (v0e, v0d), (w0e, w0d) = _reference(v0, t, "reference.v0"), _reference(w0, t, "reference.w0")
+    lead = [x[0:3], ca.vertcat(v0e, w0e)] + ([ca.vertcat(v0d, w0d)] if model == "dynamic" else [])
+    k = len(lead)
+    X, Pm, D = ca.reshape(x[3:], ns, n), ca.reshape(p, npar, n), ca.MX.zeros(nd, n)
+    q, r = divmod(n, CHAIN_BLOCK)
+    es, us = [], []
+    for count, fn, lo in ((q, _observation_block(model, CHAIN_BLOCK) if q else None, 0),
+                          (r, _observation_link(model), q * CHAIN_BLOCK)):
+        if not count:
+            continue
+        hi = lo + count * (CHAIN_BLOCK if fn.name().endswith(f"_block{CHAIN_BLOCK}") else 1)
+        acc = fn.mapaccum(f"{fn.name()}_chain{count}", count, list(range(k)), list(range(k)))
+        out = acc(*lead, X[:, lo:hi], Pm[:, lo:hi], D[:, lo:hi])
+        lead = [o[:, -1] for o in out[:k]]
+        es.append(out[-2])
+        us.append(out[-1])
+    return ca.Function(f"formation_outputs_{model}", [t, x, p], [ca.horzcat(*es), ca.horzcat(*us)],
+                       ["t", "x", "p"], ["e", "u"])
 
 
 # -- fixed-step Runge-Kutta -----------------------------------------------------------
@@ -646,6 +721,22 @@ def dop853_error_weights() -> tuple[list[float], list[float]]:
     """
     from scipy.integrate._ivp import dop853_coefficients as dop
     return [float(v) for v in dop.E5], [float(v) for v in dop.E3]
+
+
+def dop853_dense_coefficients() -> tuple[list[list[float]], list[float], list[list[float]]]:
+    """DOP853's dense output: ``(A_extra, c_extra, D)`` of the 3 extra stages and the interpolant.
+
+    From SciPy's table ``scipy.integrate._ivp.dop853_coefficients`` (``A[13:16]``,
+    ``C[13:16]``, ``D``; Hairer, Norsett & Wanner, *Solving ODEs I*, Section II.10).  With
+    the stages ``K`` (the 12 of the step, ``f(t+h, x_next)``, then the 3 extra ones,
+    ``K_s = f(t + c_s h, x + h sum_j A_sj K_j)``), the 7 coefficient vectors of the
+    interpolant are ``F0 = dx``, ``F1 = h K_0 - dx``, ``F2 = 2 dx - h (K_12 + K_0)``,
+    ``F(3+r) = h sum_j D_rj K_j``, and ``x(t + th h) = x + th (F0 + (1-th) (F1 + th (F2 + ...))))``.
+    """
+    from scipy.integrate._ivp import dop853_coefficients as dop
+    s = dop.N_STAGES + 1
+    return ([[float(v) for v in row] for row in dop.A[s:]], [float(v) for v in dop.C[s:]],
+            [[float(v) for v in row] for row in dop.D])
 
 
 def embedded_runge_kutta_step(rhs: ca.Function, method: str = "dop853-adaptive",

@@ -87,11 +87,27 @@ def _reference_function(scenario: Scenario) -> ca.Function:
     return ca.Function("reference", [t], [ca.vertcat(*[ca.SX(o) for o in out])])
 
 
+@lru_cache(maxsize=64)
+def _spec_floats(spec: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The gains (n, k) (:data:`~formation_verify.numeric.PARAMETER_NAMES` after the offsets) and the
+    formation's offsets (n, 3) of a spec as floats (read-only; cached: the conversion from the
+    exact sympy numbers costs about 10 ms at 1000 robots)."""
+    names = N.PARAMETER_NAMES[spec.model][3:]
+    gains = np.column_stack([spec.gains.floats(g) for g in names])
+    offsets = spec.formation.offsets_float
+    gains.flags.writeable = False
+    offsets.flags.writeable = False
+    return gains, offsets
+
+
 def _parameters(scenario: Scenario) -> list[np.ndarray]:
     """Per-phase parameter vectors p of :func:`formation_rhs` (offsets then gains)."""
-    names = N.PARAMETER_NAMES[scenario.model][3:]
-    gains = np.column_stack([scenario.spec.gains.floats(g) for g in names])
-    return [np.column_stack([off, gains]).ravel() for _, _, off in scenario.phases()]
+    try:
+        gains, first = _spec_floats(scenario.spec)
+    except TypeError:  # an unhashable spec: no cache
+        gains, first = _spec_floats.__wrapped__(scenario.spec)
+    offsets = [first] + [np.array(s.offsets, float) for s in scenario.switches]
+    return [np.column_stack([off, gains]).ravel() for off in offsets]
 
 
 def _initial_state(scenario: Scenario, poses: np.ndarray | None = None) -> np.ndarray:
@@ -183,26 +199,55 @@ def _run(scenario: Scenario, record_step: float, z0: np.ndarray, *, progress: bo
 
 
 # -- adaptive integration ---------------------------------------------------------------------
+#: Output times per call of the compiled observation (:func:`_observer`); bounds its work memory.
+_OBSERVE_CHUNK = 16
+
+
 @lru_cache(maxsize=32)
 def _observer(leaders: tuple[int, ...], model: str, v0: str, w0: str, records: int) -> N.CompiledFunction:
-    """``obs(Z, P) -> Y``: the observation of :func:`_kernel` (errors, controls, velocities) at
-    ``records`` states ``Z`` (nz x records, z = [t; x]) with parameters ``P`` (npar x records)."""
+    """``obs(Z, p) -> Y``: the observation of :func:`_kernel` (errors, controls, velocities) at
+    ``records`` states ``Z`` (nz x records, z = [t; x]) sharing the parameters ``p`` (npar x 1)."""
     from formation_verify.expr import parse_expression
     v0e, w0e = parse_expression(v0, key="reference.v0"), parse_expression(w0, key="reference.w0")
-    rhs = N.formation_rhs(leaders, model, v0=v0e, w0=w0e, disturbance=True)
-    obs_e = N.formation_observation(leaders, model)
+    outputs = N.formation_outputs(leaders, model, v0=v0e, w0=w0e)  # errors and controls in one pass
     n = len(leaders)
     if n <= _SMALL:
-        rhs, obs_e = rhs.expand(), obs_e.expand()
-    nz, npar, nd = rhs.numel_in(1) + 1, rhs.numel_in(2), rhs.numel_in(3)
+        outputs = outputs.expand()
+    nz, npar = outputs.numel_in(1) + 1, outputs.numel_in(2)
     z, p = ca.MX.sym("z", nz), ca.MX.sym("p", npar)
     x = z[1:]
-    u = rhs(z[0], x, p, ca.DM.zeros(nd, 1))[1]
+    e, u = outputs(z[0], x, p)
     vel = u if model == "kinematic" else ca.reshape(x[3:], 5, n)[3:5, :]
-    y = ca.vertcat(ca.vec(obs_e(x, p)), ca.vec(u), ca.vec(vel))
+    y = ca.vertcat(ca.vec(e), ca.vec(u), ca.vec(vel))
     one = ca.Function("observe", [z, p], [y])
-    Z, P = ca.MX.sym("Z", nz, records), ca.MX.sym("P", npar, records)
-    return N.compile_function(ca.Function("fv_observe", [Z, P], [one.map(records)(Z, P)]))
+    Z, P = ca.MX.sym("Z", nz, records), ca.MX.sym("p", npar)
+    mapped = one.map("observe_map", "serial", records, [1], [])  # p is shared, not repeated
+    from formation_verify.integrators import default_flags
+    return N.compile_function(ca.Function("fv_observe", [Z, P], [mapped(Z, P)]), flags=default_flags())
+
+
+def _observe(scenario: Scenario, Z: np.ndarray, phase: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """The observations (errors, controls, velocities) at the states ``Z`` (nz x T), column k with
+    the parameters ``P[:, phase[k]]``: one compiled call per phase and chunk of output times."""
+    ref = scenario.spec.reference
+    T = Z.shape[1]
+    C = max(1, min(_OBSERVE_CHUNK, T))
+    obs = _observer(tuple(scenario.spec.formation.leaders), scenario.model, ref.v0, ref.w0, C)
+    Y = None
+    for k in np.unique(phase):
+        idx = np.flatnonzero(phase == k)
+        p = np.asfortranarray(P[:, k])
+        for a in range(0, len(idx), C):
+            cols = idx[a:a + C]
+            if len(cols) == C and cols[-1] - cols[0] == C - 1:  # a contiguous block: a view, no copy
+                Zc = Z[:, cols[0]:cols[-1] + 1]
+            else:
+                Zc = Z[:, np.concatenate([cols, np.full(C - len(cols), cols[-1])])]
+            Yc = obs(Zc, p)[0]
+            if Y is None:
+                Y = np.empty((Yc.shape[0], T), order="F")
+            Y[:, cols] = Yc[:, :len(cols)]
+    return Y
 
 
 def _segments(scenario: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -245,7 +290,7 @@ def _run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None =
     """:func:`_run` with the error-controlled DOP853 (:mod:`formation_verify.integrators`).
 
     Returns z at the output times (nz, M+1), the observations (ny, M+1), the driver's
-    statistics and the parameter column of each output time."""
+    statistics and ``(P, phase)``: the parameter columns and the column of each output time."""
     from formation_verify import integrators
     sc = scenario
     rtol = sc.rtol if rtol is None else rtol
@@ -255,18 +300,30 @@ def _run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None =
     kernel = integrators.closed_loop_kernel(leaders, sc.model, ref.v0, ref.w0, sc.method, _SMALL)
     seg_end, seg_p, seg_d, rec, P, D = _segments(sc)
     S = len(seg_end)
-    J = max(1, min(chunks, S))
-    bounds = np.linspace(0, S, J + 1).round().astype(int)
-    t, x, h = 0.0, z0[1:].copy(), sc.step
-    records = [z0[1:, None]]
+    # chunks (for the progress bar) end only at recorded events (a parameter or disturbance
+    # change, or the end): there the integrator restarts anyway, so chunking changes nothing
+    event = np.ones(S, dtype=bool)
+    event[:-1] = (seg_p[1:] != seg_p[:-1]) | (seg_d[1:] != seg_d[:-1])
+    cand = np.flatnonzero(event & (rec != 0)) + 1  # possible chunk ends (exclusive), includes S
+    J = max(1, min(chunks, len(cand)))
+    picks = np.unique(np.searchsorted(cand, np.linspace(0, S, J + 1)[1:] - 1e-9))
+    bounds = np.concatenate([[0], cand[np.minimum(picks, len(cand) - 1)]])
+    bounds = np.unique(bounds)
+    M = int(np.count_nonzero(rec))
+    tgrid = np.arange(M + 1) * sc.output_step
+    Z = np.empty((z0.size, M + 1), order="F")  # [t; x] at the output times; the driver writes into it
+    Z[0] = tgrid
+    Z[1:, 0] = z0[1:]
+    t, x, h, col = 0.0, z0[1:].copy(), sc.step, 1
     stats: dict[str, float] = {}
     with _progress(J, progress, sc.name) as bar:
         for a, b in zip(bounds[:-1], bounds[1:]):
             if b <= a:
                 continue
+            R = int(np.count_nonzero(rec[a:b]))
             X, h, st = kernel.run(t, x, seg_end[a:b], seg_p[a:b], seg_d[a:b], rec[a:b], P, D, rtol=rtol, atol=atol,
-                                  h0=h, hmax=sc.step)
-            records.append(X)
+                                  h0=h, hmax=sc.step, out=Z[1:, col:col + R])
+            col += R
             for key, v in st.items():
                 if key in ("min_step",):
                     stats[key] = min(stats.get(key, math.inf), v)
@@ -279,19 +336,14 @@ def _run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None =
             t = float(seg_end[b - 1])
             x = X[:, -1] if X.shape[1] else x
             bar.update(1)
-    Xall = np.hstack(records)
-    if not np.all(np.isfinite(Xall)):
+    if not np.all(np.isfinite(Z)):
         raise SpecError("simulation", "the simulation diverged (non-finite state)")
-    M = Xall.shape[1] - 1
-    tgrid = np.arange(M + 1) * sc.output_step
-    Z = np.vstack([tgrid[None, :], Xall])
     phase = np.zeros(M + 1, dtype=int)
     for k, sw in enumerate(sc.switches, start=1):
         phase[tgrid >= sw.time - 1e-9 * max(1.0, sw.time)] = k
-    Pcols = np.asfortranarray(P[:, phase])  # right-continuous: the sample at a switch uses the new offsets
-    obs = _observer(leaders, sc.model, ref.v0, ref.w0, M + 1)
-    Y = obs(Z, Pcols)[0]
-    return Z, Y, stats, Pcols
+    # right-continuous: the sample at a switch uses the new offsets
+    Y = _observe(sc, Z, phase, P)
+    return Z, Y, stats, (P, phase)
 
 
 # -- trajectory ---------------------------------------------------------------------------
@@ -395,9 +447,11 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
                       "steps": int(stats["accepted_steps"]), "rejected_steps": int(stats["rejected_steps"]),
                       "rhs_evaluations": int(stats["rhs_evaluations"]), "min_step": stats["min_step"],
                       "max_step_taken": stats["max_step_taken"],
+                      "interpolated_outputs": int(stats.get("interpolated_outputs", 0)),
                       "error_control": "DOP853 embedded error estimate per step: accepted when err <= 1 with "
-                                       "scale atol + rtol max(|x|, |x_next|); restarts at every output time, "
-                                       "switch and disturbance sample"})
+                                       "scale atol + rtol max(|x|, |x_next|); steps end exactly at every switch "
+                                       "and disturbance sample (restart there); other output times are "
+                                       "interpolated with DOP853's 7th-order dense output"})
     if estimate_error and adaptive:
         Z2, Y2, _, _ = _run_adaptive(scenario, z0, progress=progress, rtol=scenario.rtol / 1000,
                                   atol=scenario.atol / 1000)
@@ -409,9 +463,13 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
         factor = 2 ** integ["order"] / (2 ** integ["order"] - 1)
         integ["error_estimate_states"] = float(np.max(np.abs(Z2[1:] - Z[1:])) * factor)
         integ["error_estimate_errors"] = float(np.max(np.abs(Y2[:3 * n] - Y[:3 * n])) * factor)
-    P = P_out if adaptive else _columns(scenario, scenario.output_step, 1, len(t))[0]
     npar = len(N.PARAMETER_NAMES[model])
-    offsets = P.T.reshape(len(t), n, npar)[:, :, 0:3]
+    if adaptive:
+        P_phase, phase = P_out
+        offsets = P_phase.T.reshape(P_phase.shape[1], n, npar)[:, :, 0:3][phase]
+    else:
+        P = _columns(scenario, scenario.output_step, 1, len(t))[0]
+        offsets = P.T.reshape(len(t), n, npar)[:, :, 0:3]
     dist = np.zeros((len(t), n, len(N.DISTURBANCE_CHANNELS[model])))
     if scenario.disturbances:
         index = np.floor(t / scenario.disturbance_sample_time + 1e-9).astype(int)
@@ -537,7 +595,10 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
     ``numpy.random.default_rng(seed)``.  The compiled run (the same C as
     :func:`simulate`) is loaded with ``casadi.external`` and evaluated by
     ``Function.map(batch, "thread", threads)``.  Every sample sees the same
-    disturbance realisation.
+    disturbance realisation.  A scenario with an error-controlled method
+    (``dop853-adaptive``) runs the adaptive integrator itself per sample (same ``rtol``,
+    ``atol`` and largest step as :func:`simulate`), ``threads`` samples at a time; its
+    accuracy is never traded for a fixed step.
 
     Parameters
     ----------
@@ -563,6 +624,16 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
     poses = np.empty((n_samples, n, 3))
     poses[:, :, :2] = base[None, :, :2] + rng.uniform(-position_spread, position_spread, (n_samples, n, 2))
     poses[:, :, 2] = base[None, :, 2] + rng.uniform(-heading_spread, heading_spread, (n_samples, n))
+    if sc.method in N.ADAPTIVE_METHODS:
+        Y, final = _monte_carlo_adaptive(sc, poses, threads, progress)
+        M = Y.shape[2] - 1
+        t = np.arange(M + 1) * record
+        errors, commands, velocities = _split(sc, Y)
+        phases = sc.phases()
+        ft = formation_times(t, np.moveaxis(errors, 1, 0), phases[0][0], phases[0][1], sc.formation_tolerance,
+                             closed=phases[0][1] >= sc.duration)
+        return MonteCarloResult(t, poses, errors, commands, velocities, final, ft, np.max(np.abs(errors), axis=1),
+                                scenario, seed, time.perf_counter() - start)
     steps, M = _grid(sc, record)
     P, D = _columns(sc, record, steps, M + 1)
     ref = sc.spec.reference
@@ -591,6 +662,28 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
                          closed=phases[0][1] >= sc.duration)
     return MonteCarloResult(t, poses, errors, commands, velocities, final, ft, np.max(np.abs(errors), axis=1),
                             scenario, seed, time.perf_counter() - start)
+
+
+def _monte_carlo_adaptive(sc: Scenario, poses: np.ndarray, threads: int, progress: bool | None
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`monte_carlo` of an error-controlled scenario: the adaptive integrator (same
+    tolerances and largest step as :func:`simulate`) per sample, ``threads`` samples at a time
+    (the compiled code releases the GIL).  Returns the observations (N, ny, T) and final states."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        Z, Y, _, _ = _run_adaptive(sc, _initial_state(sc, pose), progress=False)
+        return Y, Z[1:, -1]
+
+    first = one(poses[0])  # compiles (or loads) the kernels once, before the threads start
+    out = [first]
+    with _progress(len(poses), progress, f"monte carlo {sc.name}") as bar:
+        bar.update(1)
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            for res in pool.map(one, poses[1:]):
+                out.append(res)
+                bar.update(1)
+    return np.stack([y for y, _ in out]), np.stack([f for _, f in out])
 
 
 # -- files ----------------------------------------------------------------------------------

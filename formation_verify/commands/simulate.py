@@ -145,7 +145,9 @@ def _print_summary(summary: dict, out: str) -> None:
     integ = summary["integrator"]
     lines = [f"simulated {summary['scenario']['name']}: {summary['scenario']['robots']} robots, "
              f"{summary['scenario']['model']} model, {summary['scenario']['duration']:g} s "
-             f"({integ['method']}, step {integ['step']:g} s)"]
+             + (f"({integ['method']}, max step {integ['max_step']:g} s, rtol {integ['rtol']:g}, "
+                f"atol {integ['atol']:g}: {integ['steps']} steps, {integ.get('interpolated_outputs', 0)} "
+                f"outputs interpolated)" if "rtol" in integ else f"({integ['method']}, step {integ['step']:g} s)")]
     if "error_estimate_states" in integ:
         lines.append(f"  integration error estimate: states {integ['error_estimate_states']:.2e}, "
                      f"errors {integ['error_estimate_errors']:.2e}")
