@@ -116,6 +116,14 @@ def _table(value: Any, key: str, allowed: Sequence[str]) -> Mapping[str, Any]:
     return value
 
 
+
+def _tables(section: Mapping[str, Any], dotted: str, what: str, allowed) -> list[tuple[str, dict]]:
+    """The list of tables ``section[name]`` (e.g. ``schedule.switches``), each validated, with its dotted key."""
+    raw = section.get(dotted.rsplit(".", 1)[1], [])
+    if not isinstance(raw, (list, tuple)):
+        raise SpecError(dotted, f"expected a list of {what} tables")
+    return [(f"{dotted}[{k}]", _table(item, f"{dotted}[{k}]", allowed)) for k, item in enumerate(raw)]
+
 def _multiple(value: float, unit: float) -> bool:
     k = round(value / unit)
     return k >= 1 and abs(k * unit - value) <= _GRID_TOL * max(1.0, value)
@@ -448,24 +456,14 @@ def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
             raise SpecError("simulation.initial_velocities", "only the dynamic model has velocity states")
         kw["initial_velocities"] = _rows(sim["initial_velocities"], spec.robots, 2, "simulation.initial_velocities")
     switches = []
-    raw_switches = sched.get("switches", [])
-    if not isinstance(raw_switches, (list, tuple)):
-        raise SpecError("schedule.switches", "expected a list of {time, offsets} tables")
-    for k, raw in enumerate(raw_switches):
-        key = f"schedule.switches[{k}]"
-        raw = _table(raw, key, _SWITCH_KEYS)
+    for key, raw in _tables(sched, "schedule.switches", "{time, offsets}", _SWITCH_KEYS):
         for need in _SWITCH_KEYS:
             if need not in raw:
                 raise SpecError(f"{key}.{need}", "missing")
         time = _positive(raw["time"], f"{key}.time")
         switches.append(Switch(time, _rows(raw["offsets"], spec.robots, 3, f"{key}.offsets")))
     signals = []
-    raw_signals = dist.get("signals", [])
-    if not isinstance(raw_signals, (list, tuple)):
-        raise SpecError("disturbance.signals", "expected a list of {robot, channel, ...} tables")
-    for k, raw in enumerate(raw_signals):
-        key = f"disturbance.signals[{k}]"
-        raw = _table(raw, key, _SIGNAL_KEYS)
+    for key, raw in _tables(dist, "disturbance.signals", "{robot, channel, ...}", _SIGNAL_KEYS):
         if "robot" not in raw:
             raise SpecError(f"{key}.robot", "missing")
         robot = _int(raw["robot"], f"{key}.robot", 1)
