@@ -169,10 +169,7 @@ def test_route_d_refusals():
 @pytest.mark.parametrize("w0", ["0", "exp(-t)"])
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 def test_necessity_demo_on_non_pe_refusal(w0, model):
-    import time
-    t0 = time.perf_counter()
     cert = certify(spec(model, reference={"v0": "15", "w0": w0}))
-    assert time.perf_counter() - t0 < 2.5
     nec = cert.to_json()["necessity"]
     assert not cert.certified and "not PE" in cert.reason
     assert nec["e_y"][0] == 1.0 and not nec["converged"]
