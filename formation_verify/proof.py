@@ -6,7 +6,6 @@ module turns it into an ordered list of claims.
 """
 from __future__ import annotations
 
-import random
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Callable, Iterable, Sequence
@@ -16,7 +15,6 @@ import sympy as sp
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, Claim, identical
 from formation_verify.spec import Spec
 from formation_verify.symbolic.stacked import Stack, robot
-from formation_verify.symbolic.symbols import PAIR, t
 
 __all__ = ["ProofContext", "prove", "rows_identical", "all_hold"]
 
@@ -41,11 +39,6 @@ class ProofContext:
         f = self.spec.formation
         return Stack(f.leaders, self.model, {i: f.offset(i)[2] for i in range(1, f.n + 1)})
 
-    @cached_property
-    def generic_stack(self) -> Stack:
-        """The same tree with the heading offsets left symbolic."""
-        return Stack(self.spec.formation.leaders, self.model)
-
     def gain_values(self) -> dict[sp.Symbol, sp.Expr]:
         """robot(i).c*_i -> this spec's exact gain value."""
         g = self.spec.gains
@@ -58,10 +51,6 @@ class ProofContext:
     @property
     def w0(self) -> sp.Expr:
         return self.spec.reference.w0_expr
-
-    @property
-    def reference_symbol(self) -> sp.Symbol:
-        return t
 
 
 def all_hold(checks: Iterable[Check], *, label: str) -> Check:

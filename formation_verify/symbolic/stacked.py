@@ -137,20 +137,13 @@ class Stack:
             return {r.w: self.instantiate(ctl[PAIR.w], i), r.v: self.instantiate(ctl[PAIR.v], i)}
         return {r.w: self.instantiate(PAIR.wL + PAIR.e_w, i), r.v: self.instantiate(PAIR.vL + PAIR.e_v, i)}
 
-    def velocities_at_x2_zero(self) -> dict[sp.Symbol, sp.Expr]:
-        """Every w_k equals w_0 when x2 = 0 (e_th = 0, and e_w = 0 for the dynamic model).
+    def x2_zero(self, i: int) -> dict[sp.Symbol, sp.Expr]:
+        """Substitution x2 = 0 for robot i's rows: its own x2, and its and its leader's w set to w_0.
 
-        Follows from the one-step recursions by induction down the tree; the claim
-        ``sums`` in the proofs checks the recursion itself.
+        Every w_k equals w_0 when x2 = 0 (e_th = 0, and e_w = 0 for the dynamic model), by
+        induction down the tree on the one-step recursions; the ``sum`` claims of the proofs
+        check those recursions.
         """
-        return {robot(k).w: PAIR.w0 for k in self.robots}
-
-    def x2_zero(self, i: int | None = None) -> dict[sp.Symbol, sp.Expr]:
-        """Substitution x2 = 0: for robot i's rows only (its own x2, its and its leader's w), or all."""
-        if i is None:
-            out = {s: 0 for k in self.robots for s in self.x2(k)}
-            out.update(self.velocities_at_x2_zero())
-            return out
         out = {s: 0 for s in self.x2(i)}
         out.update({robot(k).w: PAIR.w0 for k in (i, self.leader(i)) if k})
         return out
