@@ -11,6 +11,10 @@ The package attributes below load lazily, so the command line starts fast:
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import importlib.util
+import sys
+from pathlib import Path
 from typing import Any
 
 __version__ = "0.1.0"
@@ -29,6 +33,40 @@ _LAZY = {
 }
 
 __all__ = ["__version__", *_LAZY]
+
+
+class _SourceTreeProofs(importlib.abc.MetaPathFinder):
+    """Resolve ``formation_verify.proofs`` to the ``proofs/`` folder beside *this* package.
+
+    In a source tree (a checkout, an editable install) ``proofs/`` lives at the top of the
+    repository and is mapped to ``formation_verify.proofs`` by setuptools' ``package-dir``.
+    An editable install resolves that mapping through a finder of its own, which points at
+    the tree that was installed: running a *second* checkout would then take
+    ``formation_verify`` from one tree and ``formation_verify.proofs`` from the other. This
+    finder, placed first, binds the proofs to the tree this very file comes from. A wheel
+    install ships ``formation_verify/proofs/`` inside the package and needs no finder.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+
+    def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> Any:
+        if fullname != __name__ + ".proofs":
+            return None
+        return importlib.util.spec_from_file_location(
+            fullname, self.folder / "__init__.py", submodule_search_locations=[str(self.folder)])
+
+
+def _bind_proofs() -> None:
+    here = Path(__file__).resolve().parent
+    source_proofs = here.parent / "proofs"
+    if (here / "proofs" / "__init__.py").is_file() or not (source_proofs / "__init__.py").is_file():
+        return
+    if not any(isinstance(f, _SourceTreeProofs) for f in sys.meta_path):
+        sys.meta_path.insert(0, _SourceTreeProofs(source_proofs))
+
+
+_bind_proofs()
 
 
 def __getattr__(name: str) -> Any:
