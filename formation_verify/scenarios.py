@@ -27,7 +27,11 @@ import numpy as np
 
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant
-from formation_verify.numeric import ADAPTIVE_METHODS, DISTURBANCE_CHANNELS, RK_METHODS
+from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_RTOL, FORMATION_TOLERANCE, GRID_TOL, MAX_FIXED_STEPS,
+                                       STEADY_WINDOW)
+from formation_verify.numeric.compose import disturbance_channels
+from formation_verify.numeric.declarations import MODEL_NAMES, get_model
+from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS
 from formation_verify.spec import (PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
 
 __all__ = [
@@ -36,6 +40,9 @@ __all__ = [
     "DISTURBANCE_KINDS",
     "Switch",
     "Disturbance",
+    "PAPER_DISTURBANCE",
+    "PAPER_DISTURBANCE_STEP",
+    "with_paper_disturbance",
     "Scenario",
     "paper",
     "chain",
@@ -59,7 +66,6 @@ _DISTURBANCE_KEYS = ("seed", "sample_time", "signals")
 _SIGNAL_KEYS = ("robot", "channel", "kind", "std", "bound", "value")
 _SCHEDULE_KEYS = ("switches",)
 _SWITCH_KEYS = ("time", "offsets")
-_GRID_TOL = 1e-9
 
 
 # -- validation helpers ----------------------------------------------------------------
@@ -126,7 +132,7 @@ def _tables(section: Mapping[str, Any], dotted: str, what: str, allowed) -> list
 
 def _multiple(value: float, unit: float) -> bool:
     k = round(value / unit)
-    return k >= 1 and abs(k * unit - value) <= _GRID_TOL * max(1.0, value)
+    return k >= 1 and abs(k * unit - value) <= GRID_TOL * max(1.0, value)
 
 
 # -- schedule and disturbances ---------------------------------------------------------
@@ -153,7 +159,7 @@ class Disturbance:
     robot : int
         1-based robot index.
     channel : str
-        One of :data:`~formation_verify.numeric.DISTURBANCE_CHANNELS` of the model:
+        One of :func:`~formation_verify.numeric.compose.disturbance_channels` of the model:
         ``v``/``w`` add to the velocities driving the kinematics (1)/(22a-c),
         ``x``/``y``/``th`` to the pose derivatives, ``v_dot``/``w_dot`` to (22d-e).
     kind : {"gaussian", "uniform", "constant"}
@@ -175,14 +181,44 @@ class Disturbance:
         if self.kind not in DISTURBANCE_KINDS:
             raise SpecError("disturbance.signals.kind",
                             f"expected one of {', '.join(DISTURBANCE_KINDS)}, got {self.kind!r}")
-        if self.channel not in DISTURBANCE_CHANNELS["dynamic"]:
+        channels = _all_channels()
+        if self.channel not in channels:
             raise SpecError("disturbance.signals.channel", f"expected one of "
-                            f"{', '.join(DISTURBANCE_CHANNELS['dynamic'])}, got {self.channel!r}")
+                            f"{', '.join(channels)}, got {self.channel!r}")
         object.__setattr__(self, "std", _nonnegative(self.std, "disturbance.signals.std"))
         object.__setattr__(self, "bound", _positive(self.bound, "disturbance.signals.bound"))
         object.__setattr__(self, "value", _float(self.value, "disturbance.signals.value"))
         if abs(self.value) > self.bound:
             raise SpecError("disturbance.signals.value", f"|{self.value:g}| exceeds the bound {self.bound:g}")
+
+
+def _all_channels() -> tuple[str, ...]:
+    """Every disturbance channel of some declared model (a Disturbance is checked against its model later)."""
+    out: list[str] = []
+    for name in MODEL_NAMES:
+        out += [c for c in disturbance_channels(name) if c not in out]
+    return tuple(out)
+
+
+#: The paper's robustness disturbance (Section 4): a zero-mean Gaussian delta_v on R2's
+#: kinematics (channel ``v``), std 0.5/3, clipped to +-0.5 (the defaults of :class:`Disturbance`).
+PAPER_DISTURBANCE = Disturbance(robot=2, channel="v")
+#: Hold time of the paper's disturbance samples [s]; the integrator step is reduced to it.
+PAPER_DISTURBANCE_STEP = 0.01
+
+
+def with_paper_disturbance(scenario: "Scenario", *, key: str = "disturbance") -> "Scenario":
+    """``scenario`` plus :data:`PAPER_DISTURBANCE`, with the step reduced to :data:`PAPER_DISTURBANCE_STEP`.
+
+    The step is reduced only when it is larger and the output grid stays a multiple of it,
+    so that each sample is held exactly.  SpecError (``key``) for fewer than 2 robots.
+    """
+    if scenario.n < 2:
+        raise SpecError(key, f"the paper's disturbance acts on R2, but there is {scenario.n} robot")
+    step = scenario.step
+    if step > PAPER_DISTURBANCE_STEP and round(scenario.output_step / PAPER_DISTURBANCE_STEP, 9).is_integer():
+        step = PAPER_DISTURBANCE_STEP
+    return scenario.with_options(disturbances=scenario.disturbances + (PAPER_DISTURBANCE,), step=step)
 
 
 # -- scenario --------------------------------------------------------------------------
@@ -240,10 +276,10 @@ class Scenario:
     method: str = "dop853"
     step: float = 0.05
     output_step: float = 0.05
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    formation_tolerance: float = 0.05
-    steady_window: float = 10.0
+    rtol: float = ADAPTIVE_RTOL
+    atol: float = ADAPTIVE_ATOL
+    formation_tolerance: float = FORMATION_TOLERANCE
+    steady_window: float = STEADY_WINDOW
     name: str = "scenario"
 
     def __post_init__(self) -> None:
@@ -253,11 +289,12 @@ class Scenario:
         S = "simulation"
         object.__setattr__(self, "initial_poses", _rows(self.initial_poses, n, 3, f"{S}.initial_poses"))
         object.__setattr__(self, "r0_pose", _rows([self.r0_pose], 1, 3, f"{S}.r0_pose")[0])
-        if self.spec.model == "dynamic":
-            vel = self.initial_velocities if self.initial_velocities is not None else [(0.0, 0.0)] * n
-            object.__setattr__(self, "initial_velocities", _rows(vel, n, 2, f"{S}.initial_velocities"))
+        nv = len(get_model(self.spec.model).velocity_states)
+        if nv:
+            vel = self.initial_velocities if self.initial_velocities is not None else [(0.0,) * nv] * n
+            object.__setattr__(self, "initial_velocities", _rows(vel, n, nv, f"{S}.initial_velocities"))
         elif self.initial_velocities is not None:
-            raise SpecError(f"{S}.initial_velocities", "only the dynamic model has velocity states")
+            raise SpecError(f"{S}.initial_velocities", f"the {self.spec.model} model has no velocity states")
         duration = _positive(self.duration, f"{S}.duration")
         if self.method not in RK_METHODS:
             raise SpecError(f"{S}.method", f"expected one of {', '.join(RK_METHODS)}, got {self.method!r}")
@@ -268,7 +305,7 @@ class Scenario:
             raise SpecError(f"{S}.output_step", f"{out:g} s is not a multiple of the step {step:g} s")
         if not _multiple(duration, out):
             raise SpecError(f"{S}.duration", f"{duration:g} s is not a multiple of output_step {out:g} s")
-        if duration / step > 5e7:
+        if duration / step > MAX_FIXED_STEPS:
             raise SpecError(f"{S}.step", f"{duration / step:.3g} steps is too many; use a larger step")
         object.__setattr__(self, "duration", duration)
         object.__setattr__(self, "step", step)
@@ -290,7 +327,7 @@ class Scenario:
             if not _multiple(sw.time, out):
                 raise SpecError(f"{key}.time", f"{sw.time:g} s is not on the output grid (output_step {out:g} s)")
             last = sw.time
-        channels = DISTURBANCE_CHANNELS[self.spec.model]
+        channels = disturbance_channels(self.spec.model)
         for k, dist in enumerate(self.disturbances):
             key = f"disturbance.signals[{k}]"
             if not isinstance(dist, Disturbance):
@@ -314,7 +351,7 @@ class Scenario:
 
     @property
     def model(self) -> str:
-        """``"kinematic"`` or ``"dynamic"``."""
+        """The model's name (:data:`~formation_verify.numeric.declarations.MODEL_NAMES`)."""
         return self.spec.model
 
     def phases(self) -> list[tuple[float, float, np.ndarray]]:
@@ -362,11 +399,9 @@ def paper(model: str = "kinematic", disturbance: bool = False) -> Scenario:
     """
     spec = paper_spec(model)
     line = tuple(tuple(float(v) for v in row) for row in PAPER_LINE_OFFSETS)
-    kw: dict[str, Any] = {}
-    if disturbance:
-        kw = {"disturbances": (Disturbance(robot=2, channel="v"),), "step": 0.01}
-    return Scenario(spec, PAPER_INITIAL_POSES, switches=(Switch(PAPER_SWITCH_TIME, line),),
-                    name=f"paper-{model}" + ("-disturbed" if disturbance else ""), **kw)
+    sc = Scenario(spec, PAPER_INITIAL_POSES, switches=(Switch(PAPER_SWITCH_TIME, line),),
+                  name=f"paper-{model}" + ("-disturbed" if disturbance else ""))
+    return with_paper_disturbance(sc) if disturbance else sc
 
 
 def chain_formation(n: int, spacing: float = 1.0) -> Formation:
@@ -414,8 +449,7 @@ def chain(n: int, model: str = "kinematic", duration: float = 120.0, *, seed: in
     """
     n = _int(n, "robots", 1)
     base = paper_spec(model)
-    gains = {"kinematic": {"c1": 2, "c2": 5}, "dynamic": {"c3": [12] + [17] * (n - 1), "c4": 5, "c5": 10,
-                                                          "c6": 10}}[base.model]
+    gains = get_model(base.model).paper_gains(n)
     formation = chain_formation(n)
     spec = Spec(base.model, n, Reference("15", "3"), Gains.from_user(gains, n, base.model), formation,
                 source="chain")
@@ -452,9 +486,10 @@ def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
     else:
         poses = seeded_initial_poses(spec.formation, seed, r0_pose=r0)
     if "initial_velocities" in sim:
-        if spec.model != "dynamic":
-            raise SpecError("simulation.initial_velocities", "only the dynamic model has velocity states")
-        kw["initial_velocities"] = _rows(sim["initial_velocities"], spec.robots, 2, "simulation.initial_velocities")
+        nv = len(get_model(spec.model).velocity_states)
+        if not nv:
+            raise SpecError("simulation.initial_velocities", f"the {spec.model} model has no velocity states")
+        kw["initial_velocities"] = _rows(sim["initial_velocities"], spec.robots, nv, "simulation.initial_velocities")
     switches = []
     for key, raw in _tables(sched, "schedule.switches", "{time, offsets}", _SWITCH_KEYS):
         for need in _SWITCH_KEYS:
@@ -483,7 +518,7 @@ def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
         except SpecError as err:
             raise SpecError(err.key.replace("disturbance.signals", key), err.problem) from None
     if signals and "step" not in kw and "output_step" not in kw:
-        kw["step"] = 0.01  # as paper(disturbance=True): each 0.01 s sample held exactly
+        kw["step"] = PAPER_DISTURBANCE_STEP  # as paper(disturbance=True): each 0.01 s sample held exactly
     if "seed" in dist:
         kw["disturbance_seed"] = _int(dist["seed"], "disturbance.seed", 0)
     if "sample_time" in dist:

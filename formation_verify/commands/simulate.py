@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Iterator
 
 from formation_verify.errors import SpecError
+from formation_verify.spec import MODELS
 
 __all__ = ["HELP", "add_arguments", "run", "atomic_output_dir", "scenario_from_args"]
 
@@ -70,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", nargs="?", metavar="CONFIG",
                         help="TOML set-up file with optional [simulation], [schedule], [disturbance] sections "
                              "(default: the paper's Section 4 set-up)")
-    parser.add_argument("--model", choices=("kinematic", "dynamic"), default=None,
+    parser.add_argument("--model", choices=MODELS, default=None,
                         help="model (default: the CONFIG's, or kinematic)")
     parser.add_argument("--robots", type=int, default=None, metavar="N",
                         help="a chain of N robots in a column with seeded initial poses (N = 5: the paper's set-up)")
@@ -100,11 +101,7 @@ def scenario_from_args(args: argparse.Namespace):
                                        f"{args.model} model")
         sc = scenarios.scenario_from_spec(spec, name=Path(args.config).stem)
         if args.disturbance:
-            if sc.n < 2:
-                raise SpecError("--disturbance", "the paper's disturbance acts on R2, but there is 1 robot")
-            step = 0.01 if sc.step > 0.01 and round(sc.output_step / 0.01, 9).is_integer() else sc.step
-            sc = sc.with_options(disturbances=sc.disturbances + (scenarios.Disturbance(robot=2, channel="v"),),
-                                 step=step)
+            sc = scenarios.with_paper_disturbance(sc, key="--disturbance")
     else:
         model = args.model or "kinematic"
         if args.robots is not None and args.robots < 1:
@@ -114,9 +111,7 @@ def scenario_from_args(args: argparse.Namespace):
         else:
             sc = scenarios.chain(args.robots, model)
             if args.disturbance:
-                if args.robots < 2:
-                    raise SpecError("--disturbance", "the paper's disturbance acts on R2, but there is 1 robot")
-                sc = sc.with_options(disturbances=(scenarios.Disturbance(robot=2, channel="v"),), step=0.01)
+                sc = scenarios.with_paper_disturbance(sc, key="--disturbance")
     if args.duration is not None:
         switches = tuple(s for s in sc.switches if s.time < args.duration)
         sc = sc.with_options(duration=args.duration, switches=switches)

@@ -1,0 +1,150 @@
+"""Simulated trajectories: :class:`Trajectory`, formation times and the per-robot summary."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from formation_verify.defaults import GRID_TOL
+from formation_verify.numeric.declarations import get_model
+from formation_verify.scenarios import Scenario
+
+__all__ = ["Trajectory", "split_observations", "formation_times", "summarize"]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated run, time on the first axis of every array.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Sample times [s], ``T = duration / output_step + 1``.
+    states : ndarray, shape (T, n+1, k)
+        Global states; row 0 is R0, row i robot R_i; the model's plant state
+        (:func:`~formation_verify.numeric.compose.state_names`): kinematic k = 3 (x, y, th),
+        dynamic k = 5 (x, y, th, v, w), R0's v, w being v0(t), w0(t).
+    errors : ndarray, shape (T, n, 3)
+        (e_x, e_y, e_th) of each robot, eqs. (13) rotated by (2), computed from
+        ``states`` by :func:`~formation_verify.numeric.functions.pair_error_function` with the
+        offsets active at each time (the schedule is right-continuous).
+    commands : ndarray, shape (T, n, 2)
+        Controller outputs: (v, w) of (15) (kinematic) or (u1, u2) of (26) (dynamic).
+    velocities : ndarray, shape (T, n, 2)
+        Velocities (v, w): the velocity states of a model that has them (dynamic: the
+        controller commands forces), else ``commands``.  Neither includes the disturbance.
+    disturbance : ndarray, shape (T, n, n_channels)
+        Disturbance active at each time, channels :func:`~formation_verify.numeric.compose.disturbance_channels`.
+    offsets : ndarray, shape (T, n, 3)
+        Offsets (dx, dy, dth) of (13) active at each time.
+    scenario : Scenario
+    integrator : dict
+        ``method``, ``order``, ``step``, ``output_step``, ``steps``, ``wall_time`` [s] and,
+        when estimated, ``error_estimate_states`` / ``error_estimate_errors`` (max abs).
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    errors: np.ndarray
+    commands: np.ndarray
+    velocities: np.ndarray
+    disturbance: np.ndarray
+    offsets: np.ndarray
+    scenario: Scenario = field(repr=False)
+    integrator: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of robots."""
+        return self.errors.shape[1]
+
+
+def split_observations(scenario: Scenario, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Observations ``Y`` (..., 7n, T) -> errors (..., T, n, 3), commands and velocities (..., T, n, 2)."""
+    n = scenario.n
+    T = Y.shape[-1]
+    lead = Y.shape[:-2]
+    e = Y[..., 0:3 * n, :].reshape(*lead, n, 3, T)
+    u = Y[..., 3 * n:5 * n, :].reshape(*lead, n, 2, T)
+    v = Y[..., 5 * n:7 * n, :].reshape(*lead, n, 2, T)
+    move = lambda a: np.moveaxis(a, -1, -3)  # noqa: E731 - (..., n, c, T) -> (..., T, n, c)
+    return move(e), move(u), move(v)
+
+
+
+def formation_times(t: np.ndarray, errors: np.ndarray, start: float, end: float, tol: float,
+                    *, closed: bool = True) -> np.ndarray:
+    """Time after ``start`` from which each robot stays in formation until ``end``.
+
+    A robot is in formation when max(|e_x|, |e_y|, |e_th|) <= ``tol``.  Returns, per
+    robot (last axis of ``errors[..., n, 3]``), the first sample time t* in the phase
+    such that the condition holds at every later sample of the phase, minus ``start``;
+    NaN when it does not hold at the phase's last sample.  The phase is [start, end]
+    (``closed``) or [start, end) (a phase ending at a switch: the sample at the switch
+    already uses the new offsets).  ``errors`` has shape (T, ..., n, 3).
+    """
+    mask = (t >= start - GRID_TOL) & ((t <= end + GRID_TOL) if closed else (t < end - GRID_TOL))
+    tt, ee = t[mask], np.max(np.abs(errors[mask]), axis=-1)  # (T', ..., n)
+    bad = ee > tol
+    last_bad = np.where(bad.any(axis=0), bad.shape[0] - 1 - np.argmax(bad[::-1], axis=0), -1)
+    out = np.full(last_bad.shape, np.nan)
+    ok = last_bad < bad.shape[0] - 1
+    out[ok] = tt[last_bad[ok] + 1] - start
+    return out
+
+
+def summarize(traj: Trajectory) -> dict[str, Any]:
+    """Per-robot summary: formation times, peak and steady-state errors, peak commands.
+
+    * ``formation_time`` per phase: :func:`formation_times` with the scenario's
+      ``formation_tolerance`` (relative to the phase start; ``None`` if not reached);
+    * ``peak_error``: max |e_x|, |e_y|, |e_th| over the run;
+    * ``steady_state_error`` per phase: max |e_x|, |e_y|, |e_th| over the last
+      ``steady_window`` seconds of the phase;
+    * ``peak_velocity``: max |v|, |w| of :attr:`Trajectory.velocities`;
+      a model with velocity states (whose commands are not velocities, e.g. the forces
+      of (26)) also ``peak_force`` (max |u1|, |u2|).
+    """
+    sc = traj.scenario
+    model = get_model(sc.model)
+    phases = []
+    for start, end, _ in sc.phases():
+        ft = formation_times(traj.t, traj.errors, start, end, sc.formation_tolerance, closed=end >= sc.duration)
+        window = (traj.t >= max(start, end - sc.steady_window) - GRID_TOL) & (traj.t <= end + GRID_TOL)
+        if end < sc.duration:  # the sample at a switch already belongs to the next phase
+            window &= traj.t < end - GRID_TOL
+        steady = np.max(np.abs(traj.errors[window]), axis=0)
+        phases.append({"start": start, "end": end, "formation_time": ft, "steady": steady})
+    robots = []
+    peak = np.max(np.abs(traj.errors), axis=0)
+    peak_vel = np.max(np.abs(traj.velocities), axis=0)
+    peak_u = np.max(np.abs(traj.commands), axis=0)
+    nan = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
+    for i in range(traj.n):
+        row: dict[str, Any] = {
+            "robot": i + 1,
+            "formation_time": [nan(p["formation_time"][i]) for p in phases],
+            "peak_error": dict(zip(("x", "y", "th"), map(float, peak[i]))),
+            "steady_state_error": [dict(zip(("x", "y", "th"), map(float, p["steady"][i]))) for p in phases],
+            "peak_velocity": dict(zip(("v", "w"), map(float, peak_vel[i]))),
+        }
+        if model.velocity_states:  # the commands are not the velocities: report them too
+            row["peak_force"] = dict(zip(model.input_names, map(float, peak_u[i])))
+        robots.append(row)
+    all_ft = [p["formation_time"] for p in phases]
+    return {
+        "scenario": sc.describe(),
+        "integrator": dict(traj.integrator),
+        "definitions": {
+            "formation_time": f"first time after the phase start from which max(|e_x|,|e_y|,|e_th|) <= "
+                              f"{sc.formation_tolerance:g} until the phase end (null: not reached)",
+            "steady_state_error": f"max |e| over the last {sc.steady_window:g} s of each phase",
+        },
+        "phases": [{"start": p["start"], "end": p["end"],
+                    "formation_time": None if np.isnan(ft).any() else float(np.max(ft))}
+                   for p, ft in zip(phases, all_ft)],
+        "robots": robots,
+    }
+
+
