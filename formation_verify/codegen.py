@@ -1,4 +1,4 @@
-"""C export of the controllers (15), (26) and one-robot closed-loop RK4 steps.
+"""C export of every declared model's controller ((15), (26)) and one-robot closed-loop RK4 step.
 
 :func:`export_c` writes, into ``out_dir``:
 
@@ -9,7 +9,10 @@
 * ``main.c`` - an example calling the kinematic controller once and printing (v, w).
 
 Every generated function is built from the Functions of :mod:`formation_verify.numeric`,
-themselves translated from the sympy derivation.
+themselves translated from the sympy derivation, for each model of
+:data:`~formation_verify.numeric.declarations.MODEL_NAMES` (names ``<model>_controller``,
+``<model>_step``); the RK4 step is the one Runge-Kutta definition of
+:mod:`formation_verify.numeric.runge_kutta`.
 
 CasADi's generated C leaves some parameters unused (casadi issues #1875, #2014),
 which ``-Wextra -Werror`` rejects; :func:`export_c` therefore inserts ``(void) name;``
@@ -25,11 +28,14 @@ from pathlib import Path
 
 import casadi as ca
 
-from formation_verify import numeric as N
 from formation_verify.errors import SpecError
+from formation_verify.numeric.declarations import MODEL_NAMES, NumericModel, get_model
+from formation_verify.numeric.functions import (controller_function, plant_function, reference_plant_function,
+                                                state_group)
+from formation_verify.numeric.runge_kutta import butcher_tableau, explicit_stages
 
 __all__ = [
-    "CFunction", "EXAMPLE_INPUTS", "exported_functions", "kinematic_step_function", "dynamic_step_function",
+    "CFunction", "EXAMPLE_INPUTS", "exported_functions", "step_function",
     "export_c",
 ]
 
@@ -51,56 +57,48 @@ def _mark_parameters_used(source: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def _rk4(f, z: ca.SX, h: ca.SX) -> ca.SX:
-    """One classical Runge-Kutta step of z' = f(z)."""
-    k1 = f(z)
-    k2 = f(z + h / 2 * k1)
-    k3 = f(z + h / 2 * k2)
-    k4 = f(z + h * k3)
-    return z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+def step_function(name: str) -> ca.Function:
+    """One RK4 step of the model's plant (1)/(22) under its controller (15)/(26), leader data held.
 
-
-def kinematic_step_function() -> ca.Function:
-    """One RK4 step of the kinematic plant (1) under the controller (15).
-
-    The leader's velocities are held over the step (zero-order hold on the data it
-    sends) and its pose is propagated with (1) alongside the follower's.
-    Inputs as :func:`~formation_verify.numeric.kinematic_controller_function` plus
-    ``h`` [1]; output ``pose_next`` [3].
+    The leader's data are held over the step (zero-order hold on what it sends): without
+    velocity states its velocities (inputs ``leader_pose``, ``leader_vel``), else its
+    acceleration if the controller uses it (inputs ``leader_state``[, ``leader_acc``]); its
+    pose is propagated with (1) alongside the follower.  Inputs then the follower's
+    ``pose``/``state``, ``offset``, ``gains``[, parameters] and ``h`` [1]; output
+    ``pose_next``/``state_next``.  The step is :func:`~formation_verify.numeric.runge_kutta.
+    explicit_stages` with the classical RK4 tableau.
     """
-    ctl, plant = N.kinematic_controller_function(), N.kinematic_plant_function()
-    lp, lv, pose, off, gains, h = (ca.SX.sym(n, k) for n, k in
-                                   (("leader_pose", 3), ("leader_vel", 2), ("pose", 3), ("offset", 3),
-                                    ("gains", 2), ("h", 1)))
+    m = get_model(name)
+    ctl, plant, ref = controller_function(name), plant_function(name), reference_plant_function()
+    ns, ng, npar = len(m.plant_state), len(m.gains), len(m.parameters)
+    acc = m.uses_leader_acceleration
+    if m.velocity_states:
+        leader = [("leader_state", ns)] + ([("leader_acc", 2)] if acc else [])
+    else:
+        leader = [("leader_pose", 3), ("leader_vel", 2)]
+    own = [(state_group(m), ns), ("offset", 3), ("gains", ng)] + ([(m.parameter_group, npar)] if npar else [])
+    names = [n for n, _ in leader + own] + ["h"]
+    args = [ca.SX.sym(n, k) for n, k in leader + own + [("h", 1)]]
+    lead, off, gains, params, h = args[:len(leader)], args[len(leader) + 1], args[len(leader) + 2], \
+        args[len(leader) + 3:-1], args[-1]
+    nl = ns if m.velocity_states else 3
 
-    def f(z):
-        zl, zf = z[0:3], z[3:6]
-        return ca.vertcat(plant(zl, lv), plant(zf, ctl(zl, lv, zf, off, gains)))
+    def f(_t: ca.SX, z: ca.SX) -> ca.SX:
+        zl, zf = z[0:nl], z[nl:]
+        if m.velocity_states:
+            lpose, lvel = zl[0:3], zl[3:ns]
+            held = lead[1] if acc else ca.SX.zeros(ns - 3, 1)
+            leader_dot = ca.vertcat(ref(lpose, lvel), held)
+        else:
+            lpose, lvel = zl, lead[1]
+            leader_dot = ref(zl, lvel)
+        vel = [zf[3:ns]] if m.velocity_states else []
+        u = ctl(lpose, lvel, *([lead[1]] if acc else []), zf[0:3], *vel, off, gains, *params)
+        return ca.vertcat(leader_dot, plant(zf, u, *params))
 
-    z = _rk4(f, ca.vertcat(lp, pose), h)
-    return ca.Function("kinematic_step", [lp, lv, pose, off, gains, h], [z[3:6]],
-                       ["leader_pose", "leader_vel", "pose", "offset", "gains", "h"], ["pose_next"])
-
-
-def dynamic_step_function() -> ca.Function:
-    """One RK4 step of the force-controlled plant (22) under the controller (26).
-
-    The leader's accelerations are held over the step; its pose and velocities are
-    propagated with (1) and the held accelerations.  Output ``state_next`` [5].
-    """
-    ctl, plant, kin = N.dynamic_controller_function(), N.dynamic_plant_function(), N.kinematic_plant_function()
-    ls, la, st, off, gains, inertia, h = (ca.SX.sym(n, k) for n, k in
-                                          (("leader_state", 5), ("leader_acc", 2), ("state", 5), ("offset", 3),
-                                           ("gains", 4), ("inertia", 2), ("h", 1)))
-
-    def f(z):
-        zl, zf = z[0:5], z[5:10]
-        u = ctl(zl[0:3], zl[3:5], la, zf[0:3], zf[3:5], off, gains, inertia)
-        return ca.vertcat(kin(zl[0:3], zl[3:5]), la, plant(zf, u, inertia))
-
-    z = _rk4(f, ca.vertcat(ls, st), h)
-    return ca.Function("dynamic_step", [ls, la, st, off, gains, inertia, h], [z[5:10]],
-                       ["leader_state", "leader_acc", "state", "offset", "gains", "inertia", "h"], ["state_next"])
+    z = explicit_stages(f, 0, ca.vertcat(lead[0], args[len(leader)]), h, butcher_tableau("rk4"))
+    out = f"{state_group(m)}_next"
+    return ca.Function(f"{name}_step", args, [z[nl:]], names, [out])
 
 
 @dataclass(frozen=True)
@@ -117,42 +115,46 @@ _UNITS = {
     "leader_pose": "leader R(i-1) pose x [m], y [m], th [rad] (global frame)",
     "leader_vel": "leader velocities v [m/s], w [rad/s]",
     "leader_acc": "leader accelerations v' [m/s^2], w' [rad/s^2]",
-    "leader_state": "leader x [m], y [m], th [rad], v [m/s], w [rad/s]",
     "pose": "own pose x [m], y [m], th [rad] (global frame)",
     "vel": "own velocities v [m/s], w [rad/s]",
-    "state": "own x [m], y [m], th [rad], v [m/s], w [rad/s]",
     "offset": "desired offset dx [m], dy [m], dth [rad] of (13), global frame: leader minus follower",
-    "inertia": "mass m [kg], inertia j [kg m^2]",
     "h": "time step [s]",
-    "vw": "(out) v [m/s], w [rad/s]",
-    "u": "(out) force u1 [N], torque u2 [N m]",
     "pose_next": "(out) own pose after h",
     "state_next": "(out) own state after h",
 }
 
 
-def _gain_doc(f: ca.Function) -> str:
-    if f.size1_in(f.index_in("gains")) == 2:
-        return "c1 [1/s], c2 [1/s] (> 0)"
-    return "c3 [1/s^2], c4 [1/s], c5 [1/s^2], c6 [1/s] (> 0)"
+#: Units of the plant-state entries, for the documentation of ``state`` arguments.
+_STATE_UNITS = {"x": "x [m]", "y": "y [m]", "th": "th [rad]", "v": "v [m/s]", "w": "w [rad/s]"}
+
+
+def _units(m: NumericModel) -> dict[str, str]:
+    """Argument documentation of model ``m``'s functions: the shared entries plus its own."""
+    state = ", ".join(_STATE_UNITS.get(s, s) for s in m.plant_state)
+    return {**_UNITS, "leader_state": f"leader {state}", "state": f"own {state}", "gains": m.gain_units,
+            m.parameter_group: m.parameter_units, m.input_group: m.input_units}
+
+
+def _summaries(m: NumericModel) -> tuple[str, str]:
+    """One-line summaries of model ``m``'s controller and RK4 step, with the paper's equation numbers."""
+    eq = m.equations
+    ctl = f"{m.name.capitalize()} controller, eq. {eq['controller']}" + (
+        f", with velocity errors {eq['recursion']}." if m.velocity_states else ".")
+    held = "accelerations" if m.uses_leader_acceleration else "velocities"
+    step = f"One RK4 step of the {m.name} plant {eq['plant']} under {eq['controller']}; leader {held} held."
+    return ctl, step
 
 
 def exported_functions() -> tuple[CFunction, ...]:
-    """The four exported functions, eqs. (15), (26) and RK4 steps of (1)+(15), (22)+(26)."""
-    table = (
-        ("kinematic_controller", N.kinematic_controller_function(), "Kinematic controller, eq. (15)."),
-        ("dynamic_controller", N.dynamic_controller_function(),
-         "Dynamic controller, eq. (26), with velocity errors (24)."),
-        ("kinematic_step", kinematic_step_function(),
-         "One RK4 step of the kinematic plant (1) under (15); leader velocities held."),
-        ("dynamic_step", dynamic_step_function(),
-         "One RK4 step of the dynamic plant (22) under (26); leader accelerations held."),
-    )
+    """The exported functions: every declared model's controller ((15), (26)), then its RK4 step."""
+    models = [get_model(name) for name in MODEL_NAMES]
+    table = [(f"{m.name}_controller", controller_function(m.name), _summaries(m)[0], m) for m in models]
+    table += [(f"{m.name}_step", step_function(m.name), _summaries(m)[1], m) for m in models]
     out = []
-    for name, f, summary in table:
-        args = tuple(f"{a}[{f.numel_in(k)}]: " + (_gain_doc(f) if a == "gains" else _UNITS[a])
-                     for k, a in enumerate(f.name_in()))
-        args += tuple(f"{a}[{f.numel_out(k)}]: {_UNITS[a]}" for k, a in enumerate(f.name_out()))
+    for name, f, summary, m in table:
+        units = _units(m)
+        args = tuple(f"{a}[{f.numel_in(k)}]: {units[a]}" for k, a in enumerate(f.name_in()))
+        args += tuple(f"{a}[{f.numel_out(k)}]: {units[a]}" for k, a in enumerate(f.name_out()))
         out.append(CFunction(name, f, summary, args))
     return tuple(out)
 

@@ -1,4 +1,4 @@
-"""Tests of the error-controlled DOP853 (formation_verify.integrators): accuracy against a tight
+"""Tests of the error-controlled DOP853 (formation_verify.numeric.adaptive): accuracy against a tight
 scipy reference, events hit exactly, a broken error estimator is caught (no timing assertions)."""
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from formation_verify import integrators as I
+from formation_verify.numeric import adaptive as I
 from formation_verify import numeric as N
 from formation_verify import scenarios as S
-from formation_verify.simulation import _initial_state, _parameters, _segments, monte_carlo, simulate
+from formation_verify.simulation import monte_carlo, simulate
+from formation_verify.simulation.run import _parameters, _segments, initial_state as _initial_state
 
 
 def _rhs_numpy(sc):

@@ -1,7 +1,7 @@
 """Tests of formation_verify.numeric: translation, per-robot Functions, the two views of the loop.
 
 References are built here from the sympy derivation (formation_verify.symbolic)
-independently of numeric.py's own composition, and evaluated with mpmath at 30
+independently of the numeric package's own composition, and evaluated with mpmath at 30
 digits, so the comparison measures only the translation and the argument order.
 """
 from __future__ import annotations
@@ -130,7 +130,7 @@ def test_unsupported_input_raises(expr):
 
 # -- per-robot Functions against the sympy derivation ----------------------------------
 def test_kinematic_controller_agrees_with_sympy():
-    f = N.kinematic_controller_function()
+    f = N.controller_function("kinematic")
     assert f.name_in() == ["leader_pose", "leader_vel", "pose", "offset", "gains"]
     assert f.name_out() == ["vw"]
     rows = _random_rows(13, slice(11, 13), seed=1)
@@ -138,7 +138,7 @@ def test_kinematic_controller_agrees_with_sympy():
 
 
 def test_dynamic_controller_agrees_with_sympy():
-    f = N.dynamic_controller_function()
+    f = N.controller_function("dynamic")
     assert f.name_in() == ["leader_pose", "leader_vel", "leader_acc", "pose", "vel", "offset", "gains", "inertia"]
     rows = _random_rows(21, slice(15, 21), seed=2)
     assert max_rel_err(f, dynamic_reference(), rows) <= RTOL
@@ -162,7 +162,7 @@ def test_swapped_mapping_is_detected():
     # and the published Function called with leader velocities swapped
     swapped = rows.copy()
     swapped[:, [3, 4]] = swapped[:, [4, 3]]
-    worst = max(np.max(np.abs(_call_flat(N.kinematic_controller_function(), s) - ref(r)))
+    worst = max(np.max(np.abs(_call_flat(N.controller_function("kinematic"), s) - ref(r)))
                 for s, r in zip(swapped, rows))
     assert worst > 1e-3
 
@@ -175,8 +175,8 @@ def test_plants_agree_with_models():
     rhs = [rules[sp.Derivative(c, T)].xreplace(names) for c in coords]
     kin = _reference([xF, yF, thF, P.v, P.w], rhs[:3])
     dyn = _reference([xF, yF, thF, P.v, P.w, P.u1, P.u2, P.m, P.j], rhs)
-    assert max_rel_err(N.kinematic_plant_function(), kin, _random_rows(5, slice(3, 3), 4)) <= RTOL
-    assert max_rel_err(N.dynamic_plant_function(), dyn, _random_rows(9, slice(7, 9), 5)) <= RTOL
+    assert max_rel_err(N.plant_function("kinematic"), kin, _random_rows(5, slice(3, 3), 4)) <= RTOL
+    assert max_rel_err(N.plant_function("dynamic"), dyn, _random_rows(9, slice(7, 9), 5)) <= RTOL
 
 
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
@@ -185,7 +185,7 @@ def test_error_dynamics_agree_with_derivation(model):
     gains = [P.c1, P.c2] if model == "kinematic" else [P.c3, P.c4, P.c5, P.c6]
     args = list(ed.state) + [P.vL, P.wL] + gains + [P.dth]
     ref = _reference(args, [ed.rhs[s] for s in ed.state])
-    f = N.kinematic_error_function() if model == "kinematic" else N.dynamic_error_function()
+    f = N.error_function("kinematic") if model == "kinematic" else N.error_function("dynamic")
     k = len(ed.state) + 2
     rows = _random_rows(len(args), slice(k, k + len(gains)), seed=6)
     assert max_rel_err(f, ref, rows) <= RTOL
@@ -218,7 +218,7 @@ def _error_view(leaders, model, v0, w0, params, e0, drop=()):
     """Direct integration of (16)/(27); leader velocities from the sums printed after (16)/(27)."""
     n = len(leaders)
     ns = 3 if model == "kinematic" else 5
-    f = N.kinematic_error_function() if model == "kinematic" else N.dynamic_error_function()
+    f = N.error_function("kinematic") if model == "kinematic" else N.error_function("dynamic")
     t, E = ca.SX.sym("t"), ca.SX.sym("E", n * ns)
     e = [None] + [E[(i - 1) * ns: i * ns] for i in range(1, n + 1)]
     v0e, w0e = N.to_casadi(v0, {T: t}), N.to_casadi(w0, {T: t})

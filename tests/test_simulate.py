@@ -53,7 +53,7 @@ def _direct_errors(traj, t0, t1, offsets_phase):
     """Integrate (16) directly (cvodes, tight) from the errors of ``traj`` at t0; compare on [t0, t1]."""
     sc = traj.scenario
     n = sc.n
-    f = N.kinematic_error_function()
+    f = N.error_function("kinematic")
     c1, c2 = sc.spec.gains.floats("c1"), sc.spec.gains.floats("c2")
     dth = offsets_phase[:, 2]
     E = ca.SX.sym("E", 3 * n)

@@ -78,7 +78,7 @@ _DECLARATIONS: dict[str, NumericModel] = {
         closed_loop=_pair.kinematic_closed_loop,
         plant_rules=lambda robot, inputs: robot.kinematics(),
         paper_gains=lambda n: {"c1": 2, "c2": 5},
-        equations={"plant": "(1)", "controller": "(15)", "closed_loop": "(16)"},
+        equations={"plant": "(1)", "controller": "(15)", "closed_loop": "(16)", "recursion": "(15)"},
         input_names=("v", "w"), input_group="vw", parameter_group="parameters",
         gain_units="c1 [1/s], c2 [1/s] (> 0)", input_units="(out) v [m/s], w [rad/s]"),
     "dynamic": NumericModel(
@@ -90,7 +90,7 @@ _DECLARATIONS: dict[str, NumericModel] = {
         closed_loop=_pair.dynamic_closed_loop,
         plant_rules=lambda robot, inputs: robot.force_controlled(*inputs, P.m, P.j),
         paper_gains=lambda n: {"c3": [12] + [17] * (n - 1), "c4": 5, "c5": 10, "c6": 10},
-        equations={"plant": "(22)", "controller": "(26)", "closed_loop": "(27)"},
+        equations={"plant": "(22)", "controller": "(26)", "closed_loop": "(27)", "recursion": "(24)"},
         input_names=("u1", "u2"), input_group="u", parameter_group="inertia",
         gain_units="c3 [1/s^2], c4 [1/s], c5 [1/s^2], c6 [1/s] (> 0)",
         parameter_units="mass m [kg], inertia j [kg m^2]", input_units="(out) force u1 [N], torque u2 [N m]"),
