@@ -6,6 +6,7 @@ digits, so the comparison measures only the translation and the argument order.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import casadi as ca
@@ -15,7 +16,9 @@ import pytest
 import sympy as sp
 
 from formation_verify import numeric as N
+from formation_verify.numeric import declarations as decl
 from formation_verify.errors import SpecError
+from formation_verify.spec import Formation
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.models import unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t as T
@@ -320,3 +323,72 @@ def test_formation_rhs_accepts_callable_reference():
     x = np.arange(13) / 7.0
     p = np.tile([0.1, 0.2, 0.0, 12, 5, 10, 10, 1.5, 0.7], 2)
     np.testing.assert_allclose(np.array(F(0.4, x, p)[0]), np.array(G(0.4, x, p)[0]), rtol=1e-14)
+
+
+# -- a third model, declared from inside the test suite ----------------------------------
+def _toy_controller():
+    """A different, still valid kinematic controller: w_i = w_(i-1) + c1 sin(e_th), v_i = v_(i-1) + c2 e_x."""
+    return {P.w: P.wL + P.c1 * sp.sin(P.e_th), P.v: P.vL + P.c2 * P.e_x}
+
+
+def _toy_closed_loop():
+    ed = pair.kinematic_error_dynamics().subs(_toy_controller())
+    return pair.ErrorDynamics("toy closed loop", ("(14)",), ed.state, ed.rhs, ed.global_symbols, ed.residual_global)
+
+
+@pytest.fixture
+def toy_model(monkeypatch):
+    """A model the library does not know: registered in the declaration table for this test only."""
+    base = decl.get_model("kinematic")
+    toy = dataclasses.replace(base, name="toy", controller=_toy_controller, closed_loop=_toy_closed_loop,
+                              equations={**base.equations, "controller": "(toy)"})
+    monkeypatch.setitem(decl._DECLARATIONS, "toy", toy)
+    return toy
+
+
+def test_a_declared_toy_model_runs_through_the_numeric_layer(toy_model):
+    """Controller, closed loop and composition of a model declared only here; the global
+    simulation's errors solve the toy's derived closed loop, and differ from (16)'s."""
+    f = N.controller_function("toy")
+    ctl, err = _toy_controller(), _error_subs(False)
+    ref = _reference(_inputs_kinematic(), [ctl[P.v].subs(err), ctl[P.w].subs(err)])
+    assert max_rel_err(f, ref, _random_rows(13, slice(11, 13), seed=11)) <= RTOL
+    leaders, v0, w0 = (0, 1, 1), sp.Integer(15), sp.Integer(3)
+    params, x0, _ = _setup(leaders, "kinematic", 0.2, v0, w0)
+    X = _global_view(leaders, "toy", v0, w0, params, x0)
+    E_global = _errors_from_globals(leaders, "kinematic", X, params, TGRID, v0, w0)
+    # error view: the toy's derived closed loop, leader velocities by the toy's controller (its recursion)
+    fe = N.error_function("toy")
+    t, E = ca.SX.sym("t"), ca.SX.sym("E", 3 * len(leaders))
+    e = [None] + [E[3 * k: 3 * k + 3] for k in range(len(leaders))]
+    vel = {0: (N.to_casadi(v0, {T: t}), N.to_casadi(w0, {T: t}))}
+    rhs = []
+    for i in Formation(leaders, ((0, 0, 0),) * len(leaders)).order:
+        vL, wL = vel[leaders[i - 1]]
+        c1, c2 = params[i - 1][3:5]
+        rhs.append((i, fe(e[i], ca.vertcat(vL, wL), ca.vertcat(c1, c2), params[i - 1][2])))
+        m = {P.e_x: e[i][0], P.e_y: e[i][1], P.e_th: e[i][2], P.vL: vL, P.wL: wL, P.c1: c1, P.c2: c2}
+        vel[i] = (N.to_casadi(ctl[P.v], m), N.to_casadi(ctl[P.w], m))
+    ode = ca.vertcat(*[r for _, r in sorted(rhs, key=lambda a: a[0])])
+    e0 = _errors_from_globals(leaders, "kinematic", x0[:, None], params, [0.0], v0, w0)[:, 0]
+    integ = ca.integrator("toy", "cvodes", {"t": t, "x": E, "ode": ode}, 0, TGRID, OPTS)
+    E_direct = np.array(integ(x0=e0)["xf"])
+    np.testing.assert_allclose(E_global, E_direct, atol=1e-6, rtol=0)
+    X16 = _global_view(leaders, "kinematic", v0, w0, params, x0)
+    assert np.max(np.abs(_errors_from_globals(leaders, "kinematic", X16, params, TGRID, v0, w0) - E_global)) > 1e-3
+
+
+def test_unknown_model_is_rejected_by_name():
+    with pytest.raises(SpecError) as err:
+        N.controller_function("car")
+    assert err.value.key == "model"
+
+
+def test_formation_levels_group_robots_by_depth():
+    """Formation.levels (the traversal formation_rhs composes along): depths, and leaders first."""
+    leaders = (0, 0, 2, 1, 3, 3)
+    f = Formation(leaders, ((0, 0, 0),) * len(leaders))
+    assert [set(level) for level in f.levels] == [{1, 2}, {3, 4}, {5, 6}]
+    for k, level in enumerate(f.levels, start=1):
+        assert all(f.depth(i) == k for i in level) and list(level) == sorted(level)
+    assert sorted(i for level in f.levels for i in level) == list(range(1, 7))

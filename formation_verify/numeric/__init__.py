@@ -35,17 +35,19 @@ __all__ = [
     "RK_METHODS", "ADAPTIVE_METHODS", "butcher_tableau", "explicit_stages", "runge_kutta_step",
     "dop853_error_weights", "dop853_dense_coefficients", "embedded_runge_kutta_step",
     "CompiledFunction", "compile_function",
-    "kinematic_error_function", "dynamic_error_function",
 ]
 
 
-# Compatibility names used by formation_verify.certify (its own helper moves it to
-# error_function(model)); they name no model-specific code, only a fixed argument.
-def kinematic_error_function():
-    """Deprecated: ``error_function("kinematic")``, eq. (16)."""
-    return error_function("kinematic")
+#: Per-model names of the flat module this package replaced (``<model>_controller_function``,
+#: ``<model>_plant_function``, ``<model>_error_function``), still served for callers that have not
+#: moved to the generic functions (formation_verify.certify); resolved for any declared model.
+_LEGACY = {"_controller_function": controller_function, "_plant_function": plant_function,
+           "_error_function": error_function}
 
 
-def dynamic_error_function():
-    """Deprecated: ``error_function("dynamic")``, eq. (27)."""
-    return error_function("dynamic")
+def __getattr__(name: str):
+    for suffix, generic in _LEGACY.items():
+        model = name[:-len(suffix)] if name.endswith(suffix) else None
+        if model in MODEL_NAMES:
+            return lambda: generic(model)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
