@@ -24,7 +24,7 @@ _LAZY = {
     "simulate": ("formation_verify.simulation", "simulate"),
     "monte_carlo": ("formation_verify.simulation", "monte_carlo"),
     "scenarios": ("formation_verify.scenarios", None),
-    "prove": ("formation_verify.proof", "prove"),
+    "prove": ("formation_verify.proofs", "prove"),
     "certify": ("formation_verify.certify", "certify"),
     "paper_spec": ("formation_verify.spec", "paper_spec"),
     "chain_spec": ("formation_verify.spec", "chain_spec"),

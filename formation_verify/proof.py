@@ -1,8 +1,9 @@
-"""Running the paper's proofs (``proofs/``) on a set-up and collecting their claims.
+"""What the proof modules (``proofs/``) work with: the set-up under proof and claim helpers.
 
 A :class:`ProofContext` binds one :class:`~formation_verify.spec.Spec` (formation
 tree, offsets, gains, reference) to the symbolic stack of its model; each proof
-module turns it into an ordered list of claims.
+module turns it into an ordered list of claims. The runner is
+:func:`formation_verify.proofs.prove`.
 """
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ from typing import Callable, Iterable, Sequence
 import sympy as sp
 
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, Claim, identical
+from formation_verify.models import RobotModel, get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.stacked import Stack, robot
 
-__all__ = ["ProofContext", "prove", "rows_identical", "all_hold"]
+__all__ = ["ProofContext", "rows_identical", "all_hold"]
 
 
 @dataclass(frozen=True)
@@ -27,7 +29,13 @@ class ProofContext:
 
     @property
     def model(self) -> str:
+        """The model's registered name."""
         return self.spec.model
+
+    @property
+    def robot_model(self) -> RobotModel:
+        """The model's declaration."""
+        return get_model(self.spec.model)
 
     @property
     def formation(self):
@@ -82,21 +90,3 @@ def rows_identical(stack: Stack, printed: Callable[[int], Sequence[sp.Expr]],
         if out.verdict != VERIFIED:
             return out
     return Check(VERIFIED, f"{label}: printed - derived = 0 for all {stack.n} robots")
-
-
-def prove(spec: Spec, *, modules: Sequence | None = None) -> list[Claim]:
-    """All claims of the proofs that concern ``spec.model``, in the order of the paper."""
-    from formation_verify import proofs
-
-    ctx = ProofContext(spec)
-    out: list[Claim] = []
-    seen: set[str] = set()
-    for module in modules or proofs.MODULES:
-        if ctx.model not in module.MODELS:
-            continue
-        # later results (Theorem 6.1's hypotheses) cite the claims proved before them
-        for c in module.claims(ctx, {c.id: c for c in out}):
-            if c.id not in seen:
-                seen.add(c.id)
-                out.append(c)
-    return out

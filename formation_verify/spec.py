@@ -24,8 +24,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import sympy
 
+from formation_verify import tree
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant, parse_expression
+from formation_verify.models import KINEMATIC, get_model, registered_models
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -33,9 +35,6 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
-    "MODELS",
-    "REQUIRED_GAINS",
-    "OPTIONAL_GAINS",
     "OPTIONAL_SECTIONS",
     "TOP_LEVEL_KEYS",
     "MAX_ROBOTS",
@@ -51,16 +50,8 @@ __all__ = [
     "chain_spec",
 ]
 
-#: The two closed loops of the paper: (1)+(15) and (22)+(26).
-MODELS = ("kinematic", "dynamic")
-#: Gains each model needs: c1i, c2i of (15); c3i..c6i of (26).
-REQUIRED_GAINS: dict[str, tuple[str, ...]] = {
-    "kinematic": ("c1", "c2"),
-    "dynamic": ("c3", "c4", "c5", "c6"),
-}
-#: Optional gains with their default: mass m_i and inertia j_i of (22d-e); the
-#: paper does not give them, so they default to 1 for every robot.
-OPTIONAL_GAINS: dict[str, dict[str, int]] = {"kinematic": {}, "dynamic": {"m": 1, "j": 1}}
+#: Model of a config that names none: the kinematic loop (1) + (15).
+DEFAULT_MODEL = KINEMATIC.name
 #: Optional top-level sections kept verbatim in :attr:`Spec.extra` for later features.
 OPTIONAL_SECTIONS = ("simulation", "disturbance", "certify", "schedule")
 #: Every accepted top-level key of a spec file.
@@ -120,9 +111,14 @@ def _positive_int(value: Any, key: str) -> int:
 
 
 def _check_model(model: Any, key: str = "model") -> str:
-    if model not in MODELS or not isinstance(model, str):
-        raise SpecError(key, f"expected 'kinematic' or 'dynamic', got {_got(model)}")
-    return model
+    """A registered model's name (a :class:`RobotModel` gives its name); SpecError naming ``key`` otherwise."""
+    return get_model(model, key).name
+
+
+def _model_gains(model: str) -> tuple[tuple[str, ...], Mapping[str, int]]:
+    """(required gains, optional parameters with defaults) of a registered model."""
+    decl = get_model(model)
+    return tuple(decl.gains), decl.parameters
 
 
 def _check_keys(table: Mapping[str, Any], allowed: Sequence[str], prefix: str, what: str = "key") -> None:
@@ -216,12 +212,9 @@ class Formation:
 
     def __post_init__(self) -> None:
         leaders, offsets = _normalize_formation(self.leaders, self.offsets, "formation")
-        children: list[list[int]] = [[] for _ in range(len(leaders) + 1)]
-        for robot, leader in enumerate(leaders, start=1):
-            children[leader].append(robot)
         object.__setattr__(self, "leaders", leaders)
         object.__setattr__(self, "offsets", offsets)
-        object.__setattr__(self, "_children", tuple(tuple(c) for c in children))
+        object.__setattr__(self, "_children", tree.children(leaders))
 
     @property
     def n(self) -> int:
@@ -244,11 +237,7 @@ class Formation:
 
     def path_to_root(self, i: int) -> tuple[int, ...]:
         """Robots from R0's child down to ``i`` (chain: ``(1, 2, ..., i)``; ``i = 0``: ``()``)."""
-        path, robot = [], self._index(i, root=True)
-        while robot != 0:
-            path.append(robot)
-            robot = self.leaders[robot - 1]
-        return tuple(reversed(path))
+        return tree.path_to_root(self.leaders, self._index(i, root=True))
 
     def depth(self, i: int) -> int:
         """Number of edges from R0 to robot ``i`` (R0 itself has depth 0)."""
@@ -257,11 +246,12 @@ class Formation:
     @property
     def order(self) -> tuple[int, ...]:
         """All robots in a topological (breadth-first) order: leaders before followers."""
-        result, frontier = [], list(self._children[0])
-        while frontier:
-            result.extend(frontier)
-            frontier = [child for robot in frontier for child in self._children[robot]]
-        return tuple(result)
+        return tree.breadth_first(self.leaders)
+
+    @property
+    def levels(self) -> tuple[tuple[int, ...], ...]:
+        """Robots grouped by depth in the tree (depth 1 first), ascending within a level."""
+        return tree.levels(self.leaders)
 
     def offset(self, i: int) -> _Offset:
         """Exact offset ``(dx, dy, dth)`` of robot ``i`` from its leader, eq. (13)."""
@@ -343,7 +333,7 @@ class Gains:
         """
         model = _check_model(model)
         n = _positive_int(n, "robots")
-        required, optional = REQUIRED_GAINS[model], OPTIONAL_GAINS[model]
+        required, optional = _model_gains(model)
         allowed = required + tuple(optional)
         if not isinstance(raw, Mapping):
             raise SpecError(key, f"expected a table of gains, got {_got(raw)}")
@@ -440,14 +430,15 @@ class Spec:
 
     Parameters
     ----------
-    model : {"kinematic", "dynamic"}
-        (1) with controller (15), or (22) with controller (26).
+    model : str
+        A registered model's name (:func:`formation_verify.models.model_names`): the paper's
+        (1) with controller (15), or (22) with controller (26), or a user's model.
     robots : int
         Number of robots; must equal ``formation.n`` and ``gains.n``.
     reference : Reference
     gains : Gains
-        Must hold the model's gains (:data:`REQUIRED_GAINS`); the dynamic model's
-        optional ``m``, ``j`` are filled in with 1 when absent.
+        Must hold the model's gains (``RobotModel.gains``); its parameters (e.g. the dynamic
+        model's ``m``, ``j``) are filled in with their defaults when absent.
     formation : Formation
     source : str
         Where the spec came from (a file path, ``"<dict>"``, ``"paper"`` ...).
@@ -474,7 +465,7 @@ class Spec:
             raise SpecError("robots", f"robots = {robots} but formation.leaders lists {_robots(self.formation.n)}")
         if self.gains.n != robots:
             raise SpecError("gains", f"gains are given for {_robots(self.gains.n)} but robots = {robots}")
-        required, optional = REQUIRED_GAINS[model], OPTIONAL_GAINS[model]
+        required, optional = _model_gains(model)
         _check_keys(self.gains.values, required + tuple(optional), "gains.", f"gain of the {model} model")
         for name in required:
             if name not in self.gains:
@@ -540,12 +531,12 @@ def spec_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Spec:
     if not isinstance(data, Mapping):
         raise SpecError(source, f"expected a table of settings, got {_got(data)}")
     _check_keys(data, TOP_LEVEL_KEYS, "", "top-level key")
-    model = _check_model(data.get("model", "kinematic"))
+    model = _check_model(data.get("model", DEFAULT_MODEL))
     robots = _positive_int(data["robots"], "robots") if "robots" in data else None
     formation = _formation_from_dict(data.get("formation"), robots)
     reference = _reference_from_dict(data.get("reference"))
     if "gains" not in data:
-        raise SpecError("gains", f"missing; the {model} model needs {', '.join(REQUIRED_GAINS[model])}")
+        raise SpecError("gains", f"missing; the {model} model needs {', '.join(_model_gains(model)[0])}")
     gains = Gains.from_user(data["gains"], formation.n, model)
     extra = {name: data[name] for name in OPTIONAL_SECTIONS if name in data}
     return Spec(model, formation.n, reference, gains, formation, source=source, extra=extra)
@@ -582,13 +573,14 @@ def load_spec(path: str | Path) -> Spec:
     return spec_from_dict(data, source=name)
 
 
-def _paper_gains(model: str, n: int) -> dict[str, Any]:
-    if model == "kinematic":
-        return {"c1": 2, "c2": 5}
-    return {"c3": [12] + [17] * (n - 1), "c4": 5, "c5": 10, "c6": 10}
+def _paper_gains(model: str, n: int, key: str = "model") -> dict[str, Any]:
+    gains = get_model(model).paper_gains(n)
+    if gains is None:
+        raise SpecError(key, f"the paper gives no gains for the {model} model; give [gains]")
+    return gains
 
 
-def paper_spec(model: str = "kinematic") -> Spec:
+def paper_spec(model: str = DEFAULT_MODEL) -> Spec:
     """The simulation set-up of the paper's Section 4 (triangle phase).
 
     Five robots in the chain R0 -> R1 -> ... -> R5 with the exact triangle offsets
@@ -602,7 +594,7 @@ def paper_spec(model: str = "kinematic") -> Spec:
                 Formation(tuple(range(5)), PAPER_TRIANGLE_OFFSETS), source="paper")
 
 
-def chain_spec(n: int, model: str = "kinematic", gains: Gains | Mapping[str, Any] | None = None) -> Spec:
+def chain_spec(n: int, model: str = DEFAULT_MODEL, gains: Gains | Mapping[str, Any] | None = None) -> Spec:
     """Chain of ``n`` robots with zero offsets and the paper's reference ``(15, 3)``.
 
     ``gains`` defaults to the paper's (dynamic: ``c3 = 12`` for robot 1 and 17 for
@@ -615,3 +607,9 @@ def chain_spec(n: int, model: str = "kinematic", gains: Gains | Mapping[str, Any
     if not isinstance(gains, Gains):
         gains = Gains.from_user(gains, n, model)
     return Spec(model, n, Reference("15", "3"), gains, Formation.chain(n), source="chain")
+
+
+# TRANSITION (issue 7): removed once every layer reads formation_verify.models; do not use in new code.
+MODELS = tuple(m.name for m in registered_models())
+REQUIRED_GAINS = {m.name: tuple(m.gains) for m in registered_models()}
+OPTIONAL_GAINS = {m.name: dict(m.parameters) for m in registered_models()}

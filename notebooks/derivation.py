@@ -102,7 +102,7 @@ assert sp.expand(derivative_along(V_fixed, x1, f1) + P.c4 * P.e_v**2) == 0
 # The same checks, run as claims by the proof modules in `proofs/`:
 
 # %%
-from formation_verify.proof import prove
+from formation_verify.proofs import prove
 from formation_verify.spec import paper_spec
 findings = [c for m in ("kinematic", "dynamic") for c in prove(paper_spec(m)) if c.verdict != "verified"]
 assert findings and all(c.correction_verified for c in findings)

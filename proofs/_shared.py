@@ -4,7 +4,7 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify.bounds import growth_bound, superlinear_witness, trig_lemmas
-from formation_verify.cascade import bound_table, deviation_rows, f2_rows, g_rows
+from formation_verify.symbolic.cascade import bound_table, deviation_rows, f2_rows, g_rows, pair_f1
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, all_positive, identical, independent_of
 from formation_verify.pe import persistently_exciting, sup_bound
 from formation_verify.proof import all_hold
@@ -123,9 +123,8 @@ def reference_bounds(spec) -> tuple[Check, sp.Expr | None]:
     return Check(VERIFIED, f"b_mu = max(sup|v0|, sup|w0|, sup|w0'|) <= {b}"), b
 
 
-def necessity_check(model: str) -> Check:
+def necessity_check(model) -> Check:
     """The "only if": with w_0 = 0 (not PE) the derived f1 has the eigenvalue 0, so (20)/(32) is not UGES."""
-    from formation_verify.cascade import pair_f1
     f1 = pair_f1(model)
     x1 = list(f1)
     A = sp.Matrix([[sp.diff(row, x) for x in x1] for row in f1.values()]).subs(PAIR.w0, 0)

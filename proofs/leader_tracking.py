@@ -10,11 +10,12 @@ import sympy as sp
 
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, identical, independent_of, vanishes
 from formation_verify.paper import BLOCKS, PRINTED, block_entry, printed, texts
+from formation_verify.models import KINEMATIC
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.symbols import PAIR as P
 
 RESULT = "Section 2: leader tracking, (2)-(8)"
-MODELS = ("kinematic",)
+MODELS = (KINEMATIC,)
 
 STATE_AND_SIGNALS = (P.e_x, P.e_y, P.e_th, P.v, P.w, P.v0, P.w0)
 

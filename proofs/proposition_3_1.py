@@ -9,11 +9,12 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify import blocks
-from formation_verify.cascade import f1_rows, g_rows, pair_f1
+from formation_verify.symbolic.cascade import f1_rows, g_rows, pair_f1
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, identical, positive_definite
 from formation_verify.lyapunov import derivative_along, quadratic_constants, quadratic_diagonal
 from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
 from formation_verify.proof import all_hold, rows_identical
+from formation_verify.models import KINEMATIC
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.stacked import robot
 from formation_verify.symbolic.symbols import PAIR as P
@@ -21,7 +22,7 @@ from formation_verify.symbolic.symbols import PAIR as P
 from formation_verify.proofs import _shared as sh
 
 RESULT = "Proposition 3.1: kinematic formation, (13)-(21)"
-MODELS = ("kinematic",)
+MODELS = (KINEMATIC,)
 
 FREE = (P.e_x, P.e_y, P.e_th, P.v, P.w, P.vL, P.wL)
 
@@ -35,7 +36,7 @@ CORRECTED_16 = ("w_L*e_y - c2*e_x + c1*e_th*e_y + v_L*(cos(e_th + dth) - 1)",
 def claims(ctx, earlier=None) -> list:
     spec, stack = ctx.spec, ctx.stack
     out = []
-    ed, cl = pair.kinematic_error_dynamics(), pair.kinematic_closed_loop()
+    ed, cl = pair.open_loop(KINEMATIC), pair.closed_loop(KINEMATIC)
     offsets_ok = sh.heading_offsets_zero(spec.formation)
     here = sh.offsets_note(offsets_ok)
     fix16 = identical(read_vector(*CORRECTED_16), cl.vector())  # the corrected (16), used by several claims
@@ -114,7 +115,7 @@ def claims(ctx, earlier=None) -> list:
 
     # A1 with (21): V = 1/2 (|e_x|^2 + |e_y|^2), decoupled per robot since f1 is block diagonal.
     V = (P.e_x**2 + P.e_y**2) / 2
-    f1_pair = pair_f1("kinematic")
+    f1_pair = pair_f1(KINEMATIC)
     dV = derivative_along(V, list(f1_pair), list(f1_pair.values()))
     out.append(claim("P31.eq21-pd", ["(21)"], "V(t, x1) = 1/2 (|e_x|^2 + |e_y|^2) is positive definite and "
                      "radially unbounded", positive_definite(sp.hessian(V, [P.e_x, P.e_y]), label="Hessian of V")))
@@ -136,7 +137,7 @@ def claims(ctx, earlier=None) -> list:
     out.append(claim("P31.eq19", ["(19)"], "max{sup|v_0(t)|, sup|w_0(t)|, sup|w_0'(t)|} <= b_mu", b))
     out.append(claim("P31.necessity", ["(20)", "(11)", "Prop. 3.1"],
                      "only if: without persistency of excitation (w_0 = 0) the origin is not UGES",
-                     sh.necessity_check("kinematic")))
+                     sh.necessity_check(KINEMATIC)))
     out.append(claim("P31.eq11", ["(11)"], "w_0 is persistently exciting: mu <= int_t^{t+T} |w_0|^2 for all t >= 0",
                      sh.reference_pe(spec)))
     return out

@@ -11,11 +11,12 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify import blocks
-from formation_verify.cascade import f1_rows, g_rows, pair_f1
+from formation_verify.symbolic.cascade import f1_rows, g_rows, pair_f1
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, hurwitz, identical, positive_definite
 from formation_verify.lyapunov import derivative_along, quadratic_constants, quadratic_diagonal
 from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
 from formation_verify.proof import all_hold, rows_identical
+from formation_verify.models import DYNAMIC
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.stacked import robot
 from formation_verify.symbolic.symbols import PAIR as P
@@ -23,7 +24,7 @@ from formation_verify.symbolic.symbols import PAIR as P
 from formation_verify.proofs import _shared as sh
 
 RESULT = "Proposition 3.2: dynamic formation, (22)-(33)"
-MODELS = ("dynamic",)
+MODELS = (DYNAMIC,)
 
 FREE = (P.e_x, P.e_y, P.e_th, P.e_v, P.e_w, P.vL, P.wL, P.vL_dot, P.wL_dot, P.u1, P.u2)
 CORRECTED_25 = ("w_L*e_y - v_L + v_L*cos(e_th + dth) - e_v + e_w*e_y", "-w_L*e_x + v_L*sin(e_th + dth) - e_w*e_x",
@@ -37,7 +38,7 @@ SWAPPED_29 = (0, 2, 1)  # the corrected order: [(Cos e_th - I) v; 0; Sin e_th v]
 
 def claims(ctx, earlier=None) -> list:
     spec, stack = ctx.spec, ctx.stack
-    ed, cl = pair.dynamic_error_dynamics(), pair.dynamic_closed_loop()
+    ed, cl = pair.open_loop(DYNAMIC), pair.closed_loop(DYNAMIC)
     offsets_ok = sh.heading_offsets_zero(spec.formation)
     here = sh.offsets_note(offsets_ok)
     fix27 = identical(read_vector(*CORRECTED_27), cl.vector())  # the corrected (27), used twice
@@ -127,7 +128,7 @@ def claims(ctx, earlier=None) -> list:
 
     # A1 with (33)
     V33 = (P.c3 * P.e_x**2 + P.e_y**2 + P.e_v**2) / 2
-    f1 = pair_f1("dynamic")
+    f1 = pair_f1(DYNAMIC)
     x1, f1_pair = list(f1), list(f1.values())
     dV = derivative_along(V33, x1, f1_pair)
     Vfix = (P.c3 * P.e_x**2 + P.c3 * P.e_y**2 + P.e_v**2) / 2
@@ -165,7 +166,7 @@ def claims(ctx, earlier=None) -> list:
     out.append(claim("P32.eq19", ["(19)"], "v_0, w_0 satisfy (19)", b))
     out.append(claim("P32.necessity", ["(32)", "(11)", "Prop. 3.2"],
                      "only if: without persistency of excitation (w_0 = 0) the origin is not UGES",
-                     sh.necessity_check("dynamic")))
+                     sh.necessity_check(DYNAMIC)))
     out.append(claim("P32.eq11", ["(11)"], "(11) holds: w_0 is persistently exciting", sh.reference_pe(spec)))
     return out
 

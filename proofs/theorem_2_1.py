@@ -9,11 +9,12 @@ import sympy as sp
 
 from formation_verify.claims import (CONDITIONAL, REFUTED, VERIFIED, Check, claim, hurwitz, identical,
                                      negative_definite, negative_semidefinite, positive_definite)
+from formation_verify.models import DYNAMIC, KINEMATIC
 from formation_verify.proof import all_hold
 from formation_verify.symbolic.symbols import PAIR as P
 
 RESULT = "Theorem 2.1 where applied: (8), (20), (32)"
-MODELS = ("kinematic", "dynamic")
+MODELS = (KINEMATIC, DYNAMIC)
 
 
 def _dimensions() -> Check:
@@ -69,7 +70,7 @@ def claims(ctx, earlier=None) -> list:
     out = [claim("T21.dimensions", ["(9)"], "P B = C^T, for (9) with lower-left block -C(t)^T", _dimensions(),
                  correction="P B = C (C is dim e x dim th, like B)",
                  correction_check=Check(VERIFIED, "P B and C are both dim e x dim th"))]
-    if ctx.model == "kinematic":
+    if ctx.robot_model is KINEMATIC:
         out.append(claim("T21.at-8", ["(8)", "(9)"],
                          "(8) is of the form (9) with A = -c2, B = C = w_0, and satisfies the hypotheses with P = 1",
                          all_hold(_kinematic(P.c2), label="hypotheses at (8)")))

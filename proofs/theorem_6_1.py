@@ -12,10 +12,13 @@ import sympy as sp
 
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz, identical
 from formation_verify.lyapunov import quadratic_constants
+from formation_verify.models import DYNAMIC, KINEMATIC
 from formation_verify.proof import all_hold
 
 RESULT = "Theorem 6.1 (cascades) and its applications"
-MODELS = ("kinematic", "dynamic")
+#: claim-id prefix of the Proposition that applies Theorem 6.1 to each model
+_CLAIM_PREFIX = {KINEMATIC: "P31", DYNAMIC: "P32"}
+MODELS = (KINEMATIC, DYNAMIC)
 
 
 def _counterexample() -> tuple[Check, Check]:
@@ -83,9 +86,9 @@ def claims(ctx, earlier=None) -> list:
                             "|x(t)| <= K(r) e^(-lambda (t - t0)) |x(t0)| (K grows with r; Panteley & Loria 1998/2001 call "
                             "this global K-exponential stability). Checked on the counterexample with K(r) = e^r",
                  correction_check=ball))
-    prop = "Proposition 3.1" if ctx.model == "kinematic" else "Proposition 3.2"
-    prefix = "P31" if ctx.model == "kinematic" else "P32"
-    if ctx.model == "kinematic":
+    prop = ctx.robot_model.paper_result
+    prefix = _CLAIM_PREFIX[ctx.robot_model]
+    if ctx.robot_model is KINEMATIC:
         sigma1 = all_hold(_cited(earlier, ["T21.at-20", "P31.gains", "P31.eq19", "P31.eq11"]),
                           label="Sigma1 (20) UGES by Theorem 2.1 with w_0 PE")
         sigma2 = _cited(earlier, ["P31.eq17b", "P31.gains"])

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from formation_verify.proof import prove
+from formation_verify.proofs import prove
 from formation_verify.spec import paper_spec
 
 

@@ -6,7 +6,7 @@ import copy
 import pytest
 
 from formation_verify import paper
-from formation_verify.proof import prove
+from formation_verify.proofs import prove
 from formation_verify.spec import Formation, Gains, Reference, Spec, chain_spec, paper_spec
 
 FINDINGS = {
@@ -142,11 +142,10 @@ def test_heading_subsystem_depending_on_x1_breaks_the_cascade(monkeypatch):
 def test_necessity_check_rejects_a_system_that_decays_without_excitation(monkeypatch):
     import sympy as sp
 
-    from formation_verify import cascade
     from formation_verify.proofs import _shared as sh
     from formation_verify.symbolic.symbols import PAIR as P
 
     assert sh.necessity_check("kinematic").verdict == "verified"
     damped = {P.e_x: -P.c2 * P.e_x + P.w0 * P.e_y, P.e_y: -P.w0 * P.e_x - P.e_y}  # e_y damped: no PE needed
-    monkeypatch.setattr(cascade, "pair_f1", lambda model: damped)
+    monkeypatch.setattr(sh, "pair_f1", lambda model: damped)  # the f1 the checker reads
     assert sh.necessity_check("kinematic").verdict == "refuted"

@@ -9,7 +9,7 @@ import sys
 from dataclasses import replace
 
 from formation_verify.commands._common import add_config_arguments, specs_from_args
-from formation_verify.proof import prove
+from formation_verify.proofs import prove
 from formation_verify.report import claims_json, claims_table
 
 HELP = ("Check the paper's equations and proof steps (Sections 2-3, appendix) against the sympy derivation; "

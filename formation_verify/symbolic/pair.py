@@ -1,11 +1,13 @@
-"""Error dynamics of one leader-follower pair, derived from the models (Sections 2 and 3).
+"""Error dynamics of one leader-follower pair, derived from a robot model (Sections 2 and 3).
 
-Nothing here is typed in from the paper: each function differentiates the error
-definitions (2)/(13) along the models (1)/(22), eliminates the global coordinates,
-and substitutes the controllers (15)/(26). The paper's printed equations are held
-against these results in :mod:`formation_verify.proofs`.
+Nothing here is typed in from the paper: :func:`open_loop` differentiates the error
+definitions (2)/(13) (and the velocity errors (24) when the model's velocities are states)
+along the model's plant rules ((1) or (22)), eliminates the global coordinates, and
+:func:`closed_loop` substitutes the model's controller ((15) or (26)). The paper's
+printed equations are held against these results in :mod:`formation_verify.proofs`.
 
-All results are cached: they are derived once and instantiated per robot.
+Every function takes a :class:`~formation_verify.models.RobotModel` (or its registered
+name). All results are cached: they are derived once per model and instantiated per robot.
 """
 from __future__ import annotations
 
@@ -14,18 +16,16 @@ from functools import lru_cache
 
 import sympy as sp
 
-from formation_verify.symbolic.models import unicycle
+from formation_verify.models import KINEMATIC, RobotModel, get_model, unicycle
 from formation_verify.symbolic.symbols import PAIR, t
 
 __all__ = [
     "ErrorDynamics",
     "frame_rotation",
-    "kinematic_error_dynamics",
-    "dynamic_error_dynamics",
-    "kinematic_controller",
-    "dynamic_controller",
-    "kinematic_closed_loop",
-    "dynamic_closed_loop",
+    "pose_errors",
+    "open_loop",
+    "controller",
+    "closed_loop",
     "leader_error_dynamics",
     "leader_closed_loop",
 ]
@@ -65,19 +65,34 @@ def frame_rotation(th: sp.Expr) -> sp.Matrix:
     return sp.Matrix([[sp.cos(th), sp.sin(th), 0], [-sp.sin(th), sp.cos(th), 0], [0, 0, 1]])
 
 
+def pose_errors(leader_pose, follower_pose, offset=(P.dx, P.dy, P.dth)) -> sp.Matrix:
+    """Follower-frame formation errors (e_x, e_y, e_th): the offsets (13) rotated by (2).
+
+    ``leader_pose``, ``follower_pose`` are (x, y, th) triples (symbols or functions of t),
+    ``offset`` the desired (dx, dy, dth) of (13). The one definition of the error map:
+    the derivation, the numeric layer and the C export all use it.
+    """
+    (xL, yL, thL), (x, y, th) = leader_pose, follower_pose
+    dx, dy, dth = offset
+    p = sp.Matrix([xL - x - dx, yL - y - dy, thL - th - dth])  # (13)
+    return frame_rotation(th) * p  # (2)
+
+
 def _tidy(expr: sp.Expr) -> sp.Expr:
     """Canonical form: trig sums expanded and recombined, so that equal things print alike."""
     return sp.collect(sp.trigsimp(sp.expand(sp.expand_trig(expr))), [P.vL, P.v, P.w], evaluate=True)
 
 
-def _pose_errors_derivative(dynamic: bool) -> tuple[sp.Matrix, dict, tuple[sp.Symbol, ...]]:
-    """d/dt of the follower-frame errors (13)->(2), with the global coordinates eliminated."""
+@lru_cache(maxsize=None)
+def _open_loop(model: RobotModel) -> ErrorDynamics:
     L, F = unicycle("L"), unicycle("F")
-    p = sp.Matrix([L.x - F.x - P.dx, L.y - F.y - P.dy, L.th - F.th - P.dth])  # (13)
-    e = frame_rotation(F.th) * p  # (2)
-    rules = {**L.kinematics()}
-    rules.update(F.force_controlled(P.u1, P.u2, P.m, P.j) if dynamic else F.kinematics())
-    de = e.diff(t).subs(rules)
+    e = pose_errors(L.pose, F.pose)
+    derived = list(e)
+    if model.velocity_states:  # velocity errors (24): e_v = v - v_L, e_w = w - w_L
+        derived += [F.v - L.v, F.w - L.w]
+    rules = {**L.kinematics(), **model.plant_rules(F)}
+    accel = {sp.Derivative(L.v, t): P.vL_dot, sp.Derivative(L.w, t): P.wL_dot}
+    de = [sp.diff(x, t).subs(rules).subs(accel) for x in derived]
     xF, yF, thF = sp.symbols("x_F y_F th_F", real=True)
     # Invert (2)/(13): the leader's pose in terms of the follower's pose and the errors.
     c, s = sp.cos(F.th), sp.sin(F.th)
@@ -87,69 +102,40 @@ def _pose_errors_derivative(dynamic: bool) -> tuple[sp.Matrix, dict, tuple[sp.Sy
         L.th: F.th + P.dth + P.e_th,
     }
     names = {F.v: P.v, F.w: P.w, L.v: P.vL, L.w: P.wL}
-    de = de.subs(leader).subs(names).subs({F.x: xF, F.y: yF, F.th: thF})
-    return de, {"L": L, "F": F}, (xF, yF, thF)
-
-
-@lru_cache(maxsize=None)
-def kinematic_error_dynamics() -> ErrorDynamics:
-    """Open-loop pair error dynamics, eq. (14), derived from (1) and (13) with all three offsets.
-
-    Eq. (3) is the special case leader = R0 with zero offsets (see :func:`leader_error_dynamics`).
-    """
-    de, _, glob = _pose_errors_derivative(dynamic=False)
-    rhs = {s: _tidy(d) for s, d in zip(P.kinematic_state, de)}
+    de = [d.subs(leader).subs(names).subs({F.x: xF, F.y: yF, F.th: thF}) for d in de]
+    if model.velocity_states:  # (24) solved for v_i, w_i
+        de = [d.subs({P.v: P.vL + P.e_v, P.w: P.wL + P.e_w}) for d in de]
+    glob = (xF, yF, thF)
+    rhs = {s: _tidy(d) for s, d in zip(model.error_state, de)}
     left = tuple(sorted({g for e in rhs.values() for g in e.free_symbols & set(glob)}, key=str))
-    return ErrorDynamics("kinematic open loop", ("(13)", "(14)"), P.kinematic_state, rhs, glob, left)
+    return ErrorDynamics(f"{model.name} open loop", model.open_loop_refs, model.error_state, rhs, glob, left)
 
 
-@lru_cache(maxsize=None)
-def dynamic_error_dynamics() -> ErrorDynamics:
-    """Open-loop pair error dynamics of the force-controlled model, eq. (25), from (22), (13), (24).
+def open_loop(model: str | RobotModel) -> ErrorDynamics:
+    """Open-loop pair error dynamics, derived from the model's plant and (13)/(2) with all three offsets.
 
-    The velocity errors (24) are e_v = v - v_L and e_w = w - w_L; the leader's
-    accelerations appear as the symbols ``vdot_L``, ``wdot_L``.
+    Kinematic model: eq. (14) from (1); force-controlled model: eq. (25) from (22) and (24),
+    the leader's accelerations appearing as the symbols ``vdot_L``, ``wdot_L``. Eq. (3) is
+    the special case leader = R0 with zero offsets (see :func:`leader_error_dynamics`).
     """
-    de, robots, glob = _pose_errors_derivative(dynamic=True)
-    L, F = robots["L"], robots["F"]
-    ev_dot = sp.diff(F.v - L.v, t).subs(F.force_controlled(P.u1, P.u2, P.m, P.j))
-    ew_dot = sp.diff(F.w - L.w, t).subs(F.force_controlled(P.u1, P.u2, P.m, P.j))
-    accel = {sp.Derivative(L.v, t): P.vL_dot, sp.Derivative(L.w, t): P.wL_dot}
-    velocity_errors = {P.v: P.vL + P.e_v, P.w: P.wL + P.e_w}  # (24) solved for v_i, w_i
-    rhs = {s: _tidy(d.subs(velocity_errors)) for s, d in zip(P.kinematic_state, de)}
-    rhs[P.e_v] = _tidy(ev_dot.subs(accel))
-    rhs[P.e_w] = _tidy(ew_dot.subs(accel))
-    left = tuple(sorted({g for e in rhs.values() for g in e.free_symbols & set(glob)}, key=str))
-    return ErrorDynamics("dynamic open loop", ("(22)", "(24)", "(25)"), P.dynamic_state, rhs, glob, left)
+    return _open_loop(get_model(model))
 
 
-def kinematic_controller() -> dict[sp.Symbol, sp.Expr]:
-    """Follower velocities, eq. (15): w_i = w_(i-1) + c1 e_th, v_i = v_(i-1) + c2 e_x."""
-    return {P.w: P.wL + P.c1 * P.e_th, P.v: P.vL + P.c2 * P.e_x}
-
-
-def dynamic_controller() -> dict[sp.Symbol, sp.Expr]:
-    """Follower forces, eq. (26): u1 = m (v'_(i-1) + c3 e_x - c4 e_v), u2 = j (w'_(i-1) + c5 e_th - c6 e_w)."""
-    return {
-        P.u1: P.m * (P.vL_dot + P.c3 * P.e_x - P.c4 * P.e_v),
-        P.u2: P.j * (P.wL_dot + P.c5 * P.e_th - P.c6 * P.e_w),
-    }
+def controller(model: str | RobotModel) -> dict[sp.Symbol, sp.Expr]:
+    """The model's control law in pair symbols: (15) for the kinematic model, (26) for the dynamic one."""
+    return get_model(model).controller()
 
 
 @lru_cache(maxsize=None)
-def kinematic_closed_loop() -> ErrorDynamics:
-    """Closed-loop pair error dynamics, eq. (16): (14) with the controller (15) substituted."""
-    ed = kinematic_error_dynamics().subs(kinematic_controller())
-    return ErrorDynamics("kinematic closed loop", ("(14)", "(15)", "(16)"), ed.state, ed.rhs,
+def _closed_loop(model: RobotModel) -> ErrorDynamics:
+    ed = _open_loop(model).subs(model.controller())
+    return ErrorDynamics(f"{model.name} closed loop", model.closed_loop_refs, ed.state, ed.rhs,
                          ed.global_symbols, ed.residual_global)
 
 
-@lru_cache(maxsize=None)
-def dynamic_closed_loop() -> ErrorDynamics:
-    """Closed-loop pair error dynamics, eq. (27): (25) with the controller (26) substituted."""
-    ed = dynamic_error_dynamics().subs(dynamic_controller())
-    return ErrorDynamics("dynamic closed loop", ("(25)", "(26)", "(27)"), ed.state, ed.rhs,
-                         ed.global_symbols, ed.residual_global)
+def closed_loop(model: str | RobotModel) -> ErrorDynamics:
+    """Closed-loop pair error dynamics: (16) = (14) with (15), (27) = (25) with (26)."""
+    return _closed_loop(get_model(model))
 
 
 def _as_leader_of_r1(ed: ErrorDynamics, name: str, equations: tuple[str, ...]) -> ErrorDynamics:
@@ -162,10 +148,35 @@ def _as_leader_of_r1(ed: ErrorDynamics, name: str, equations: tuple[str, ...]) -
 @lru_cache(maxsize=None)
 def leader_error_dynamics() -> ErrorDynamics:
     """Error dynamics of the swarm leader R1 with respect to R0, eq. (3), from (1) and (2)."""
-    return _as_leader_of_r1(kinematic_error_dynamics(), "leader open loop", ("(2)", "(3)"))
+    return _as_leader_of_r1(open_loop(KINEMATIC), "leader open loop", ("(2)", "(3)"))
 
 
 @lru_cache(maxsize=None)
 def leader_closed_loop() -> ErrorDynamics:
     """Eq. (6): (3) in closed loop with (5), i.e. (15) with v_(i-1), w_(i-1) replaced by v_0, w_0."""
-    return _as_leader_of_r1(kinematic_closed_loop(), "leader closed loop", ("(3)", "(5)", "(6)"))
+    return _as_leader_of_r1(closed_loop(KINEMATIC), "leader closed loop", ("(3)", "(5)", "(6)"))
+
+
+# TRANSITION (issue 7): the old per-model entry points, removed once every layer passes a model.
+def kinematic_error_dynamics() -> ErrorDynamics:
+    return open_loop(KINEMATIC)
+
+
+def kinematic_controller() -> dict[sp.Symbol, sp.Expr]:
+    return controller(KINEMATIC)
+
+
+def kinematic_closed_loop() -> ErrorDynamics:
+    return closed_loop(KINEMATIC)
+
+
+def dynamic_error_dynamics() -> ErrorDynamics:
+    return open_loop("dynamic")
+
+
+def dynamic_controller() -> dict[sp.Symbol, sp.Expr]:
+    return controller("dynamic")
+
+
+def dynamic_closed_loop() -> ErrorDynamics:
+    return closed_loop("dynamic")

@@ -14,12 +14,11 @@ from typing import Iterable, Mapping
 
 import sympy as sp
 
+from formation_verify.models import RobotModel, get_model
 from formation_verify.symbolic import pair as _pair
-from formation_verify.symbolic.symbols import PAIR
+from formation_verify.symbolic.symbols import PAIR, declared_gain_names, gain_symbol
 
 __all__ = ["RobotSymbols", "robot", "Stack"]
-
-MODELS = ("kinematic", "dynamic")
 
 
 @dataclass(frozen=True)
@@ -34,10 +33,15 @@ class RobotSymbols:
     e_w: sp.Symbol
     v: sp.Symbol
     w: sp.Symbol
-    gains: Mapping[str, sp.Symbol]
 
     def gain(self, name: str) -> sp.Symbol:
-        return self.gains[name]
+        """Robot i's symbol of gain or parameter ``name`` (``c1_3``, ``m_3``, ...)."""
+        return gain_symbol(name, f"_{self.i}")
+
+    @property
+    def gains(self) -> Mapping[str, sp.Symbol]:
+        """Robot i's symbol of every gain/parameter that a registered model declares."""
+        return {} if self.i == 0 else {name: self.gain(name) for name in declared_gain_names()}
 
 
 @lru_cache(maxsize=None)
@@ -45,11 +49,10 @@ def robot(i: int) -> RobotSymbols:
     """The (cached) symbols of robot i: e_ix, ..., v_i, w_i, c1_i, ..."""
     if i == 0:
         return RobotSymbols(0, *(sp.Symbol(f"e_0{k}", real=True) for k in ("x", "y", "th", "v", "w")),
-                            PAIR.v0, PAIR.w0, {})
+                            PAIR.v0, PAIR.w0)
     real = lambda name: sp.Symbol(name, real=True)  # noqa: E731
-    gains = {g: sp.Symbol(f"{g}_{i}", positive=True) for g in ("c1", "c2", "c3", "c4", "c5", "c6", "m", "j")}
     return RobotSymbols(i, real(f"e_{i}x"), real(f"e_{i}y"), real(f"e_{i}th"), real(f"e_{i}v"),
-                        real(f"e_{i}w"), real(f"v_{i}"), real(f"w_{i}"), gains)
+                        real(f"e_{i}w"), real(f"v_{i}"), real(f"w_{i}"))
 
 
 class Stack:
@@ -59,15 +62,14 @@ class Stack:
     ----------
     leaders : sequence of int
         ``leaders[i-1]`` is robot i's leader (0 = R0), a validated spanning tree.
-    model : "kinematic" or "dynamic"
+    model : RobotModel or the name of a registered one
     dth : mapping robot -> heading offset of (13c) (exact); absent robots keep the symbol.
     """
 
-    def __init__(self, leaders: Iterable[int], model: str, dth: Mapping[int, sp.Expr] | None = None):
-        if model not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    def __init__(self, leaders: Iterable[int], model: str | RobotModel, dth: Mapping[int, sp.Expr] | None = None):
         self.leaders = tuple(int(x) for x in leaders)
-        self.model = model
+        self.robot_model = get_model(model)
+        self.model = self.robot_model.name
         self.n = len(self.leaders)
         self._dth = dict(dth or {})
         self._closed: dict[int, dict[sp.Symbol, sp.Expr]] = {}
@@ -87,19 +89,22 @@ class Stack:
     def robots(self) -> range:
         return range(1, self.n + 1)
 
-    def x1(self, i: int) -> tuple[sp.Symbol, ...]:
-        """Robot i's part of x1: (e_x, e_y) for (20), (e_x, e_v, e_y) for (32)."""
+    def _own(self, i: int, pair_symbols: tuple[sp.Symbol, ...]) -> tuple[sp.Symbol, ...]:
         r = robot(i)
-        return (r.e_x, r.e_y) if self.model == "kinematic" else (r.e_x, r.e_v, r.e_y)
+        own = {PAIR.e_x: r.e_x, PAIR.e_y: r.e_y, PAIR.e_th: r.e_th, PAIR.e_v: r.e_v, PAIR.e_w: r.e_w}
+        return tuple(own[s] for s in pair_symbols)
+
+    def x1(self, i: int) -> tuple[sp.Symbol, ...]:
+        """Robot i's part of x1 as the model declares it: (e_x, e_y) for (20), (e_x, e_v, e_y) for (32)."""
+        return self._own(i, self.robot_model.x1)
 
     def x2(self, i: int) -> tuple[sp.Symbol, ...]:
         """Robot i's part of x2: e_th for (17b), (e_th, e_w) for (30)."""
-        r = robot(i)
-        return (r.e_th,) if self.model == "kinematic" else (r.e_th, r.e_w)
+        return self._own(i, self.robot_model.x2)
 
     def state(self, i: int) -> tuple[sp.Symbol, ...]:
-        r = robot(i)
-        return (r.e_x, r.e_y, r.e_th) if self.model == "kinematic" else (r.e_x, r.e_y, r.e_th, r.e_v, r.e_w)
+        """Robot i's error state in the model's order: (e_x, e_y, e_th[, e_v, e_w])."""
+        return self._own(i, self.robot_model.error_state)
 
     # ----------------------------------------------------------------- instantiation
     def renaming(self, i: int) -> dict[sp.Symbol, sp.Expr]:
@@ -107,8 +112,7 @@ class Stack:
         r, lead = robot(i), robot(self.leader(i))
         m = {PAIR.e_x: r.e_x, PAIR.e_y: r.e_y, PAIR.e_th: r.e_th, PAIR.e_v: r.e_v, PAIR.e_w: r.e_w,
              PAIR.v: r.v, PAIR.w: r.w, PAIR.vL: lead.v, PAIR.wL: lead.w}
-        m.update({PAIR.gains[g]: r.gains[g] for g in PAIR.gains})
-        m.update({PAIR.m: r.gains["m"], PAIR.j: r.gains["j"]})
+        m.update({PAIR.gain(g): r.gain(g) for g in declared_gain_names()})
         if i in self._dth:
             m[PAIR.dth] = self._dth[i]
         else:
@@ -124,18 +128,16 @@ class Stack:
     def closed_loop(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         """Derived closed-loop rows of robot i: (16) or (27), instantiated."""
         if i not in self._closed:
-            ed = _pair.kinematic_closed_loop() if self.model == "kinematic" else _pair.dynamic_closed_loop()
+            ed = _pair.closed_loop(self.robot_model)
             ren = self.renaming(i)
             self._closed[i] = {ren[s]: e.xreplace(ren) for s, e in ed.rhs.items()}
         return self._closed[i]
 
     def velocity_definition(self, i: int) -> dict[sp.Symbol, sp.Expr]:
-        """Robot i's own velocities in terms of its leader's: (15) kinematic, (24) dynamic."""
+        """Robot i's own velocities in terms of its leader's: the model's recursion, (15) or (24)."""
         r = robot(i)
-        if self.model == "kinematic":
-            ctl = _pair.kinematic_controller()
-            return {r.w: self.instantiate(ctl[PAIR.w], i), r.v: self.instantiate(ctl[PAIR.v], i)}
-        return {r.w: self.instantiate(PAIR.wL + PAIR.e_w, i), r.v: self.instantiate(PAIR.vL + PAIR.e_v, i)}
+        rec = self.robot_model.velocity_recursion()
+        return {r.w: self.instantiate(rec[PAIR.w], i), r.v: self.instantiate(rec[PAIR.v], i)}
 
     def x2_zero(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         """Substitution x2 = 0 for robot i's rows: its own x2, and its and its leader's w set to w_0.

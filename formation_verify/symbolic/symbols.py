@@ -11,9 +11,30 @@ from dataclasses import dataclass
 
 import sympy as sp
 
-__all__ = ["PAIR", "PairSymbols", "t"]
+__all__ = ["PAIR", "PairSymbols", "t", "gain_symbol", "declare_gain_names", "declared_gain_names"]
 
 t = sp.Symbol("t", real=True)
+
+#: Names of every gain and physical parameter of the registered robot models, in
+#: registration order; :mod:`formation_verify.models` declares them when a model registers.
+_GAIN_NAMES: list[str] = []
+
+
+def declare_gain_names(names) -> None:
+    """Make gain/parameter ``names`` known to :attr:`PairSymbols.gains` and robot renamings."""
+    for name in names:
+        if name not in _GAIN_NAMES:
+            _GAIN_NAMES.append(name)
+
+
+def declared_gain_names() -> tuple[str, ...]:
+    """Every gain/parameter name declared by a registered model."""
+    return tuple(_GAIN_NAMES)
+
+
+def gain_symbol(name: str, suffix: str = "") -> sp.Symbol:
+    """The (positive) symbol of gain or parameter ``name``; ``suffix`` "_3" gives robot 3's."""
+    return sp.Symbol(f"{name}{suffix}", positive=True)
 
 
 @dataclass(frozen=True)
@@ -56,18 +77,32 @@ class PairSymbols:
     w0: sp.Symbol = sp.Symbol("w_0", real=True)
 
     @property
-    def kinematic_state(self) -> tuple[sp.Symbol, ...]:
-        """(e_x, e_y, e_th), the state of (14)/(16)."""
+    def pose_errors(self) -> tuple[sp.Symbol, ...]:
+        """(e_x, e_y, e_th): the follower-frame formation errors (2)/(13)."""
         return (self.e_x, self.e_y, self.e_th)
 
     @property
+    def velocity_errors(self) -> tuple[sp.Symbol, ...]:
+        """(e_v, e_w): the velocity errors (24) of models whose velocities are states."""
+        return (self.e_v, self.e_w)
+
+    # TRANSITION (issue 7): use RobotModel.error_state
+    @property
+    def kinematic_state(self) -> tuple[sp.Symbol, ...]:
+        return self.pose_errors
+
+    @property
     def dynamic_state(self) -> tuple[sp.Symbol, ...]:
-        """(e_x, e_y, e_th, e_v, e_w), the state of (25)/(27)."""
-        return (self.e_x, self.e_y, self.e_th, self.e_v, self.e_w)
+        return self.pose_errors + self.velocity_errors
 
     @property
     def gains(self) -> dict[str, sp.Symbol]:
-        return {name: getattr(self, name) for name in ("c1", "c2", "c3", "c4", "c5", "c6")}
+        """Gain and parameter symbols of every registered model, by name (``c1``, ..., ``m``, ``j``)."""
+        return {name: gain_symbol(name) for name in _GAIN_NAMES}
+
+    def gain(self, name: str) -> sp.Symbol:
+        """The pair's symbol of gain or parameter ``name`` (any identifier)."""
+        return gain_symbol(name)
 
     def by_name(self) -> dict[str, sp.Symbol]:
         """Every symbol keyed by its printed name (used to read transcribed equations)."""

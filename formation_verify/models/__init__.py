@@ -1,0 +1,20 @@
+"""Robot models as declarations, and their registry.
+
+>>> from formation_verify.models import get_model
+>>> get_model("kinematic").equations["closed_loop"]
+'(16)'
+
+A user's model subclasses :class:`RobotModel` (``plant_rules`` and ``controller``) and is
+registered with :func:`register_model`; every command then accepts its name.
+"""
+from formation_verify.models.base import RobotModel, Unicycle, unicycle
+from formation_verify.models.registry import (get_model, model_names, register_model, registered_models,
+                                              unregister_model)
+from formation_verify.models.paper import DYNAMIC, KINEMATIC, ForceControlledUnicycle, KinematicUnicycle
+
+register_model(KINEMATIC)
+register_model(DYNAMIC)
+
+__all__ = ["RobotModel", "Unicycle", "unicycle", "get_model", "model_names", "register_model",
+           "registered_models", "unregister_model", "KINEMATIC", "DYNAMIC", "KinematicUnicycle",
+           "ForceControlledUnicycle"]
