@@ -12,6 +12,7 @@ import sympy as sp
 
 from formation_verify.paper import BLOCKS, block_entry
 from formation_verify.symbolic.stacked import Stack
+from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["printed_rows", "psi_rows"]
 
@@ -36,7 +37,6 @@ def printed_rows(key: str, stack: Stack, i: int, *, psi_order: Sequence[int] | N
     """Robot i's rows of the printed statement ``key``, one per block row."""
     spec = BLOCKS[key]
     r = stack.renaming(i)
-    from formation_verify.symbolic.symbols import PAIR
     state = [r[getattr(PAIR, name)] for name in spec["state"]]
     rows = [sum((_entry(e, key, stack, i) * x for e, x in zip(row, state)), sp.Integer(0))
             for row in spec["grid"]]

@@ -24,7 +24,7 @@
 import sympy as sp
 
 from formation_verify.symbolic import pair
-from formation_verify.symbolic.models import unicycle
+from formation_verify.models import unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t
 from formation_verify.paper import printed
 
@@ -41,10 +41,11 @@ de[0]
 
 # %% [markdown]
 # Eliminating the leader's pose with the inverse of (2) leaves the errors alone: the
-# derivation is `pair.kinematic_error_dynamics()`, and no global coordinate survives.
+# derivation is `pair.open_loop("kinematic")` (the model's declaration drives it), and no global
+# coordinate survives.
 
 # %%
-ed = pair.kinematic_error_dynamics()
+ed = pair.open_loop("kinematic")
 assert ed.residual_global == ()
 ed.vector()
 
@@ -61,7 +62,7 @@ residual
 # ## 2. Closing the loop with (15) gives (16)
 
 # %%
-cl = pair.kinematic_closed_loop()
+cl = pair.closed_loop("kinematic")
 printed16 = sp.Matrix([printed("(16a)"), printed("(16b)"), printed("(16c)")])
 res16 = sp.simplify(printed16 - cl.vector())
 assert res16.subs(P.dth, 0) == sp.zeros(3, 1)
@@ -71,7 +72,7 @@ cl.vector()
 # ## 3. The force-controlled model (22) with (26) gives (27)
 
 # %%
-cl27 = pair.dynamic_closed_loop()
+cl27 = pair.closed_loop("dynamic")
 printed27 = sp.Matrix([printed(k) for k in ("(27a)", "(27b)", "(27c)", "(27d)", "(27e)")]).subs(P.w, P.e_w + P.wL)
 assert sp.simplify(printed27 - cl27.vector()).subs(P.dth, 0) == sp.zeros(5, 1)
 cl27.vector()

@@ -12,7 +12,7 @@ def _zero(a, b) -> bool:
 
 
 def test_kinematic_error_dynamics_eq14_with_heading_offset():
-    ed = pair.kinematic_error_dynamics()
+    ed = pair.open_loop("kinematic")
     assert ed.residual_global == ()
     assert _zero(ed.rhs[P.e_x], P.w * P.e_y - P.v + P.vL * sp.cos(P.e_th + P.dth))
     assert _zero(ed.rhs[P.e_y], -P.w * P.e_x + P.vL * sp.sin(P.e_th + P.dth))
@@ -20,7 +20,7 @@ def test_kinematic_error_dynamics_eq14_with_heading_offset():
 
 
 def test_kinematic_closed_loop_eq16():
-    cl = pair.kinematic_closed_loop()
+    cl = pair.closed_loop("kinematic")
     assert _zero(cl.rhs[P.e_x], P.wL * P.e_y - P.c2 * P.e_x + P.c1 * P.e_th * P.e_y
                  + P.vL * (sp.cos(P.e_th + P.dth) - 1))
     assert _zero(cl.rhs[P.e_y], -P.wL * P.e_x - P.c1 * P.e_th * P.e_x + P.vL * sp.sin(P.e_th + P.dth))
@@ -34,11 +34,11 @@ def test_leader_closed_loop_eq6_has_no_offsets():
 
 
 def test_dynamic_error_dynamics_eq25_and_closed_loop_eq27():
-    ed = pair.dynamic_error_dynamics()
+    ed = pair.open_loop("dynamic")
     assert ed.residual_global == ()
     assert _zero(ed.rhs[P.e_v], P.u1 / P.m - P.vL_dot)
     assert _zero(ed.rhs[P.e_w], P.u2 / P.j - P.wL_dot)
-    cl = pair.dynamic_closed_loop()
+    cl = pair.closed_loop("dynamic")
     assert _zero(cl.rhs[P.e_x], (P.wL + P.e_w) * P.e_y - P.e_v + P.vL * (sp.cos(P.e_th + P.dth) - 1))
     assert _zero(cl.rhs[P.e_v], P.c3 * P.e_x - P.c4 * P.e_v)
     assert _zero(cl.rhs[P.e_w], P.c5 * P.e_th - P.c6 * P.e_w)
@@ -47,5 +47,5 @@ def test_dynamic_error_dynamics_eq25_and_closed_loop_eq27():
 
 def test_a_wrong_expectation_is_not_zero():
     """The assertion helper itself can fail: a sign error leaves a residual."""
-    cl = pair.kinematic_closed_loop()
+    cl = pair.closed_loop("kinematic")
     assert not _zero(cl.rhs[P.e_x], P.wL * P.e_y + P.c2 * P.e_x + P.c1 * P.e_th * P.e_y)
