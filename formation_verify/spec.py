@@ -253,15 +253,6 @@ class Formation:
         """Robots grouped by depth in the tree (depth 1 first), ascending within a level."""
         return tree.levels(self.leaders)
 
-    @property
-    def levels(self) -> tuple[tuple[int, ...], ...]:
-        """Robots grouped by depth (1, 2, ...), each group ascending: every robot's leader is in an earlier group."""
-        result, frontier = [], list(self._children[0])
-        while frontier:
-            result.append(tuple(sorted(frontier)))
-            frontier = [child for robot in frontier for child in self._children[robot]]
-        return tuple(result)
-
     def offset(self, i: int) -> _Offset:
         """Exact offset ``(dx, dy, dth)`` of robot ``i`` from its leader, eq. (13)."""
         return self.offsets[self._index(i) - 1]
