@@ -10,7 +10,7 @@
 
 Every generated function is built from the Functions of :mod:`formation_verify.numeric`,
 themselves translated from the sympy derivation, for each model of
-:data:`~formation_verify.numeric.declarations.MODEL_NAMES` (names ``<model>_controller``,
+:func:`~formation_verify.models.model_names` (names ``<model>_controller``,
 ``<model>_step``); the RK4 step is the one Runge-Kutta definition of
 :mod:`formation_verify.numeric.runge_kutta`.
 
@@ -29,7 +29,7 @@ from pathlib import Path
 import casadi as ca
 
 from formation_verify.errors import SpecError
-from formation_verify.numeric.declarations import MODEL_NAMES, NumericModel, get_model
+from formation_verify.numeric.model_view import NumericModel, model_names, numeric_model
 from formation_verify.numeric.functions import (controller_function, plant_function, reference_plant_function,
                                                 state_group)
 from formation_verify.numeric.runge_kutta import butcher_tableau, explicit_stages
@@ -68,7 +68,7 @@ def step_function(name: str) -> ca.Function:
     ``pose_next``/``state_next``.  The step is :func:`~formation_verify.numeric.runge_kutta.
     explicit_stages` with the classical RK4 tableau.
     """
-    m = get_model(name)
+    m = numeric_model(name)
     ctl, plant, ref = controller_function(name), plant_function(name), reference_plant_function()
     ns, ng, npar = len(m.plant_state), len(m.gains), len(m.parameters)
     acc = m.uses_leader_acceleration
@@ -147,7 +147,7 @@ def _summaries(m: NumericModel) -> tuple[str, str]:
 
 def exported_functions() -> tuple[CFunction, ...]:
     """The exported functions: every declared model's controller ((15), (26)), then its RK4 step."""
-    models = [get_model(name) for name in MODEL_NAMES]
+    models = [numeric_model(name) for name in model_names()]
     table = [(f"{m.name}_controller", controller_function(m.name), _summaries(m)[0], m) for m in models]
     table += [(f"{m.name}_step", step_function(m.name), _summaries(m)[1], m) for m in models]
     out = []

@@ -30,7 +30,7 @@ from formation_verify.expr import parse_constant
 from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_RTOL, FORMATION_TOLERANCE, GRID_TOL, MAX_FIXED_STEPS,
                                        STEADY_WINDOW)
 from formation_verify.numeric.compose import disturbance_channels
-from formation_verify.numeric.declarations import MODEL_NAMES, get_model
+from formation_verify.numeric.model_view import model_names, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS
 from formation_verify.spec import (PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
 
@@ -195,7 +195,7 @@ class Disturbance:
 def _all_channels() -> tuple[str, ...]:
     """Every disturbance channel of some declared model (a Disturbance is checked against its model later)."""
     out: list[str] = []
-    for name in MODEL_NAMES:
+    for name in model_names():
         out += [c for c in disturbance_channels(name) if c not in out]
     return tuple(out)
 
@@ -289,7 +289,7 @@ class Scenario:
         S = "simulation"
         object.__setattr__(self, "initial_poses", _rows(self.initial_poses, n, 3, f"{S}.initial_poses"))
         object.__setattr__(self, "r0_pose", _rows([self.r0_pose], 1, 3, f"{S}.r0_pose")[0])
-        nv = len(get_model(self.spec.model).velocity_states)
+        nv = len(numeric_model(self.spec.model).velocity_states)
         if nv:
             vel = self.initial_velocities if self.initial_velocities is not None else [(0.0,) * nv] * n
             object.__setattr__(self, "initial_velocities", _rows(vel, n, nv, f"{S}.initial_velocities"))
@@ -351,7 +351,7 @@ class Scenario:
 
     @property
     def model(self) -> str:
-        """The model's name (:data:`~formation_verify.numeric.declarations.MODEL_NAMES`)."""
+        """The model's name (:func:`~formation_verify.models.model_names`)."""
         return self.spec.model
 
     def phases(self) -> list[tuple[float, float, np.ndarray]]:
@@ -449,7 +449,9 @@ def chain(n: int, model: str = "kinematic", duration: float = 120.0, *, seed: in
     """
     n = _int(n, "robots", 1)
     base = paper_spec(model)
-    gains = get_model(base.model).paper_gains(n)
+    gains = numeric_model(base.model).paper_gains(n)
+    if gains is None:
+        raise SpecError("model", f"the {base.model} model has no paper gains; build its Spec and Scenario directly")
     formation = chain_formation(n)
     spec = Spec(base.model, n, Reference("15", "3"), Gains.from_user(gains, n, base.model), formation,
                 source="chain")
@@ -486,7 +488,7 @@ def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
     else:
         poses = seeded_initial_poses(spec.formation, seed, r0_pose=r0)
     if "initial_velocities" in sim:
-        nv = len(get_model(spec.model).velocity_states)
+        nv = len(numeric_model(spec.model).velocity_states)
         if not nv:
             raise SpecError("simulation.initial_velocities", f"the {spec.model} model has no velocity states")
         kw["initial_velocities"] = _rows(sim["initial_velocities"], spec.robots, nv, "simulation.initial_velocities")

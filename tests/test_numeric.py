@@ -16,9 +16,11 @@ import pytest
 import sympy as sp
 
 from formation_verify import numeric as N
-from formation_verify.numeric import declarations as decl
 from formation_verify.errors import SpecError
-from formation_verify.spec import Formation
+from formation_verify.models import KinematicUnicycle, register_model, unregister_model
+from formation_verify.scenarios import Scenario
+from formation_verify.simulation import simulate
+from formation_verify.spec import Formation, spec_from_dict
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.models import unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t as T
@@ -331,51 +333,65 @@ def _toy_controller():
     return {P.w: P.wL + P.c1 * sp.sin(P.e_th), P.v: P.vL + P.c2 * P.e_x}
 
 
-def _toy_closed_loop():
-    ed = pair.kinematic_error_dynamics().subs(_toy_controller())
-    return pair.ErrorDynamics("toy closed loop", ("(14)",), ed.state, ed.rhs, ed.global_symbols, ed.residual_global)
+@dataclasses.dataclass(frozen=True, repr=False, eq=False)
+class _SineHeading(KinematicUnicycle):
+    """The kinematic unicycle (1) under :func:`_toy_controller` (test only)."""
+
+    def controller(self):
+        return _toy_controller()
+
+
+TOY = _SineHeading(name="toy_sine", title="kinematic unicycle, saturated heading law (test only)",
+                   gains=("c1", "c2"), inputs=(P.v, P.w), x1=(P.e_x, P.e_y), x2=(P.e_th,),
+                   equations={"plant": "(1)", "controller": "(toy)", "closed_loop": "(toy-cl)", "recursion": "(toy)"})
 
 
 @pytest.fixture
-def toy_model(monkeypatch):
-    """A model the library does not know: registered in the declaration table for this test only."""
-    base = decl.get_model("kinematic")
-    toy = dataclasses.replace(base, name="toy", controller=_toy_controller, closed_loop=_toy_closed_loop,
-                              equations={**base.equations, "controller": "(toy)"})
-    monkeypatch.setitem(decl._DECLARATIONS, "toy", toy)
-    return toy
+def toy_model():
+    """A model no library file knows, registered for one test."""
+    register_model(TOY)
+    yield TOY
+    unregister_model(TOY.name)
 
 
-def test_a_declared_toy_model_runs_through_the_numeric_layer(toy_model):
-    """Controller, closed loop and composition of a model declared only here; the global
-    simulation's errors solve the toy's derived closed loop, and differ from (16)'s."""
-    f = N.controller_function("toy")
+def test_a_declared_toy_model_runs_through_the_numeric_layer_and_simulate(toy_model):
+    """Controller, closed loop, composition and simulate of a model declared only here: the
+    global simulation's errors solve the toy's derived closed loop, and differ from (16)'s."""
+    f = N.controller_function("toy_sine")
     ctl, err = _toy_controller(), _error_subs(False)
     ref = _reference(_inputs_kinematic(), [ctl[P.v].subs(err), ctl[P.w].subs(err)])
     assert max_rel_err(f, ref, _random_rows(13, slice(11, 13), seed=11)) <= RTOL
     leaders, v0, w0 = (0, 1, 1), sp.Integer(15), sp.Integer(3)
     params, x0, _ = _setup(leaders, "kinematic", 0.2, v0, w0)
-    X = _global_view(leaders, "toy", v0, w0, params, x0)
+    X = _global_view(leaders, "toy_sine", v0, w0, params, x0)
     E_global = _errors_from_globals(leaders, "kinematic", X, params, TGRID, v0, w0)
     # error view: the toy's derived closed loop, leader velocities by the toy's controller (its recursion)
-    fe = N.error_function("toy")
+    fe = N.error_function("toy_sine")
     t, E = ca.SX.sym("t"), ca.SX.sym("E", 3 * len(leaders))
     e = [None] + [E[3 * k: 3 * k + 3] for k in range(len(leaders))]
     vel = {0: (N.to_casadi(v0, {T: t}), N.to_casadi(w0, {T: t}))}
-    rhs = []
+    rhs = {}
     for i in Formation(leaders, ((0, 0, 0),) * len(leaders)).order:
         vL, wL = vel[leaders[i - 1]]
         c1, c2 = params[i - 1][3:5]
-        rhs.append((i, fe(e[i], ca.vertcat(vL, wL), ca.vertcat(c1, c2), params[i - 1][2])))
+        rhs[i] = fe(e[i], ca.vertcat(vL, wL), ca.vertcat(c1, c2), params[i - 1][2])
         m = {P.e_x: e[i][0], P.e_y: e[i][1], P.e_th: e[i][2], P.vL: vL, P.wL: wL, P.c1: c1, P.c2: c2}
         vel[i] = (N.to_casadi(ctl[P.v], m), N.to_casadi(ctl[P.w], m))
-    ode = ca.vertcat(*[r for _, r in sorted(rhs, key=lambda a: a[0])])
+    ode = ca.vertcat(*[rhs[i] for i in sorted(rhs)])
     e0 = _errors_from_globals(leaders, "kinematic", x0[:, None], params, [0.0], v0, w0)[:, 0]
     integ = ca.integrator("toy", "cvodes", {"t": t, "x": E, "ode": ode}, 0, TGRID, OPTS)
     E_direct = np.array(integ(x0=e0)["xf"])
     np.testing.assert_allclose(E_global, E_direct, atol=1e-6, rtol=0)
     X16 = _global_view(leaders, "kinematic", v0, w0, params, x0)
     assert np.max(np.abs(_errors_from_globals(leaders, "kinematic", X16, params, TGRID, v0, w0) - E_global)) > 1e-3
+    # and simulate(): the same run through a Scenario of the toy model
+    spec = spec_from_dict({"model": "toy_sine", "robots": 3, "gains": {"c1": 2, "c2": 5},
+                           "reference": {"v0": "15", "w0": "3"},
+                           "formation": {"leaders": list(leaders), "offsets": [list(p[:3]) for p in params]}})
+    sc = Scenario(spec, [tuple(x0[3 + 3 * k: 6 + 3 * k]) for k in range(3)], duration=5.0, step=0.01,
+                  output_step=0.25, name="toy")
+    traj = simulate(sc, progress=False)
+    np.testing.assert_allclose(traj.errors[1:].reshape(len(TGRID), -1).T, E_direct, atol=1e-6, rtol=0)
 
 
 def test_unknown_model_is_rejected_by_name():

@@ -3,8 +3,8 @@
 Every CasADi Function is *translated* from the sympy derivation in
 :mod:`formation_verify.symbolic`; no equation is typed in a second time.
 
-* :mod:`~formation_verify.numeric.declarations` - the models as the numeric layer sees
-  them (the one model-specific place): :func:`get_model`;
+* :mod:`~formation_verify.numeric.model_view` - a registered model
+  (:mod:`formation_verify.models`) as the numeric layer sees it: :func:`numeric_model`;
 * :mod:`~formation_verify.numeric.translate` - sympy -> CasADi (:func:`to_casadi`);
 * :mod:`~formation_verify.numeric.functions` - per-robot Functions: controllers (15)/(26),
   plants (1)/(22), the pair error (13)/(2), closed-loop error dynamics (16)/(27);
@@ -16,9 +16,9 @@ Every CasADi Function is *translated* from the sympy derivation in
 from __future__ import annotations
 
 from formation_verify.numeric.build import CompiledFunction, compile_function
-from formation_verify.numeric.compose import (disturbance_channels, formation_observation, formation_outputs,
+from formation_verify.numeric.compose import (ModelLike, disturbance_channels, formation_observation, formation_outputs,
                                               formation_rhs, link_function, parameter_names, state_names)
-from formation_verify.numeric.declarations import MODEL_NAMES, NumericModel, get_model
+from formation_verify.numeric.model_view import NumericModel, model_names, numeric_model
 from formation_verify.numeric.functions import (controller_function, error_function, pair_error_function,
                                                 plant_function, reference_plant_function)
 from formation_verify.numeric.runge_kutta import (ADAPTIVE_METHODS, RK_METHODS, butcher_tableau,
@@ -28,9 +28,9 @@ from formation_verify.numeric.translate import SUPPORTED_FUNCTIONS, TranslationE
 
 __all__ = [
     "TranslationError", "SUPPORTED_FUNCTIONS", "to_casadi",
-    "MODEL_NAMES", "NumericModel", "get_model",
+    "NumericModel", "numeric_model", "model_names",
     "pair_error_function", "controller_function", "plant_function", "reference_plant_function", "error_function",
-    "state_names", "parameter_names", "disturbance_channels", "link_function",
+    "ModelLike", "state_names", "parameter_names", "disturbance_channels", "link_function",
     "formation_rhs", "formation_observation", "formation_outputs",
     "RK_METHODS", "ADAPTIVE_METHODS", "butcher_tableau", "explicit_stages", "runge_kutta_step",
     "dop853_error_weights", "dop853_dense_coefficients", "embedded_runge_kutta_step",
@@ -48,6 +48,6 @@ _LEGACY = {"_controller_function": controller_function, "_plant_function": plant
 def __getattr__(name: str):
     for suffix, generic in _LEGACY.items():
         model = name[:-len(suffix)] if name.endswith(suffix) else None
-        if model in MODEL_NAMES:
+        if model in model_names():
             return lambda: generic(model)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -43,7 +43,8 @@ from formation_verify.defaults import EXPAND_UP_TO, MAX_ADAPTIVE_STEPS
 from formation_verify.errors import FormationVerifyError
 from formation_verify.expr import parse_expression
 from formation_verify.numeric.build import c_source, default_flags, generate_c, shared_library
-from formation_verify.numeric.compose import formation_rhs
+from formation_verify.numeric.compose import ModelLike, formation_rhs
+from formation_verify.numeric.model_view import NumericModel, numeric_model
 from formation_verify.numeric.runge_kutta import method_coefficients
 
 __all__ = ["DRIVER_FILE", "AdaptiveKernel", "compile_adaptive", "closed_loop_kernel", "STATUS", "STATS_NAMES"]
@@ -165,11 +166,18 @@ def compile_adaptive(rhs: ca.Function, *, method: str = "dop853-adaptive", table
     return kernel
 
 
-@lru_cache(maxsize=32)
-def closed_loop_kernel(leaders: tuple[int, ...], model: str, v0: str, w0: str, method: str,
+def closed_loop_kernel(leaders: tuple[int, ...], model: ModelLike, v0: str, w0: str, method: str,
                        expand_up_to: int = EXPAND_UP_TO, flags: tuple[str, ...] | None = None) -> AdaptiveKernel:
     """:func:`compile_adaptive` of the scenario's closed loop (:func:`~formation_verify.numeric.compose.formation_rhs`
-    with the disturbance input); expanded to one SX graph up to ``expand_up_to`` robots."""
+    with the disturbance input); expanded to one SX graph up to ``expand_up_to`` robots.  Cached per model
+    declaration, tree, reference and method."""
+    return _closed_loop_kernel(tuple(leaders), numeric_model(model), v0, w0, method, expand_up_to,
+                               None if flags is None else tuple(flags))
+
+
+@lru_cache(maxsize=32)
+def _closed_loop_kernel(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: str, method: str,
+                        expand_up_to: int, flags: tuple[str, ...] | None) -> AdaptiveKernel:
     v0e, w0e = parse_expression(v0, key="reference.v0"), parse_expression(w0, key="reference.w0")
     rhs = formation_rhs(leaders, model, v0=v0e, w0=w0e, disturbance=True, controls=False)
     if len(leaders) <= expand_up_to:

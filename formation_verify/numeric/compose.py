@@ -4,24 +4,28 @@
 level of the tree (``Function.map``), or, for a chain R0 -> R1 -> ... -> Rn, folds it
 along the chain (``Function.mapaccum``), so the graph grows linearly with n (or stays
 constant) and no symbolic expression grows with the depth of the tree.  Everything is
-generic over the model's declaration (:mod:`formation_verify.numeric.declarations`).
+generic over the model's declaration (:mod:`formation_verify.numeric.model_view`).
 """
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Any, Sequence
+from typing import Any, Sequence, Union
 
 import casadi as ca
 import sympy as sp
 
 from formation_verify.defaults import CHAIN_BLOCK, FOLD_ABOVE
 from formation_verify.errors import SpecError
-from formation_verify.numeric.declarations import DRIVE_CHANNELS, POSE_NAMES, NumericModel, get_model
+from formation_verify.models import RobotModel
+from formation_verify.numeric.model_view import DRIVE_CHANNELS, POSE_NAMES, NumericModel, numeric_model
 from formation_verify.numeric.functions import (controller_function, pair_error_function, plant_function,
                                                 reference_plant_function, state_group)
 from formation_verify.numeric.translate import to_casadi
 from formation_verify.spec import Formation
 from formation_verify.symbolic.symbols import t as T_SYMBOL
+
+#: A model given by its registered name, its declaration or its numeric view.
+ModelLike = Union[str, RobotModel, NumericModel]
 
 __all__ = [
     "state_names", "parameter_names", "disturbance_channels", "link_function", "formation_rhs",
@@ -29,25 +33,25 @@ __all__ = [
 ]
 
 
-def state_names(model: str) -> tuple[str, ...]:
+def state_names(model: ModelLike) -> tuple[str, ...]:
     """Per-robot global state of :func:`formation_rhs`: the model's plant state (pose first)."""
-    return tuple(get_model(model).plant_state)
+    return tuple(numeric_model(model).plant_state)
 
 
-def parameter_names(model: str) -> tuple[str, ...]:
+def parameter_names(model: ModelLike) -> tuple[str, ...]:
     """Per-robot parameters of :func:`formation_rhs`: offsets of (13), gains, then the model's parameters."""
-    m = get_model(model)
+    m = numeric_model(model)
     return ("dx", "dy", "dth") + tuple(m.gains) + tuple(m.parameters)
 
 
-def disturbance_channels(model: str) -> tuple[str, ...]:
+def disturbance_channels(model: ModelLike) -> tuple[str, ...]:
     """Additive disturbance channels per robot, in the order of the ``d`` input of :func:`formation_rhs`.
 
     ``x``, ``y``, ``th`` add to the pose derivatives of (1)/(22a-c); ``v``, ``w`` add to
     the velocities that drive the kinematics (1)/(22a-c); ``<s>_dot`` add to the
     derivative of each velocity state s ((22d-e): ``v_dot``, ``w_dot``).
     """
-    m = get_model(model)
+    m = numeric_model(model)
     return POSE_NAMES + DRIVE_CHANNELS + tuple(f"{s}_dot" for s in m.plant_state[len(POSE_NAMES):])
 
 
@@ -80,10 +84,7 @@ def _call(f: ca.Function, columns: list[list[Any]]) -> list[Any]:
     return [out] if f.n_out() == 1 else list(out)
 
 
-#: Additive disturbance channels of each model, per robot, in the order of the ``d``
-#: input of :func:`formation_rhs`: ``x``, ``y``, ``th`` add to the pose derivatives of
-@lru_cache(maxsize=None)
-def link_function(model: str) -> ca.Function:
+def link_function(model: ModelLike) -> ca.Function:
     """One robot of the loop, the model's controller (15)/(26) feeding its plant (1)/(22).
 
     ``(leader_pose, leader_vel[, leader_acc], state, par, d) -> (pose_out, vel_out[, acc_out],
@@ -93,16 +94,20 @@ def link_function(model: str) -> ca.Function:
     its commanded velocities) and its acceleration, *without* the disturbance, which the
     robot does not know.  The disturbance channels are :func:`disturbance_channels`.
     """
-    m = get_model(model)
-    ns, npar, nd, ng = len(m.plant_state), len(parameter_names(model)), len(disturbance_channels(model)), len(m.gains)
+    return _link_function(numeric_model(model))
+
+
+@lru_cache(maxsize=None)
+def _link_function(m: NumericModel) -> ca.Function:
+    ns, npar, nd, ng = len(m.plant_state), len(parameter_names(m)), len(disturbance_channels(m)), len(m.gains)
     lp, lv, d = ca.SX.sym("leader_pose", 3), ca.SX.sym("leader_vel", 2), ca.SX.sym("d", nd)
     leader = [lp, lv] + ([ca.SX.sym("leader_acc", 2)] if m.uses_leader_acceleration else [])
     state, par = ca.SX.sym(state_group(m), ns), ca.SX.sym("par", npar)
     pose = state[0:3]
     vel = [state[3:ns]] if m.velocity_states else []
     params = [par[3 + ng:npar]] if m.parameters else []
-    u = controller_function(model)(*leader, pose, *vel, par[0:3], par[3:3 + ng], *params)
-    plant = plant_function(model)
+    u = controller_function(m)(*leader, pose, *vel, par[0:3], par[3:3 + ng], *params)
+    plant = plant_function(m)
     if m.velocity_states:  # the velocity states drive the kinematics: d_v, d_w add to them there
         sd = plant(state, u, *params)
         sd_kin = plant(state + ca.vertcat(ca.DM.zeros(3, 1), d[3:5]), u, *params)
@@ -112,21 +117,21 @@ def link_function(model: str) -> ca.Function:
         state_dot = plant(state, u + d[3:5], *params) + d[0:3]
         sends = [pose, u]
     names = ["pose_out", "vel_out", "acc_out"][:len(sends)]
-    return ca.Function(f"link_{model}", [*leader, state, par, d], sends + [state_dot, u],
-                       ["leader_pose", "leader_vel", "leader_acc"][:len(leader)] + [state_group(m), "par", "d"], names + ["state_dot", "u"],
-                       {"cse": True})
+    in_names = ["leader_pose", "leader_vel", "leader_acc"][:len(leader)] + [state_group(m), "par", "d"]
+    return ca.Function(f"link_{m.name}", [*leader, state, par, d], sends + [state_dot, u], in_names,
+                       names + ["state_dot", "u"], {"cse": True})
 
 
 @lru_cache(maxsize=None)
-def _chain_block(model: str, size: int, controls: bool = True) -> ca.Function:
+def _chain_block(m: NumericModel, size: int, controls: bool = True) -> ca.Function:
     """``size`` consecutive links of a chain (:func:`link_function` folded), expanded to one SX Function.
 
     Inputs as the link, with the robot inputs (state, par, d) for ``size`` robots side
     by side; outputs: what the last robot sends (pose, velocities[, acceleration]),
     then the state derivatives and (``controls``) controller outputs of the ``size`` robots.
     """
-    link = link_function(model)
-    k = _leader_data(get_model(model))  # accumulated leader data: pose, vel[, acc]
+    link = link_function(m)
+    k = _leader_data(m)  # accumulated leader data: pose, vel[, acc]
     acc = link.mapaccum(f"{link.name()}_acc", size, list(range(k)), list(range(k)))
     ins = [ca.SX.sym(link.name_in(i), link.size1_in(i), 1 if i < k else size) for i in range(link.n_in())]
     out = acc.call(ins)
@@ -138,7 +143,7 @@ def _chain_block(model: str, size: int, controls: bool = True) -> ca.Function:
                        {"cse": True})
 
 
-def _fold_chain(model: str, lead: list[Any], X: Any, Pm: Any, D: Any, controls: bool = True) -> tuple[Any, Any]:
+def _fold_chain(m: NumericModel, lead: list[Any], X: Any, Pm: Any, D: Any, controls: bool = True) -> tuple[Any, Any]:
     """Fold the links along a chain: blocks of :data:`CHAIN_BLOCK` robots, then the remainder.
 
     Returns the state derivatives (ns x n) and controller outputs (2 x n; None without ``controls``).
@@ -148,19 +153,19 @@ def _fold_chain(model: str, lead: list[Any], X: Any, Pm: Any, D: Any, controls: 
     q, r = divmod(n, CHAIN_BLOCK)
     parts_dot, parts_u = [], []
     if q:
-        block = _chain_block(model, CHAIN_BLOCK, controls)
-        acc = block.mapaccum(f"chain_{model}_blocks{'' if controls else '_x'}", q, list(range(k)), list(range(k)))
-        m = q * CHAIN_BLOCK
-        out = acc(*lead, X[:, :m], Pm[:, :m], D[:, :m])
+        block = _chain_block(m, CHAIN_BLOCK, controls)
+        acc = block.mapaccum(f"chain_{m.name}_blocks{'' if controls else '_x'}", q, list(range(k)), list(range(k)))
+        split = q * CHAIN_BLOCK
+        out = acc(*lead, X[:, :split], Pm[:, :split], D[:, :split])
         lead = [o[:, -1] for o in out[:k]]
         parts_dot.append(out[k])
         if controls:
             parts_u.append(out[-1])
     if r:
-        link = link_function(model)
-        acc = link.mapaccum(f"chain_{model}", r, list(range(k)), list(range(k)))
-        m = q * CHAIN_BLOCK
-        out = acc(*lead, X[:, m:], Pm[:, m:], D[:, m:])
+        link = link_function(m)
+        acc = link.mapaccum(f"chain_{m.name}", r, list(range(k)), list(range(k)))
+        split = q * CHAIN_BLOCK
+        out = acc(*lead, X[:, split:], Pm[:, split:], D[:, split:])
         parts_dot.append(out[-2])
         parts_u.append(out[-1])
     return ca.horzcat(*parts_dot), (ca.horzcat(*parts_u) if controls else None)
@@ -172,11 +177,11 @@ def is_chain(leaders: Sequence[int]) -> bool:
 
 
 def _levels(leaders: tuple[int, ...]) -> tuple[tuple[int, ...], ...]:
-    """Robots grouped by depth (validates the tree): :attr:`Formation.levels`."""
+    """Robots grouped by depth (validates the tree): :attr:`~formation_verify.spec.Formation.levels`."""
     return Formation(leaders, tuple((0, 0, 0) for _ in leaders)).levels
 
 
-def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, disturbance: bool = False,
+def formation_rhs(leaders: Sequence[int], model: ModelLike, *, v0: Any, w0: Any, disturbance: bool = False,
                   composition: str = "auto", controls: bool = True) -> ca.Function:
     """Closed loop of n robots in global coordinates: (1)+(15) or (22)+(26) on a tree.
 
@@ -191,11 +196,11 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
     leaders : sequence of int
         ``leaders[i-1]`` is robot i's leader, 0 = the reference R0.
     model : str
-        A declared model (:func:`~formation_verify.numeric.declarations.get_model`).
+        A declared model (:func:`~formation_verify.numeric.model_view.numeric_model`).
     v0, w0 : number, sympy expression in ``t``, or callable ``t -> casadi expression``
         Reference velocities of R0 (time derivatives by sympy or CasADi differentiation).
     disturbance : bool
-        Add a fourth input ``d`` (``len(disturbance_channels(model)) * n``, robot-major):
+        Add a fourth input ``d`` (``len(disturbance_channels(m)) * n``, robot-major):
         additive disturbances on the channels :func:`disturbance_channels`.  The
         disturbance acts on the plant only; what a robot sends to its followers is
         undisturbed (see :func:`link_function`).
@@ -214,7 +219,7 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
         :func:`parameter_names` block; ``u`` (2 x n) = each robot's controller output,
         (v, w) of (15) or (u1, u2) of (26).
     """
-    m = get_model(model)
+    m = numeric_model(model)
     if composition not in ("auto", "levels", "fold"):
         raise ValueError(f"composition must be 'auto', 'levels' or 'fold', got {composition!r}")
     leaders = tuple(int(v) for v in getattr(leaders, "leaders", leaders))
@@ -223,19 +228,19 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
     if composition == "fold" and not chain:
         raise ValueError("composition='fold' needs a chain R0 -> R1 -> ... -> Rn")
     fold = chain and (composition == "fold" or (composition == "auto" and len(leaders) > FOLD_ABOVE))
-    n, ns, npar = len(leaders), len(state_names(model)), len(parameter_names(model))
-    nd = len(disturbance_channels(model))
+    n, ns, npar = len(leaders), len(state_names(m)), len(parameter_names(m))
+    nd = len(disturbance_channels(m))
     t, x, p = ca.MX.sym("t"), ca.MX.sym("x", 3 + n * ns), ca.MX.sym("p", n * npar)
     d = ca.MX.sym("d", n * nd) if disturbance else ca.MX.zeros(n * nd, 1)
     (v0e, v0d), (w0e, w0d) = _reference(v0, t, "reference.v0"), _reference(w0, t, "reference.w0")
     ref_vel, ref_acc = ca.vertcat(v0e, w0e), ca.vertcat(v0d, w0d)
-    link = link_function(model)
+    link = link_function(m)
     r0_dot = reference_plant_function()(x[0:3], ref_vel)
     acceleration = m.uses_leader_acceleration
     if fold:
         X, Pm, D = ca.reshape(x[3:], ns, n), ca.reshape(p, npar, n), ca.reshape(d, nd, n)
         lead = [x[0:3], ref_vel] + ([ref_acc] if acceleration else [])
-        xdot_cols, u_cols = _fold_chain(model, lead, X, Pm, D, controls)
+        xdot_cols, u_cols = _fold_chain(m, lead, X, Pm, D, controls)
         xdot, u = ca.vertcat(r0_dot, ca.vec(xdot_cols)), u_cols
     else:
         state = [x[0:3]] + [x[3 + (i - 1) * ns: 3 + i * ns] for i in range(1, n + 1)]
@@ -259,11 +264,11 @@ def formation_rhs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any, distu
         xdot, u = ca.vertcat(*dot), ca.horzcat(*uu[1:])
     inputs, names = [t, x, p] + ([d] if disturbance else []), ["t", "x", "p"] + (["d"] if disturbance else [])
     if not controls:
-        return ca.Function(f"formation_rhs_{model}_x", inputs, [xdot], names, ["xdot"])
-    return ca.Function(f"formation_rhs_{model}", inputs, [xdot, u], names, ["xdot", "u"])
+        return ca.Function(f"formation_rhs_{m.name}_x", inputs, [xdot], names, ["xdot"])
+    return ca.Function(f"formation_rhs_{m.name}", inputs, [xdot, u], names, ["xdot", "u"])
 
 
-def formation_observation(leaders: Sequence[int], model: str) -> ca.Function:
+def formation_observation(leaders: Sequence[int], model: ModelLike) -> ca.Function:
     """Formation errors (13) rotated by (2), of every robot, from the global state.
 
     Built by mapping :func:`pair_error_function` over the robots.
@@ -274,37 +279,37 @@ def formation_observation(leaders: Sequence[int], model: str) -> ca.Function:
         ``(x, p) -> e`` with ``x`` and ``p`` as in :func:`formation_rhs` and ``e`` (3 x n),
         column i-1 = (e_x, e_y, e_th) of robot i.
     """
-    get_model(model)  # validates the name
+    m = numeric_model(model)
     leaders = tuple(int(v) for v in getattr(leaders, "leaders", leaders))
     _levels(leaders)
-    n, ns, npar = len(leaders), len(state_names(model)), len(parameter_names(model))
+    n, ns, npar = len(leaders), len(state_names(m)), len(parameter_names(m))
     x, p = ca.MX.sym("x", 3 + n * ns), ca.MX.sym("p", n * npar)
     poses = ca.horzcat(x[0:3], ca.reshape(x[3:], ns, n)[0:3, :])  # column 0 = R0
     own = poses[:, 1:]
     lead = poses[:, list(leaders)]  # column l = R_l's pose, l = 0 is R0
     offsets = ca.reshape(p, npar, n)[0:3, :]
     e = pair_error_function().map(n)(lead, own, offsets)
-    return ca.Function(f"formation_errors_{model}", [x, p], [e], ["x", "p"], ["e"])
+    return ca.Function(f"formation_errors_{m.name}", [x, p], [e], ["x", "p"], ["e"])
 
 
 @lru_cache(maxsize=None)
-def _observation_link(model: str) -> ca.Function:
+def _observation_link(m: NumericModel) -> ca.Function:
     """:func:`link_function` with the robot's formation error (:func:`pair_error_function`) as an
     extra output: ``(...) -> (what the robot sends, e, u)`` (shares the trigonometry with the controller)."""
-    link = link_function(model)
-    k = _leader_data(get_model(model))
+    link = link_function(m)
+    k = _leader_data(m)
     ins = [ca.SX.sym(link.name_in(i), link.sparsity_in(i)) for i in range(link.n_in())]
     out = link.call(ins)
     e = pair_error_function()(ins[0], ins[k][0:3], ins[k + 1][0:3])
-    return ca.Function(f"observe_link_{model}", ins, out[:k] + [e, out[-1]], link.name_in(),
+    return ca.Function(f"observe_link_{m.name}", ins, out[:k] + [e, out[-1]], link.name_in(),
                        link.name_out()[:k] + ["e", "u"], {"cse": True})
 
 
 @lru_cache(maxsize=None)
-def _observation_block(model: str, size: int) -> ca.Function:
+def _observation_block(m: NumericModel, size: int) -> ca.Function:
     """``size`` consecutive :func:`_observation_link` folded and expanded (as :func:`_chain_block`)."""
-    link = _observation_link(model)
-    k = _leader_data(get_model(model))
+    link = _observation_link(m)
+    k = _leader_data(m)
     acc = link.mapaccum(f"{link.name()}_acc", size, list(range(k)), list(range(k)))
     ins = [ca.SX.sym(link.name_in(i), link.size1_in(i), 1 if i < k else size) for i in range(link.n_in())]
     out = acc.call(ins)
@@ -312,7 +317,7 @@ def _observation_block(model: str, size: int) -> ca.Function:
     return ca.Function(f"{link.name()}_block{size}", ins, outs, link.name_in(), link.name_out(), {"cse": True})
 
 
-def formation_outputs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -> ca.Function:
+def formation_outputs(leaders: Sequence[int], model: ModelLike, *, v0: Any, w0: Any) -> ca.Function:
     """Formation errors and controller outputs of every robot from the global state, in one pass.
 
     ``(t, x, p) -> (e, u)`` with ``e`` as :func:`formation_observation` (3 x n) and ``u``
@@ -320,15 +325,15 @@ def formation_outputs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -
     of more than :data:`~formation_verify.defaults.FOLD_ABOVE` robots, one fold of :func:`_observation_link` along the chain (errors
     and controls share their trigonometry); otherwise the two Functions composed.
     """
-    m = get_model(model)
+    m = numeric_model(model)
     leaders = tuple(int(v) for v in getattr(leaders, "leaders", leaders))
-    n, ns, npar = len(leaders), len(state_names(model)), len(parameter_names(model))
-    nd = len(disturbance_channels(model))
+    n, ns, npar = len(leaders), len(state_names(m)), len(parameter_names(m))
+    nd = len(disturbance_channels(m))
     t, x, p = ca.MX.sym("t"), ca.MX.sym("x", 3 + n * ns), ca.MX.sym("p", n * npar)
     if not (is_chain(leaders) and n > FOLD_ABOVE):
-        e = formation_observation(leaders, model)(x, p)
-        u = formation_rhs(leaders, model, v0=v0, w0=w0)(t, x, p)[1]
-        return ca.Function(f"formation_outputs_{model}", [t, x, p], [e, u], ["t", "x", "p"], ["e", "u"])
+        e = formation_observation(leaders, m)(x, p)
+        u = formation_rhs(leaders, m, v0=v0, w0=w0)(t, x, p)[1]
+        return ca.Function(f"formation_outputs_{m.name}", [t, x, p], [e, u], ["t", "x", "p"], ["e", "u"])
     _levels(leaders)
     (v0e, v0d), (w0e, w0d) = _reference(v0, t, "reference.v0"), _reference(w0, t, "reference.w0")
     lead = [x[0:3], ca.vertcat(v0e, w0e)] + ([ca.vertcat(v0d, w0d)] if m.uses_leader_acceleration else [])
@@ -336,8 +341,8 @@ def formation_outputs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -
     X, Pm, D = ca.reshape(x[3:], ns, n), ca.reshape(p, npar, n), ca.MX.zeros(nd, n)
     q, r = divmod(n, CHAIN_BLOCK)
     es, us = [], []
-    for count, fn, lo in ((q, _observation_block(model, CHAIN_BLOCK) if q else None, 0),
-                          (r, _observation_link(model), q * CHAIN_BLOCK)):
+    for count, fn, lo in ((q, _observation_block(m, CHAIN_BLOCK) if q else None, 0),
+                          (r, _observation_link(m), q * CHAIN_BLOCK)):
         if not count:
             continue
         hi = lo + count * (CHAIN_BLOCK if fn.name().endswith(f"_block{CHAIN_BLOCK}") else 1)
@@ -346,7 +351,7 @@ def formation_outputs(leaders: Sequence[int], model: str, *, v0: Any, w0: Any) -
         lead = [o[:, -1] for o in out[:k]]
         es.append(out[-2])
         us.append(out[-1])
-    return ca.Function(f"formation_outputs_{model}", [t, x, p], [ca.horzcat(*es), ca.horzcat(*us)],
+    return ca.Function(f"formation_outputs_{m.name}", [t, x, p], [ca.horzcat(*es), ca.horzcat(*us)],
                        ["t", "x", "p"], ["e", "u"])
 
 

@@ -1,13 +1,15 @@
 """Per-robot CasADi Functions, translated from the sympy derivation of :mod:`formation_verify.symbolic`.
 
-Every Function here is generic over a model declaration (:func:`~formation_verify.numeric.
-declarations.get_model`): the plant (1)/(22) from the model's derivative rules, the
-controller (15)/(26) with the formation errors written in global coordinates, and the
-closed-loop pair error dynamics (16)/(27).  No equation is typed in a second time; the
-only definitions written here are the paper's *definitions* of the errors: the offset
-error (13) rotated into the follower's frame by the matrix of (2) (from
-:func:`~formation_verify.symbolic.pair.frame_rotation`), and the velocity errors (24)
-as the model's velocity recursion solved for the error symbols.
+Every Function here is generic over a registered model (:mod:`formation_verify.models`,
+seen through :func:`~formation_verify.numeric.model_view.numeric_model`): the plant
+(1)/(22) from the model's derivative rules, the controller (15)/(26) with the formation
+errors written in global coordinates, and the closed-loop pair error dynamics (16)/(27)
+derived by :func:`formation_verify.symbolic.pair.closed_loop`.  No equation is typed in a
+second time: the error map (13)/(2) is :func:`formation_verify.symbolic.pair.pose_errors`,
+and the velocity errors (24) are the model's velocity recursion solved for the error symbols.
+
+Each Function is cached per model declaration (a name registered again with another
+declaration gets new Functions).
 """
 from __future__ import annotations
 
@@ -16,14 +18,14 @@ from functools import lru_cache
 import casadi as ca
 import sympy as sp
 
-from formation_verify.numeric.declarations import POSE_NAMES, NumericModel, get_model
+from formation_verify.models import RobotModel, unicycle
+from formation_verify.numeric.model_view import POSE_NAMES, NumericModel, numeric_model
 from formation_verify.numeric.translate import TranslationError, sx_function
-from formation_verify.symbolic.models import unicycle
-from formation_verify.symbolic.pair import frame_rotation
+from formation_verify.symbolic.pair import pose_errors
 from formation_verify.symbolic.symbols import PAIR as P, t as T_SYMBOL
 
 __all__ = [
-    "LEADER_POSE", "POSE", "OFFSET", "formation_error", "errors_in_globals",
+    "LEADER_POSE", "POSE", "OFFSET", "errors_in_globals",
     "pair_error_function", "controller_function", "plant_function", "reference_plant_function",
     "error_function", "controller_inputs", "state_group",
 ]
@@ -38,19 +40,13 @@ LEADER_POSE, POSE = _pose("L"), _pose("F")
 OFFSET = (P.dx, P.dy, P.dth)
 
 
-def formation_error(leader: sp.Matrix | tuple, follower: tuple, offset: tuple = OFFSET) -> sp.Matrix:
-    """Follower-frame formation error, eq. (13) rotated by (2): R(th_i) (p_(i-1) - p_i - d_i)."""
-    (xL, yL, thL), (x, y, th), (dx, dy, dth) = leader, follower, offset
-    return frame_rotation(th) * sp.Matrix([xL - x - dx, yL - y - dy, thL - th - dth])
-
-
 def errors_in_globals(model: NumericModel) -> dict[sp.Symbol, sp.Expr]:
     """The model's error symbols in global quantities: (13)/(2), then the velocity errors (24).
 
     The velocity errors are the model's ``velocity_recursion`` (24) solved for the error
     symbols (e.g. e_v = v - v_L).
     """
-    e = formation_error(LEADER_POSE, POSE)
+    e = pose_errors(LEADER_POSE, POSE, OFFSET)
     out = dict(zip(model.error_state[:3], e))
     for state, expr in model.velocity_recursion().items():
         unknown = [s for s in model.error_state[3:] if expr.has(s)]
@@ -81,7 +77,7 @@ def pair_error_function() -> ca.Function:
     (dx, dy, dth of (13), global frame); output ``e`` = (e_x, e_y, e_th).
     """
     return sx_function("pair_error", [("leader_pose", LEADER_POSE), ("pose", POSE), ("offset", OFFSET)],
-                       [("e", list(formation_error(LEADER_POSE, POSE)))])
+                       [("e", list(pose_errors(LEADER_POSE, POSE, OFFSET)))])
 
 
 def controller_inputs(model: NumericModel) -> list[tuple[str, tuple[sp.Symbol, ...]]]:
@@ -92,14 +88,13 @@ def controller_inputs(model: NumericModel) -> list[tuple[str, tuple[sp.Symbol, .
     out.append(("pose", POSE))
     if model.velocity_states:
         out.append(("vel", model.velocity_states))
-    out += [("offset", OFFSET), ("gains", tuple(getattr(P, g) for g in model.gains))]
+    out += [("offset", OFFSET), ("gains", tuple(P.gain(g) for g in model.gains))]
     if model.parameters:
-        out.append((model.parameter_group, tuple(getattr(P, p) for p in model.parameters)))
+        out.append((model.parameter_group, tuple(P.gain(p) for p in model.parameters)))
     return out
 
 
-@lru_cache(maxsize=None)
-def controller_function(name: str) -> ca.Function:
+def controller_function(name: str | RobotModel) -> ca.Function:
     """The model's controller, eq. (15) or (26), with the errors (13)/(2) (and (24)) from global states.
 
     Kinematic: inputs ``leader_pose`` [3], ``leader_vel`` (v_(i-1), w_(i-1)) [2], ``pose``
@@ -107,36 +102,43 @@ def controller_function(name: str) -> ca.Function:
     ``leader_acc`` (after ``leader_vel``), ``vel`` (after ``pose``), gains (c3..c6) and
     ``inertia`` (m, j); output ``u`` = (u1, u2).  See :func:`controller_inputs`.
     """
-    model = get_model(name)
+    return _controller_function(numeric_model(name))
+
+
+@lru_cache(maxsize=None)
+def _controller_function(model: NumericModel) -> ca.Function:
     ctl = model.controller()
     err = errors_in_globals(model)
     out = [ctl[u].xreplace(err) for u in model.inputs]
-    return sx_function(f"{name}_controller", controller_inputs(model), [(model.input_group, out)])
+    return sx_function(f"{model.name}_controller", controller_inputs(model), [(model.input_group, out)])
 
 
 def _plant(model: NumericModel) -> tuple[tuple[sp.Symbol, ...], list[sp.Expr]]:
     """Global-frame plant from the model's derivative rules, eq. (1) or (22)."""
     R = unicycle("R")
-    rules = model.plant_rules(R, model.inputs)
+    rules = model.plant_rules(R)
     coords = [getattr(R, c) for c in model.plant_state]
     names = dict(zip([R.x, R.y, R.th, R.v, R.w], POSE + (P.v, P.w)))
     return tuple(names[c] for c in coords), [rules[sp.Derivative(c, T_SYMBOL)].xreplace(names) for c in coords]
 
 
-@lru_cache(maxsize=None)
-def plant_function(name: str) -> ca.Function:
+def plant_function(name: str | RobotModel) -> ca.Function:
     """The model's plant in global coordinates, eq. (1) or (22).
 
     Inputs ``pose``/``state`` (:func:`state_group`, the model's plant state), ``u`` (the
     controller outputs, which are (v, w) for (1)) and the parameters if any (``inertia``
     (m, j) for (22)); output ``state_dot``.
     """
-    model = get_model(name)
+    return _plant_function(numeric_model(name))
+
+
+@lru_cache(maxsize=None)
+def _plant_function(model: NumericModel) -> ca.Function:
     state, rhs = _plant(model)
     inputs = [(state_group(model), state), ("u", model.inputs)]
     if model.parameters:
-        inputs.append((model.parameter_group, tuple(getattr(P, p) for p in model.parameters)))
-    return sx_function(f"{name}_plant", inputs, [("state_dot", rhs)])
+        inputs.append((model.parameter_group, tuple(P.gain(p) for p in model.parameters)))
+    return sx_function(f"{model.name}_plant", inputs, [("state_dot", rhs)])
 
 
 @lru_cache(maxsize=None)
@@ -149,17 +151,20 @@ def reference_plant_function() -> ca.Function:
     return sx_function("reference_plant", [("pose", POSE), ("vel", (P.v, P.w))], [("pose_dot", rhs)])
 
 
-@lru_cache(maxsize=None)
-def error_function(name: str) -> ca.Function:
+def error_function(name: str | RobotModel) -> ca.Function:
     """Closed-loop pair error dynamics of one robot, eq. (16) or (27), derived.
 
     Inputs ``e`` (the model's error state), ``leader_vel`` (v_(i-1), w_(i-1)) [2], ``gains``,
     ``dth`` [1]; output ``e_dot``.
     """
-    model = get_model(name)
+    return _error_function(numeric_model(name))
+
+
+@lru_cache(maxsize=None)
+def _error_function(model: NumericModel) -> ca.Function:
     ed = model.closed_loop()
     if ed.residual_global:
         raise TranslationError(f"{ed.name} still depends on global coordinates {ed.residual_global}")
-    gains = tuple(getattr(P, g) for g in model.gains)
-    return sx_function(f"{name}_error", [("e", ed.state), ("leader_vel", (P.vL, P.wL)), ("gains", gains),
+    gains = tuple(P.gain(g) for g in model.gains)
+    return sx_function(f"{model.name}_error", [("e", ed.state), ("leader_vel", (P.vL, P.wL)), ("gains", gains),
                                          ("dth", (P.dth,))], [("e_dot", [ed.rhs[s] for s in ed.state])])

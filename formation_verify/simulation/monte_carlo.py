@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 
 from formation_verify.errors import SpecError
+from formation_verify.numeric.model_view import numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS
 from formation_verify.scenarios import Scenario
 from formation_verify.simulation.run import (fixed_step_kernel, initial_state, progress_bar, record_columns,
@@ -104,8 +105,8 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
     steps, M = record_grid(sc, record)
     P, D = record_columns(sc, record, steps, M + 1)
     ref = sc.spec.reference
-    kernel = fixed_step_kernel(tuple(sc.spec.formation.leaders), sc.model, ref.v0, ref.w0, sc.method, sc.step,
-                               steps, M + 1)
+    kernel = fixed_step_kernel(tuple(sc.spec.formation.leaders), numeric_model(sc.model), ref.v0, ref.w0,
+                               sc.method, sc.step, steps, M + 1)
     batch = max(1, min(batch, n_samples))
     mapped = kernel.external.map(batch, "thread", threads)
     Pd, Dd = ca.DM(P), ca.DM(D)

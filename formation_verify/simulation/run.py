@@ -36,7 +36,7 @@ from formation_verify.numeric.adaptive import closed_loop_kernel
 from formation_verify.numeric.build import CompiledFunction, compile_function, default_flags
 from formation_verify.numeric.compose import (disturbance_channels, formation_observation, formation_outputs,
                                               formation_rhs, parameter_names, state_names)
-from formation_verify.numeric.declarations import NumericModel, get_model
+from formation_verify.numeric.model_view import NumericModel, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS, runge_kutta_step
 from formation_verify.numeric.translate import to_casadi
 from formation_verify.scenarios import Scenario
@@ -56,8 +56,8 @@ def _velocities(m: NumericModel, x: Any, u: Any, n: int) -> Any:
 
 # -- compiled kernels --------------------------------------------------------------------
 @lru_cache(maxsize=32)
-def fixed_step_kernel(leaders: tuple[int, ...], model: str, v0: str, w0: str, method: str, h: float,
-            steps: int, records: int) -> CompiledFunction:
+def fixed_step_kernel(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: str, method: str, h: float,
+                      steps: int, records: int) -> CompiledFunction:
     """``run(z0, P, D) -> (Z, Y)``: ``records`` output intervals of ``steps`` RK steps each.
 
     ``z = [t; x]``; ``P`` (n_par x records) holds the parameters of each interval,
@@ -78,7 +78,7 @@ def fixed_step_kernel(leaders: tuple[int, ...], model: str, v0: str, w0: str, me
     x = z[1:]
     e = obs_e(x, p)
     u = rhs(z[0], x, p, ca.DM.zeros(nd, 1))[1]
-    vel = _velocities(get_model(model), x, u, n)
+    vel = _velocities(model, x, u, n)
     y = ca.vertcat(ca.vec(e), ca.vec(u), ca.vec(vel))
     g = ca.Function("interval", [z, p, d], [adv(z, ca.repmat(p, 1, steps), d), y])
     run = g.mapaccum("fv_run", records)
@@ -117,7 +117,7 @@ def _parameters(scenario: Scenario) -> list[np.ndarray]:
 
 def initial_state(scenario: Scenario, poses: np.ndarray | None = None) -> np.ndarray:
     poses = np.asarray(scenario.initial_poses if poses is None else poses, float)
-    if get_model(scenario.model).velocity_states:
+    if numeric_model(scenario.model).velocity_states:
         poses = np.column_stack([poses, np.asarray(scenario.initial_velocities, float)])
     return np.concatenate([[0.0], scenario.r0_pose, poses.ravel()])
 
@@ -185,7 +185,8 @@ def run_fixed_step(scenario: Scenario, record_step: float, z0: np.ndarray, *, pr
     C = int(math.ceil((M + 1) / J))
     P, D = record_columns(sc, record_step, steps, J * C)
     ref = sc.spec.reference
-    kernel = fixed_step_kernel(tuple(sc.spec.formation.leaders), sc.model, ref.v0, ref.w0, sc.method, sc.step, steps, C)
+    kernel = fixed_step_kernel(tuple(sc.spec.formation.leaders), numeric_model(sc.model), ref.v0, ref.w0,
+                               sc.method, sc.step, steps, C)
     Z, Y = [z0[:, None]], []
     z = z0
     with progress_bar(J, progress, sc.name) as bar:
@@ -204,7 +205,7 @@ def run_fixed_step(scenario: Scenario, record_step: float, z0: np.ndarray, *, pr
 
 # -- adaptive integration ---------------------------------------------------------------------
 @lru_cache(maxsize=32)
-def _observer(leaders: tuple[int, ...], model: str, v0: str, w0: str, records: int) -> CompiledFunction:
+def _observer(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: str, records: int) -> CompiledFunction:
     """``obs(Z, p) -> Y``: the observation of :func:`fixed_step_kernel` (errors, controls, velocities) at
     ``records`` states ``Z`` (nz x records, z = [t; x]) sharing the parameters ``p`` (npar x 1)."""
     v0e, w0e = parse_expression(v0, key="reference.v0"), parse_expression(w0, key="reference.w0")
@@ -216,7 +217,7 @@ def _observer(leaders: tuple[int, ...], model: str, v0: str, w0: str, records: i
     z, p = ca.MX.sym("z", nz), ca.MX.sym("p", npar)
     x = z[1:]
     e, u = outputs(z[0], x, p)
-    vel = _velocities(get_model(model), x, u, n)
+    vel = _velocities(model, x, u, n)
     y = ca.vertcat(ca.vec(e), ca.vec(u), ca.vec(vel))
     one = ca.Function("observe", [z, p], [y])
     Z, P = ca.MX.sym("Z", nz, records), ca.MX.sym("p", npar)
@@ -230,7 +231,7 @@ def _observe(scenario: Scenario, Z: np.ndarray, phase: np.ndarray, P: np.ndarray
     ref = scenario.spec.reference
     T = Z.shape[1]
     C = max(1, min(OBSERVE_CHUNK, T))
-    obs = _observer(tuple(scenario.spec.formation.leaders), scenario.model, ref.v0, ref.w0, C)
+    obs = _observer(tuple(scenario.spec.formation.leaders), numeric_model(scenario.model), ref.v0, ref.w0, C)
     Y = None
     for k in np.unique(phase):
         idx = np.flatnonzero(phase == k)
@@ -375,7 +376,7 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
     t = np.arange(Z.shape[1]) * scenario.output_step
     robots = Z[4:].T.reshape(len(t), n, k)
     r0 = Z[1:4].T
-    if get_model(model).velocity_states:  # R0 moves with the reference velocities
+    if numeric_model(model).velocity_states:  # R0 moves with the reference velocities
         ref = np.array(_reference_function(scenario).map(len(t))(t[None, :])).T
         r0 = np.column_stack([r0, ref])
     states = np.concatenate([r0[:, None, :], robots], axis=1)

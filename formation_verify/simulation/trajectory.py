@@ -7,7 +7,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from formation_verify.defaults import GRID_TOL
-from formation_verify.numeric.declarations import get_model
+from formation_verify.numeric.model_view import numeric_model
 from formation_verify.scenarios import Scenario
 
 __all__ = ["Trajectory", "split_observations", "formation_times", "summarize"]
@@ -107,7 +107,7 @@ def summarize(traj: Trajectory) -> dict[str, Any]:
       of (26)) also ``peak_force`` (max |u1|, |u2|).
     """
     sc = traj.scenario
-    model = get_model(sc.model)
+    model = numeric_model(sc.model)
     phases = []
     for start, end, _ in sc.phases():
         ft = formation_times(traj.t, traj.errors, start, end, sc.formation_tolerance, closed=end >= sc.duration)
