@@ -27,6 +27,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from formation_verify import scenarios
+from formation_verify.defaults import GRID_TOL
 from formation_verify.simulation import monte_carlo, simulate
 
 
@@ -62,7 +63,7 @@ def scipy_run(sc: scenarios.Scenario, t_eval: np.ndarray, method: str, rtol: flo
     out = np.empty((z.size, t_eval.size))
     for start, end, off in sc.phases():
         last = end >= sc.duration
-        mask = (t_eval >= start - 1e-9) & ((t_eval <= end + 1e-9) if last else (t_eval < end - 1e-9))
+        mask = (t_eval >= start - GRID_TOL) & ((t_eval <= end + GRID_TOL) if last else (t_eval < end - GRID_TOL))
         sol = solve_ivp(numpy_rhs(off, c1, c2, 15.0, 3.0), (start, end), z, method=method, rtol=rtol, atol=atol,
                         t_eval=t_eval[mask], dense_output=not last)
         out[:, mask] = sol.y

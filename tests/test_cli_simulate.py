@@ -2,6 +2,10 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -132,3 +136,18 @@ def test_codegen_writes_the_c_export(tmp_path, capsys):
     _untouched(existing, tmp_path)
     assert main(["codegen", "--out", str(existing), "--force"]) == 0
     assert (existing / "fv.h").exists() and not (existing / "mine.txt").exists()
+
+
+@pytest.mark.slow
+def test_wheel_ships_the_numeric_packages_and_the_c_driver(tmp_path):
+    """The adaptive driver is package data (numeric/c/adaptive_driver.c): a built wheel carries it."""
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(root)],
+                   check=True, capture_output=True)
+    wheel, = tmp_path.glob("formation_verify-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for need in ("formation_verify/numeric/c/adaptive_driver.c", "formation_verify/numeric/build.py",
+                 "formation_verify/simulation/run.py", "formation_verify/defaults.py"):
+        assert need in names, need
+    source = zipfile.ZipFile(wheel).read("formation_verify/numeric/c/adaptive_driver.c").decode()
+    assert "int fv_adaptive(" in source
