@@ -246,7 +246,7 @@ class Scenario:
         Simulated time [s]; a multiple of ``output_step``.
     method : {"dop853", "rk4", "dop853-adaptive"}
         Explicit Runge-Kutta method (:data:`~formation_verify.numeric.RK_METHODS`):
-        fixed step, or DOP853 with error control (:mod:`formation_verify.integrators`).
+        fixed step, or DOP853 with error control (:mod:`formation_verify.numeric.adaptive`).
     step : float
         Integrator step h [s]; for ``"dop853-adaptive"`` the largest step (and the first
         trial step).

@@ -27,7 +27,7 @@ __all__ = [
 #: adaptive ones (:data:`ADAPTIVE_METHODS`) use the same propagation formula with an
 #: embedded error estimate (:func:`embedded_runge_kutta_step`) and step-size control.
 RK_METHODS: dict[str, int] = {"rk4": 4, "dop853": 8, "dop853-adaptive": 8}
-#: Methods integrated with error control (:mod:`formation_verify.integrators`).
+#: Methods integrated with error control (:mod:`formation_verify.numeric.adaptive`).
 ADAPTIVE_METHODS: tuple[str, ...] = ("dop853-adaptive",)
 
 
