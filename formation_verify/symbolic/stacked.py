@@ -108,7 +108,10 @@ class Stack:
 
     # ----------------------------------------------------------------- instantiation
     def renaming(self, i: int) -> dict[sp.Symbol, sp.Expr]:
-        """Pair symbol -> robot i's symbol (leader quantities -> robot L(i)'s)."""
+        """Pair symbol -> robot i's symbol (leader quantities -> robot L(i)'s); built once per robot, do not mutate."""
+        return self.memo(("renaming", i), lambda: self._renaming(i))
+
+    def _renaming(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         r, lead = robot(i), robot(self.leader(i))
         m = {PAIR.e_x: r.e_x, PAIR.e_y: r.e_y, PAIR.e_th: r.e_th, PAIR.e_v: r.e_v, PAIR.e_w: r.e_w,
              PAIR.v: r.v, PAIR.w: r.w, PAIR.vL: lead.v, PAIR.wL: lead.w}

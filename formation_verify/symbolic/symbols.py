@@ -8,6 +8,7 @@ robot of the formation, so symbolic cost does not grow with the number of robots
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import sympy as sp
 
@@ -32,6 +33,7 @@ def declared_gain_names() -> tuple[str, ...]:
     return tuple(_GAIN_NAMES)
 
 
+@lru_cache(maxsize=None)
 def gain_symbol(name: str, suffix: str = "") -> sp.Symbol:
     """The (positive) symbol of gain or parameter ``name``; ``suffix`` "_3" gives robot 3's."""
     return sp.Symbol(f"{name}{suffix}", positive=True)
