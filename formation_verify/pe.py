@@ -11,12 +11,13 @@
   arbitrary (e.g. incommensurate) frequencies, ``sin t + sin(sqrt(2) t)``, by a validated
   lower bound of the window integral over the whole torus of phases (:func:`trig_pe`),
   which covers *every* t >= 0, not a finite horizon.
-* :func:`mu_of_T` / :func:`mu_curve` / :func:`plot_mu_curve` -- the curve ``mu(T) = inf_t
+* :func:`mu_of_T` / :func:`mu_curve` -- the curve ``mu(T) = inf_t
   int_t^{t+T} w_0^2`` of a periodic ``w_0``: exact at multiples of the period, a validated
   lower bound elsewhere (the derivative bound ``|d/dt int_t^{t+T} w_0^2| <= sup w_0^2``
   turns a grid minimum into a bound; the window integral itself is evaluated from the
   sympy antiderivative in ball arithmetic, or by midpoint quadrature with the stated
-  error bound ``T h^2 sup|(w_0^2)''| / 24``).
+  error bound ``T h^2 sup|(w_0^2)''| / 24``); plotted by
+  :func:`formation_verify.report.plots.plot_mu_curve`.
 
 Nothing else is accepted: a reference whose PE cannot be decided is reported
 ``inconclusive`` and is never certified.
@@ -24,7 +25,6 @@ Nothing else is accepted: a reference whose PE cannot be decided is reported
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Sequence
 
 import sympy as sp
@@ -33,7 +33,7 @@ from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 
 __all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
-           "mu_of_T", "mu_curve", "plot_mu_curve", "period_of", "trig_terms", "trig_pe",
+           "mu_of_T", "mu_curve", "period_of", "trig_terms", "trig_pe",
            "torus_window_bound", "window_bound_holds"]
 
 _TAU = sp.Symbol("tau", real=True)
@@ -359,31 +359,6 @@ def mu_curve(w0: sp.Expr, t: sp.Symbol, Ts: Sequence[float] | None = None, *, gr
         mu, exact = mu_of_T(w0, t, T, grid=grid)
         out.append({"T": float(T), "mu": mu, "exact": exact})
     return out
-
-
-def plot_mu_curve(curve: Sequence[dict], path: str | Path, *, title: str = "PE constant mu(T)") -> Path:
-    """Write the mu(T) curve as a PNG (exact points filled, validated lower bounds hollow)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(5, 3.2))
-    Ts = [c["T"] for c in curve]
-    ax.plot(Ts, [c["mu"] for c in curve], "-", color="0.6")
-    ex = [c for c in curve if c["exact"]]
-    lb = [c for c in curve if not c["exact"]]
-    ax.plot([c["T"] for c in ex], [c["mu"] for c in ex], "o", label="exact")
-    ax.plot([c["T"] for c in lb], [c["mu"] for c in lb], "o", mfc="none", label="validated lower bound")
-    ax.set_xlabel("window T [s]")
-    ax.set_ylabel("mu(T) = inf_t int w0^2")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 # -- trigonometric polynomials with arbitrary frequencies (quasi-periodic w0) --------------

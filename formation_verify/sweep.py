@@ -11,7 +11,6 @@ gains achieving the target.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import sympy as sp
@@ -19,7 +18,7 @@ import sympy as sp
 from formation_verify.errors import SpecError
 from formation_verify.spec import REQUIRED_GAINS, Spec
 
-__all__ = ["SweepResult", "pair_rate", "sweep", "plot_sweep"]
+__all__ = ["SweepResult", "pair_rate", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -91,28 +90,3 @@ def sweep(spec: Spec, xname: str, xrange: tuple[float, float, int], yname: str,
                 g[xname], g[yname] = sp.nsimplify(round(x, 6)), sp.nsimplify(round(y, 6))
                 rates[iy, ix] = pair_rate(spec.model, g, w0)
     return SweepResult(xname, yname, xs, ys, rates, target, spec.model)
-
-
-def plot_sweep(result: SweepResult, path: str | Path) -> Path:
-    """Write the heatmap PNG (target contour drawn when a target is set)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    mesh = ax.pcolormesh(result.xs, result.ys, result.rates, shading="nearest", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label="certified closed-loop rate [1/s]")
-    if result.target > 0 and result.rates.max() >= result.target > result.rates.min():
-        ax.contour(result.xs, result.ys, result.rates, levels=[result.target], colors="w")
-    bx, by, br = result.best
-    ax.plot([bx], [by], "r*", ms=12, label=f"max {br:.3g}")
-    ax.set_xlabel(result.xname)
-    ax.set_ylabel(result.yname)
-    ax.set_title(f"{result.model}: certified rate")
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path

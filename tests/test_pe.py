@@ -6,7 +6,8 @@ from scipy.integrate import quad
 
 from formation_verify.claims import REFUTED, VERIFIED
 from formation_verify.expr import T as t, parse_expression
-from formation_verify.pe import mu_curve, mu_of_T, pe_constants, persistently_exciting, plot_mu_curve, sup_bound
+from formation_verify.pe import mu_curve, mu_of_T, pe_constants, persistently_exciting, sup_bound
+from formation_verify.report.plots import plot_mu_curve
 
 
 def w(text):

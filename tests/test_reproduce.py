@@ -1,11 +1,11 @@
-"""Tests of ``formation-verify reproduce`` and of the outcome comparison (formation_verify.figures)."""
+"""Tests of ``formation-verify reproduce`` and of the outcome comparison (formation_verify.report.figures)."""
 from __future__ import annotations
 
 import json
 
 import pytest
 
-from formation_verify import figures
+from formation_verify.report import figures
 from formation_verify.cli import main
 from formation_verify.scenarios import Disturbance, paper
 from formation_verify.simulation import simulate

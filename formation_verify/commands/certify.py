@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pe_curve:
         from pathlib import Path
 
-        from formation_verify.pe import plot_mu_curve
+        from formation_verify.report.plots import plot_mu_curve
         base = Path(args.pe_curve)
         for c in certs:
             if not c.pe.get("curve"):

@@ -10,7 +10,7 @@ from dataclasses import replace
 
 from formation_verify.commands._common import add_config_arguments, specs_from_args
 from formation_verify.proof import prove
-from formation_verify.report import claims_json, claims_table
+from formation_verify.report.text import claims_json, claims_table
 
 HELP = ("Check the paper's equations and proof steps (Sections 2-3, appendix) against the sympy derivation; "
         "exit 0 when every claim is decided, 1 if one is inconclusive or the set-up fails a hypothesis, "

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.figures import reproduce
+    from formation_verify.report.figures import reproduce
     with atomic_output_dir(args.out, args.force) as tmp:
         text, files = reproduce(tmp, quick=args.quick, progress=False if args.no_progress else None)
     sys.stdout.write(text)

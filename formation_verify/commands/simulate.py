@@ -124,7 +124,7 @@ def scenario_from_args(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify import plots
+    from formation_verify.report import plots
     from formation_verify.simulation import save_npz, save_summary, simulate, summarize
     scenario = scenario_from_args(args)
     with atomic_output_dir(args.out, args.force) as tmp:

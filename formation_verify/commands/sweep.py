@@ -40,7 +40,8 @@ def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, f
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.sweep import plot_sweep, sweep
+    from formation_verify.report.plots import plot_sweep
+    from formation_verify.sweep import sweep
 
     if args.model is None and args.config is None:
         args.model = "kinematic"

@@ -8,21 +8,29 @@ is tuned to match the paper: the settings are the documented defaults of
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from formation_verify import plots
+from formation_verify.report import plots
 from formation_verify.scenarios import Scenario, chain, paper
 from formation_verify.simulation import Trajectory, simulate, summarize
 from formation_verify.spec import Reference, Spec
 
-__all__ = ["Outcome", "PAPER_STEADY_STATE", "paper_runs", "compare", "reproduce", "format_outcomes"]
+__all__ = ["Outcome", "PAPER_MODELS", "PAPER_STEADY_STATE", "paper_runs", "compare", "reproduce",
+           "format_outcomes"]
 
+# MODEL-SPECIFIC: the paper's Section 4 is about its two models; every model name of this
+# module is here (swap for the registry's MODEL_NAMES when formation_verify.models lands).
+#: The models simulated in Section 4, in the paper's order (Figs 3-8, then 9-13).
+PAPER_MODELS = ("kinematic", "dynamic")
+#: The model of the PE-necessity and chain figures (not in the paper).
+_DEMO_MODEL = PAPER_MODELS[0]
 #: Steady-state position error under the disturbance reported by the paper [m] (Figs 7-8, 12-13).
-PAPER_STEADY_STATE = {"kinematic": 0.01, "dynamic": 0.02}
+PAPER_STEADY_STATE = {PAPER_MODELS[0]: 0.01, PAPER_MODELS[1]: 0.02}
 
 
 @dataclass(frozen=True)
@@ -43,7 +51,7 @@ class Outcome:
 def paper_runs(progress: bool | None = False) -> dict[str, Trajectory]:
     """The four runs of Section 4: ``kinematic``, ``kinematic+d``, ``dynamic``, ``dynamic+d``."""
     out = {}
-    for model in ("kinematic", "dynamic"):
+    for model in PAPER_MODELS:
         out[model] = simulate(paper(model), estimate_error=True, progress=progress)
         out[model + "+d"] = simulate(paper(model, disturbance=True), estimate_error=True, progress=progress)
     return out
@@ -56,7 +64,7 @@ def _steady_position(traj: Trajectory) -> float:
 
 
 def _pe_scenario(w0: str, duration: float) -> Scenario:
-    base = paper("kinematic")
+    base = paper(_DEMO_MODEL)
     spec = base.spec
     spec = Spec(spec.model, spec.robots, Reference("15", w0), spec.gains, spec.formation, source=f"w0={w0}")
     return base.with_options(spec=spec, switches=(), duration=duration, name=f"pe-w0={w0}")
@@ -66,7 +74,7 @@ def compare(runs: dict[str, Trajectory], pe: dict[str, Trajectory] | None = None
             sensitivity: dict[str, float] | None = None) -> list[Outcome]:
     """Each outcome the paper reports, against the simulated ``runs`` (see :func:`paper_runs`)."""
     out = []
-    for model in ("kinematic", "dynamic"):
+    for model in PAPER_MODELS:
         s = summarize(runs[model])
         tol = runs[model].scenario.formation_tolerance
         t_tri, t_line = (p["formation_time"] for p in s["phases"])
@@ -76,7 +84,7 @@ def compare(runs: dict[str, Trajectory], pe: dict[str, Trajectory] | None = None
                            t_tri is not None and t_tri < 10))
         out.append(Outcome(f"{model}: the line forms within 10 s of the switch at 70 s", "< 10 s",
                            f"{fmt(t_line)} after the switch", t_line is not None and t_line < 10))
-    for model in ("kinematic", "dynamic"):
+    for model in PAPER_MODELS:
         d, clean = runs[model + "+d"], runs[model]
         ss = _steady_position(d)
         paper_v = PAPER_STEADY_STATE[model]
@@ -144,19 +152,19 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
     (str, list of Path)
         The comparison text and the files written.
     """
-    import json
     out = Path(out_dir)
     runs = paper_runs(progress)
     files: list[Path] = []
-    kin, dyn = runs["kinematic"], runs["dynamic"]
-    files.append(plots.plot_paths(kin, out / "fig03_paths.png", windows=[(0.0, 10.0), (70.0, 80.0)],
-                                  title="Fig. 3 (kinematic)"))
-    spec = [("fig04_kinematic_ex", kin, "x"), ("fig05_kinematic_ey", kin, "y"), ("fig06_kinematic_eth", kin, "th"),
-            ("fig07_kinematic_disturbed_ex", runs["kinematic+d"], "x"),
-            ("fig08_kinematic_disturbed_ey", runs["kinematic+d"], "y"),
-            ("fig09_dynamic_ex", dyn, "x"), ("fig10_dynamic_ey", dyn, "y"), ("fig11_dynamic_eth", dyn, "th"),
-            ("fig12_dynamic_disturbed_ex", runs["dynamic+d"], "x"),
-            ("fig13_dynamic_disturbed_ey", runs["dynamic+d"], "y")]
+    first = PAPER_MODELS[0]
+    files.append(plots.plot_paths(runs[first], out / "fig03_paths.png", windows=[(0.0, 10.0), (70.0, 80.0)],
+                                  title=f"Fig. 3 ({first})"))
+    spec = []
+    number = 4
+    for model in PAPER_MODELS:  # Figs 4-8 (first model), 9-13 (second): e_x, e_y, e_th; e_x, e_y disturbed
+        for key, tag, components in ((model, "", ("x", "y", "th")), (model + "+d", "_disturbed", ("x", "y"))):
+            for comp in components:
+                spec.append((f"fig{number:02d}_{model}{tag}_e{comp}", runs[key], comp))
+                number += 1
     for name, traj, comp in spec:
         disturbed = bool(traj.scenario.disturbances)
         number = int(name[3:5])
@@ -171,16 +179,16 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
     pe_duration = 40.0 if quick else 120.0
     pe = {w: simulate(_pe_scenario(w, pe_duration), progress=progress) for w in ("3", "0")}
     files.append(plots.plot_pe([("w0 = 3 rad/s (PE)", pe["3"]), ("w0 = 0 (not PE)", pe["0"])],
-                               out / "pe_necessity.png", title="Necessity of persistent excitation (kinematic)"))
+                               out / "pe_necessity.png", title=f"Necessity of persistent excitation ({_DEMO_MODEL})"))
     sizes, duration = ((5, 20, 50), 10.0) if quick else ((5, 50, 500), 30.0)
-    chains = {n: simulate(chain(n, duration=duration).with_options(step=0.01, output_step=0.05), progress=progress)
+    chains = {n: simulate(chain(n, _DEMO_MODEL, duration=duration).with_options(step=0.01, output_step=0.05), progress=progress)
               for n in sizes}
     files.append(plots.plot_chain(chains, out / "chain.png",
-                                  title=f"Chains R0 -> R1 -> ... -> Rn (kinematic, {duration:g} s, seeded initial poses)"))
+                                  title=f"Chains R0 -> R1 -> ... -> Rn ({_DEMO_MODEL}, {duration:g} s, seeded initial poses)"))
     sensitivity = None
     if not quick:
         sensitivity = {}
-        for model in ("kinematic", "dynamic"):
+        for model in PAPER_MODELS:
             sc = paper(model, disturbance=True).with_options(step=0.001, disturbance_sample_time=0.001)
             sensitivity[model] = _steady_position(simulate(sc, progress=progress))
     outcomes = compare(runs, pe, sensitivity)

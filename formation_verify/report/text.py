@@ -1,4 +1,4 @@
-"""Text tables and JSON documents for claims (and, later, certificates)."""
+"""Text tables and JSON documents of the claims that ``prove`` decides."""
 from __future__ import annotations
 
 from typing import Sequence

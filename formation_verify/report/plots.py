@@ -1,16 +1,24 @@
-"""PNG plots of simulated trajectories (matplotlib, Agg backend).
+"""Every PNG plot of the toolkit (matplotlib, Agg backend).
 
-Every function takes a :class:`~formation_verify.simulation.Trajectory` (or several)
-and a path, writes one PNG and returns the path.
+Each function takes computed results and a path, writes one PNG and returns the path;
+nothing here computes: trajectories come from :mod:`formation_verify.simulation`, the
+mu(T) curve from :func:`formation_verify.pe.mu_curve`, the gain grid from
+:func:`formation_verify.sweep.sweep`.
+
+- simulated trajectories (:class:`~formation_verify.simulation.Trajectory`):
+  :func:`plot_errors`, :func:`plot_paths`, :func:`plot_overview`, :func:`plot_chain`, :func:`plot_pe`;
+- the PE constant mu(T) of (11): :func:`plot_mu_curve`;
+- a certified-rate sweep over two gains: :func:`plot_sweep`.
 """
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["COMPONENTS", "plot_errors", "plot_paths", "plot_overview", "plot_chain", "plot_pe"]
+__all__ = ["COMPONENTS", "plot_errors", "plot_paths", "plot_overview", "plot_chain", "plot_pe", "plot_mu_curve",
+           "plot_sweep"]
 
 #: Error components of :attr:`Trajectory.errors`, with axis labels.
 COMPONENTS = {"x": (0, "$e_x$ [m]"), "y": (1, "$e_y$ [m]"), "th": (2, r"$e_\theta$ [rad]")}
@@ -149,3 +157,53 @@ def plot_pe(trajs: Sequence[tuple[str, object]], path: str | Path, *, title: str
     axes[0][0].legend(fontsize=7, ncol=5)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_mu_curve(curve: Sequence[Mapping[str, Any]], path: str | Path, *, title: str = "PE constant mu(T)") -> Path:
+    """The PE constant mu(T) = inf_t int_t^{t+T} w0^2 of (11) against the window T.
+
+    ``curve`` is :func:`formation_verify.pe.mu_curve`'s list of ``{"T", "mu", "exact"}``;
+    exact points are drawn filled, validated lower bounds hollow.
+    """
+    plt = _pyplot()
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    Ts = [c["T"] for c in curve]
+    ax.plot(Ts, [c["mu"] for c in curve], "-", color="0.6")
+    ex = [c for c in curve if c["exact"]]
+    lb = [c for c in curve if not c["exact"]]
+    ax.plot([c["T"] for c in ex], [c["mu"] for c in ex], "o", label="exact")
+    ax.plot([c["T"] for c in lb], [c["mu"] for c in lb], "o", mfc="none", label="validated lower bound")
+    ax.set_xlabel("window T [s]")
+    ax.set_ylabel("mu(T) = inf_t int w0^2")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_sweep(result: Any, path: str | Path) -> Path:
+    """Heatmap of the certified closed-loop rate over a grid of two gains (target contour when set).
+
+    ``result`` is a :class:`formation_verify.sweep.SweepResult` (``xs``, ``ys``, ``rates``,
+    ``target``, ``best``, ``xname``, ``yname``, ``model``).
+    """
+    plt = _pyplot()
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    mesh = ax.pcolormesh(result.xs, result.ys, result.rates, shading="nearest", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label="certified closed-loop rate [1/s]")
+    if result.target > 0 and result.rates.max() >= result.target > result.rates.min():
+        ax.contour(result.xs, result.ys, result.rates, levels=[result.target], colors="w")
+    bx, by, br = result.best
+    ax.plot([bx], [by], "r*", ms=12, label=f"max {br:.3g}")
+    ax.set_xlabel(result.xname)
+    ax.set_ylabel(result.yname)
+    ax.set_title(f"{result.model}: certified rate")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
