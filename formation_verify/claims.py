@@ -10,22 +10,52 @@ from __future__ import annotations
 
 import random
 from dataclasses import dataclass, field, replace
+from enum import Enum
+from itertools import combinations
 from typing import Any, Iterable, Mapping, Sequence
 
 import sympy as sp
 
 __all__ = [
-    "VERIFIED", "REFUTED", "CONDITIONAL", "INCONCLUSIVE", "VERDICTS",
-    "Check", "Claim", "claim",
+    "Verdict", "VERIFIED", "REFUTED", "CONDITIONAL", "INCONCLUSIVE", "VERDICTS",
+    "Check", "BoundCheck", "GrowthCheck", "Claim", "claim",
     "identical", "independent_of", "vanishes", "positive_definite", "negative_definite",
     "negative_semidefinite", "hurwitz", "all_positive", "identity_conditions",
 ]
 
-VERIFIED = "verified"
-REFUTED = "refuted"
-CONDITIONAL = "conditional"
-INCONCLUSIVE = "inconclusive"
-VERDICTS = (VERIFIED, REFUTED, CONDITIONAL, INCONCLUSIVE)
+
+class Verdict(str, Enum):
+    """The outcome of a check or claim; a ``str`` whose value is what tables and JSON show.
+
+    ``Verdict.VERIFIED == "verified"``, ``str()``/``format()`` give the bare value, and
+    ``json.dumps`` writes ``"verified"``: files and printed output are exactly as with
+    plain strings, while code compares against the members.
+    """
+
+    VERIFIED = "verified"
+    REFUTED = "refuted"
+    CONDITIONAL = "conditional"
+    INCONCLUSIVE = "inconclusive"
+
+    def __str__(self) -> str:
+        return self.value
+
+    __format__ = str.__format__
+
+
+# module-level aliases, the names the rest of the package uses
+VERIFIED = Verdict.VERIFIED
+REFUTED = Verdict.REFUTED
+CONDITIONAL = Verdict.CONDITIONAL
+INCONCLUSIVE = Verdict.INCONCLUSIVE
+VERDICTS: tuple[Verdict, ...] = tuple(Verdict)
+
+
+def _verdict(value: Any, what: str) -> Verdict:
+    try:
+        return Verdict(value)
+    except ValueError:
+        raise ValueError(f"{what}unknown verdict {value!r}") from None
 
 
 def _text(obj: Any) -> str | None:
@@ -45,21 +75,65 @@ def one_line(obj: Any) -> str:
 
 @dataclass(frozen=True)
 class Check:
-    """The outcome of one generic check, before it is attached to a printed statement."""
+    """The outcome of one generic check, before it is attached to a printed statement.
 
-    verdict: str
+    ``verdict`` is a :class:`Verdict` (a plain string such as ``"verified"`` is coerced);
+    ``residual``/``witness`` back a refutation, ``condition`` states when a conditional
+    identity holds. Subclasses carry a check's payload (:class:`BoundCheck`, :class:`GrowthCheck`).
+    """
+
+    verdict: Verdict
     evidence: str
     residual: Any = None
     condition: str | None = None
     witness: Mapping[str, Any] | None = None
 
-    def __post_init__(self):
-        if self.verdict not in VERDICTS:
-            raise ValueError(f"unknown verdict {self.verdict!r}")
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "verdict", _verdict(self.verdict, ""))
 
     @property
     def holds(self) -> bool:
-        return self.verdict == VERIFIED
+        return self.verdict is Verdict.VERIFIED
+
+
+@dataclass(frozen=True)
+class BoundCheck(Check):
+    """A check that establishes an explicit bound, e.g. sup|v0| of (19): ``bound`` is its value.
+
+    The typed form of a ``(Check, bound)`` pair: ``bound`` is given exactly when the verdict
+    is verified, and is ``None`` otherwise.
+    """
+
+    bound: Any = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if (self.bound is not None) != self.holds:
+            raise ValueError(f"a {self.verdict} bound check {'must' if self.holds else 'cannot'} carry a bound")
+
+
+@dataclass(frozen=True)
+class GrowthCheck(Check):
+    """The linear growth condition (38), ``|g(t, x1, x2)| <= (theta1 + theta2 |x1|) |x2|``.
+
+    The typed form of a ``(Check, theta1, theta2)`` triple: ``theta1``, ``theta2`` are given
+    exactly when the verdict is verified. ``superlinear`` is the stable flag for "a term of
+    g grows faster than linearly in x2, so no (38) bound exists" (logic tests the flag,
+    never the evidence text).
+    """
+
+    theta1: Any = None
+    theta2: Any = None
+    superlinear: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        given = (self.theta1 is not None, self.theta2 is not None)
+        if given != (self.holds, self.holds):
+            raise ValueError(f"a {self.verdict} growth check {'must' if self.holds else 'cannot'} "
+                             "carry theta1 and theta2")
+        if self.superlinear and self.holds:
+            raise ValueError("a verified growth check cannot be superlinear")
 
 
 @dataclass(frozen=True)
@@ -74,7 +148,7 @@ class Claim:
     id: str
     equations: tuple[str, ...]
     statement: str
-    verdict: str
+    verdict: Verdict
     evidence: str
     residual: str | None = None
     condition: str | None = None
@@ -83,9 +157,8 @@ class Claim:
     assumptions: tuple[str, ...] = ()
     expressions: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
-    def __post_init__(self):
-        if self.verdict not in VERDICTS:
-            raise ValueError(f"claim {self.id}: unknown verdict {self.verdict!r}")
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "verdict", _verdict(self.verdict, f"claim {self.id}: "))
 
     @property
     def decided(self) -> bool:
@@ -103,7 +176,7 @@ class Claim:
             "id": self.id,
             "equations": list(self.equations),
             "statement": self.statement,
-            "verdict": self.verdict,
+            "verdict": self.verdict.value,
             "evidence": self.evidence,
             "residual": self.residual,
             "condition": self.condition,
@@ -130,7 +203,7 @@ def claim(id: str, equations: Sequence[str], statement: str, check: Check, *,
     if verdict in (REFUTED, CONDITIONAL):
         if correction is not None:
             corr = correction
-            corr_ok = correction_check is not None and correction_check.verdict == VERIFIED
+            corr_ok = correction_check is not None and correction_check.holds
             if correction_check is not None and not corr_ok:
                 ev = f"{ev}; correction NOT verified: {correction_check.evidence}"
     ev = " ".join(str(ev).split())
@@ -314,7 +387,6 @@ def negative_definite(M: sp.Matrix, *, label: str = "M") -> Check:
 
 def negative_semidefinite(M: sp.Matrix, *, label: str = "M") -> Check:
     """M <= 0: every principal minor of -M is non-negative."""
-    from itertools import combinations
     N = -sp.Matrix(M)
     n = N.shape[0]
     for k in range(1, n + 1):

@@ -1,12 +1,16 @@
 """Every generic check decides correct inputs and rejects deliberately broken ones."""
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import pytest
 import sympy as sp
 
 from formation_verify.bounds import B_MU, R, S, growth_bound, monotone_nonnegative, superlinear_witness, trig_lemmas
-from formation_verify.claims import (Check, claim, hurwitz, identical, independent_of, negative_definite,
-                                     negative_semidefinite, positive_definite, vanishes)
+from formation_verify.claims import (REFUTED, VERDICTS, VERIFIED, BoundCheck, Check, GrowthCheck, Verdict, claim,
+                                     hurwitz, identical, independent_of, negative_definite, negative_semidefinite,
+                                     positive_definite, vanishes)
 from formation_verify.lyapunov import quadratic_constants
 from formation_verify.pe import persistently_exciting, sup_bound
 from formation_verify.symbolic.symbols import PAIR as P, t
@@ -115,3 +119,56 @@ def test_quadratic_constants_sharp_boundary():
     assert quadratic_constants([17, 1], sharp, 17, 1).verdict == "verified"
     assert quadratic_constants([17, 1], sharp - sp.Rational(1, 10**6), 17, 1).verdict == "refuted"
     assert quadratic_constants([17, 1], sharp, 17 - sp.Rational(1, 10**6), 1).verdict == "refuted"
+
+
+def test_verdict_is_a_string_valued_enum_that_prints_and_serializes_as_its_value():
+    assert VERIFIED is Verdict.VERIFIED and VERDICTS == tuple(Verdict)
+    assert [v.value for v in Verdict] == ["verified", "refuted", "conditional", "inconclusive"]
+    for v in Verdict:
+        assert v == v.value and str(v) == v.value and f"{v}" == v.value and f"[{v:>12}]" == f"[{v.value:>12}]"
+        assert json.dumps({"v": v}) == json.dumps({"v": v.value}) and hash(v) == hash(v.value)
+    assert Verdict("refuted") is REFUTED
+
+
+def test_check_is_frozen_and_coerces_its_verdict():
+    c = Check("verified", "ok")
+    assert c.verdict is Verdict.VERIFIED and c.holds
+    assert Check(REFUTED, "no").verdict is Verdict.REFUTED and not Check(REFUTED, "no").holds
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.verdict = REFUTED
+    with pytest.raises(ValueError, match="unknown verdict 'proved'"):
+        Check("proved", "a verdict that does not exist")
+    with pytest.raises(ValueError, match="unknown verdict"):
+        Check("Verified", "case matters: the value is the spelling")
+
+
+def test_claim_coerces_its_verdict_and_writes_plain_strings():
+    c = claim("x", ["(1)"], "s", Check("verified", "ok"))
+    assert c.verdict is Verdict.VERIFIED
+    doc = c.as_json()
+    assert type(doc["verdict"]) is str and doc["verdict"] == "verified"
+    with pytest.raises(ValueError, match="claim y: unknown verdict 'maybe'"):
+        dataclasses.replace(c, id="y", verdict="maybe")
+
+
+def test_bound_check_carries_its_bound_exactly_when_verified():
+    ok = BoundCheck(VERIFIED, "sup|w0| <= 3", bound=sp.Integer(3))
+    assert isinstance(ok, Check) and ok.holds and ok.bound == 3
+    assert BoundCheck(REFUTED, "unbounded").bound is None
+    with pytest.raises(ValueError, match="must carry a bound"):
+        BoundCheck(VERIFIED, "a verified bound without its value")
+    with pytest.raises(ValueError, match="cannot carry a bound"):
+        BoundCheck(REFUTED, "a refuted bound with a value", bound=sp.Integer(3))
+
+
+def test_growth_check_carries_theta1_theta2_and_a_stable_superlinear_flag():
+    ok = GrowthCheck(VERIFIED, "(38) holds", theta1=2 * B_MU * S, theta2=2 * S)
+    assert ok.holds and (ok.theta1, ok.theta2) == (2 * B_MU * S, 2 * S) and not ok.superlinear
+    sup = GrowthCheck("inconclusive", "degree 2 in x2", superlinear=True)
+    assert sup.superlinear and sup.theta1 is None
+    with pytest.raises(ValueError, match="must carry theta1 and theta2"):
+        GrowthCheck(VERIFIED, "(38) without theta2", theta1=sp.Integer(1))
+    with pytest.raises(ValueError, match="cannot carry theta1 and theta2"):
+        GrowthCheck(REFUTED, "refuted with constants", theta1=sp.Integer(1), theta2=sp.Integer(1))
+    with pytest.raises(ValueError, match="cannot be superlinear"):
+        GrowthCheck(VERIFIED, "both", theta1=sp.Integer(1), theta2=sp.Integer(1), superlinear=True)
