@@ -30,7 +30,23 @@ class _Parser(argparse.ArgumentParser):
         raise SpecError(where, message)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _selected_command(argv: Sequence[str]) -> str | None:
+    """The subcommand named in ``argv``: its first token that is a command name.
+
+    The top-level parser has no positional argument before the command and no option that
+    takes a value, so that token is the command (a later one, e.g. a CONFIG file called
+    ``prove``, is an argument of the command).
+    """
+    return next((a for a in argv if a in COMMANDS), None)
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``formation-verify`` parser; with ``argv``, only the selected command gets its arguments.
+
+    Every command is listed (with its ``HELP``) either way; adding a command's arguments can
+    load the model names (sympy), so ``formation-verify --help`` adds none and starts fast.
+    """
+    selected = None if argv is None else _selected_command(argv)
     parser = _Parser(prog="formation-verify",
                      description="Machine-check and certify leader-follower formation control of unicycles "
                                  "(Dasdemir & Loria, IJC 2014).")
@@ -41,14 +57,16 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         module = importlib.import_module(f"formation_verify.commands.{name}")
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.add_arguments(p)
+        if argv is None or name == selected:
+            module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
+        parser = build_parser(argv)
         args = parser.parse_args(argv)
         if not getattr(args, "command", None):
             parser.print_help()

@@ -1,16 +1,24 @@
-"""Argument helpers shared by the subcommands."""
+"""Argument helpers shared by the subcommands.
+
+:mod:`formation_verify.spec` (and with it sympy) is imported by the functions, not by this
+module: the commands import it at start-up, and ``formation-verify --help`` needs no spec.
+"""
 from __future__ import annotations
 
 import argparse
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from formation_verify.errors import SpecError
-from formation_verify.spec import MODELS, Spec, chain_spec, load_spec, paper_spec
+
+if TYPE_CHECKING:
+    from formation_verify.spec import Spec
 
 __all__ = ["add_config_arguments", "specs_from_args"]
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True) -> None:
+    """CONFIG, ``--model`` (the model names, plus ``all`` if ``allow_all``) and ``--robots N``."""
+    from formation_verify.spec import MODELS
     parser.add_argument("config", nargs="?", metavar="CONFIG",
                         help="TOML set-up file (default: the paper's Section 4 set-up)")
     choices = MODELS + (("all",) if allow_all else ())
@@ -23,6 +31,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = T
 
 def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> list[Spec]:
     """The set-ups a command runs on: the CONFIG's, or the paper's / a chain, per model."""
+    from formation_verify.spec import MODELS, chain_spec, load_spec, paper_spec
     if args.config is not None:
         if args.robots is not None:
             raise SpecError("--robots", "give either CONFIG or --robots, not both (set robots in the CONFIG)")

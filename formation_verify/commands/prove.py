@@ -9,8 +9,6 @@ import sys
 from dataclasses import replace
 
 from formation_verify.commands._common import add_config_arguments, specs_from_args
-from formation_verify.proof import prove
-from formation_verify.report.text import claims_json, claims_table
 
 HELP = ("Check the paper's equations and proof steps (Sections 2-3, appendix) against the sympy derivation; "
         "exit 0 when every claim is decided, 1 if one is inconclusive or the set-up fails a hypothesis, "
@@ -26,12 +24,14 @@ _FORKED_SPECS: list = []
 
 
 def _prove_forked(k: int) -> list:
+    from formation_verify.proof import prove
     # the spec reaches the worker through fork; only the (picklable) claim texts come back
     return [replace(c, expressions={}) for c in prove(_FORKED_SPECS[k])]
 
 
 def _prove_all(specs) -> list[list]:
     """Each model's proofs are independent: with two large set-ups, use two processes."""
+    from formation_verify.proof import prove
     if len(specs) > 1 and max(s.robots for s in specs) >= 50 and "fork" in mp.get_all_start_methods():
         _FORKED_SPECS[:] = specs
         with cf.ProcessPoolExecutor(max_workers=min(len(specs), 2), mp_context=mp.get_context("fork")) as pool:
@@ -40,6 +40,7 @@ def _prove_all(specs) -> list[list]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from formation_verify.report.text import claims_json, claims_table
     specs = specs_from_args(args)
     claims = []
     seen = set()
