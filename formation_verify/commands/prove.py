@@ -24,14 +24,14 @@ _FORKED_SPECS: list = []
 
 
 def _prove_forked(k: int) -> list:
-    from formation_verify.proof import prove
+    from formation_verify.proofs import prove
     # the spec reaches the worker through fork; only the (picklable) claim texts come back
     return [replace(c, expressions={}) for c in prove(_FORKED_SPECS[k])]
 
 
 def _prove_all(specs) -> list[list]:
     """Each model's proofs are independent: with two large set-ups, use two processes."""
-    from formation_verify.proof import prove
+    from formation_verify.proofs import prove
     if len(specs) > 1 and max(s.robots for s in specs) >= 50 and "fork" in mp.get_all_start_methods():
         _FORKED_SPECS[:] = specs
         with cf.ProcessPoolExecutor(max_workers=min(len(specs), 2), mp_context=mp.get_context("fork")) as pool:

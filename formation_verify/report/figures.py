@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from formation_verify.models import DYNAMIC, KINEMATIC
 from formation_verify.report import plots
 from formation_verify.scenarios import Scenario, chain, paper
 from formation_verify.simulation import Trajectory, simulate, summarize
@@ -23,14 +24,12 @@ from formation_verify.spec import Reference, Spec
 __all__ = ["Outcome", "PAPER_MODELS", "PAPER_STEADY_STATE", "paper_runs", "compare", "reproduce",
            "format_outcomes"]
 
-# MODEL-SPECIFIC: the paper's Section 4 is about its two models; every model name of this
-# module is here (swap for the registry's MODEL_NAMES when formation_verify.models lands).
 #: The models simulated in Section 4, in the paper's order (Figs 3-8, then 9-13).
-PAPER_MODELS = ("kinematic", "dynamic")
+PAPER_MODELS = (KINEMATIC.name, DYNAMIC.name)
 #: The model of the PE-necessity and chain figures (not in the paper).
-_DEMO_MODEL = PAPER_MODELS[0]
+_DEMO_MODEL = KINEMATIC.name
 #: Steady-state position error under the disturbance reported by the paper [m] (Figs 7-8, 12-13).
-PAPER_STEADY_STATE = {PAPER_MODELS[0]: 0.01, PAPER_MODELS[1]: 0.02}
+PAPER_STEADY_STATE = {KINEMATIC.name: 0.01, DYNAMIC.name: 0.02}
 
 
 @dataclass(frozen=True)
@@ -155,7 +154,7 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
     out = Path(out_dir)
     runs = paper_runs(progress)
     files: list[Path] = []
-    first = PAPER_MODELS[0]
+    first = KINEMATIC.name
     files.append(plots.plot_paths(runs[first], out / "fig03_paths.png", windows=[(0.0, 10.0), (70.0, 80.0)],
                                   title=f"Fig. 3 ({first})"))
     spec = []
