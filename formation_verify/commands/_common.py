@@ -1,19 +1,28 @@
-"""Argument helpers shared by the subcommands."""
+"""Argument helpers shared by the subcommands.
+
+:mod:`formation_verify.spec` and the model registry (and with them sympy) are imported by
+the functions, not by this module: every command imports it at start-up, and
+``formation-verify --help`` needs neither.
+"""
 from __future__ import annotations
 
 import argparse
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from formation_verify.errors import SpecError
-from formation_verify.spec import MODELS, Spec, chain_spec, load_spec, paper_spec
+
+if TYPE_CHECKING:
+    from formation_verify.spec import Spec
 
 __all__ = ["add_config_arguments", "specs_from_args"]
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True) -> None:
+    """CONFIG, ``--model`` (the registered models, plus ``all`` if ``allow_all``) and ``--robots N``."""
+    from formation_verify.models import model_names
     parser.add_argument("config", nargs="?", metavar="CONFIG",
                         help="TOML set-up file (default: the paper's Section 4 set-up)")
-    choices = MODELS + (("all",) if allow_all else ())
+    choices = model_names() + (("all",) if allow_all else ())
     parser.add_argument("--model", choices=choices, default=None,
                         help="which model; default: the CONFIG's, or " + ("all" if allow_all else "kinematic")
                              + " for the paper's set-up")
@@ -23,6 +32,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = T
 
 def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> list[Spec]:
     """The set-ups a command runs on: the CONFIG's, or the paper's / a chain, per model."""
+    from formation_verify.models import model_names
+    from formation_verify.spec import chain_spec, load_spec, paper_spec
     if args.config is not None:
         if args.robots is not None:
             raise SpecError("--robots", "give either CONFIG or --robots, not both (set robots in the CONFIG)")
@@ -34,7 +45,7 @@ def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> 
     if args.robots is not None and args.robots < 1:
         raise SpecError("--robots", f"expected a positive integer, got {args.robots}")
     model = args.model or default_model
-    models: Sequence[str] = MODELS if model == "all" else (model,)
+    models: Sequence[str] = model_names() if model == "all" else (model,)
     if args.robots is None:
         return [paper_spec(m) for m in models]
     return [chain_spec(args.robots, m) for m in models]
