@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Iterator
 
 from formation_verify.errors import SpecError
-from formation_verify.spec import MODELS
 
 __all__ = ["HELP", "add_arguments", "run", "atomic_output_dir", "scenario_from_args"]
 
@@ -68,10 +67,11 @@ def atomic_output_dir(out: str | Path, force: bool) -> Iterator[Path]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from formation_verify.models import model_names
     parser.add_argument("config", nargs="?", metavar="CONFIG",
                         help="TOML set-up file with optional [simulation], [schedule], [disturbance] sections "
                              "(default: the paper's Section 4 set-up)")
-    parser.add_argument("--model", choices=MODELS, default=None,
+    parser.add_argument("--model", choices=model_names(), default=None,
                         help="model (default: the CONFIG's, or kinematic)")
     parser.add_argument("--robots", type=int, default=None, metavar="N",
                         help="a chain of N robots in a column with seeded initial poses (N = 5: the paper's set-up)")
