@@ -22,6 +22,7 @@ def _time(label, fn):
 def main() -> None:
     t0 = time.perf_counter()
     from formation_verify.certify import certify, recheck, simulate_errors
+    from formation_verify.certify.falsify import error_size
     from formation_verify.spec import chain_spec, paper_spec, spec_from_dict
     print(f"{'import':<58s} {time.perf_counter() - t0:8.2f} s")
 
@@ -53,7 +54,7 @@ def main() -> None:
     # Monte Carlo tightness: envelope / worst simulated error (robot 1 and robot 5)
     rng = np.random.default_rng(0)
     for m, c in certs.items():
-        ns = 3 if m == "kinematic" else 5
+        ns = error_size(m)
         ratios = {1: np.inf, 5: np.inf}
         for _ in range(20):
             e0 = rng.normal(size=(5, ns))
@@ -68,7 +69,7 @@ def main() -> None:
               f"robot 5 {ratios[5]:.3g} (>= 1 means inside)")
     # robustness against simulation
     for m, c in certs.items():
-        ns = 3 if m == "kinematic" else 5
+        ns = error_size(m)
         ub = c.robustness["ultimate_bounds"]
         worst = np.zeros(5)
         for dist in (lambda t: np.array([0, 0.5, 0, 0, 0]),

@@ -28,9 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_verify.certificate import load_certificate, save_certificate
-from formation_verify.certify import certify, recheck, render
-from formation_verify.lmi import family, spectral_rate
+from formation_verify.certify import certify, load_certificate, recheck, render, save_certificate
+from formation_verify.certify.family import family, spectral_rate
 from formation_verify.spec import paper_spec, spec_from_dict
 
 # %% [markdown]
@@ -70,15 +69,15 @@ print(f"route {dyn.route}: nominal {dyn.nominal_rate:.4f}, heading {dyn.heading_
 # %%
 folder = Path(tempfile.mkdtemp())
 path = save_certificate(cert, folder / "kinematic.json")
-ok, messages = recheck(load_certificate(path))
-assert ok, messages
+checked = recheck(load_certificate(path))
+assert checked.ok, checked.messages
 data = json.loads(path.read_text())
 key = next(iter(data["lyapunov"]))
 data["lyapunov"][key]["rate"] = str(Fraction(data["lyapunov"][key]["rate"]) * 3 / 2)  # claim more than is true
 (folder / "tampered.json").write_text(json.dumps(data))
-ok, messages = recheck(load_certificate(folder / "tampered.json"))
-print(messages[-1])
-assert not ok
+checked = recheck(load_certificate(folder / "tampered.json"))
+print(checked.messages[-1])
+assert not checked.ok
 
 # %% [markdown]
 # ## 4. A user's own formation: a branching tree with a periodic reference

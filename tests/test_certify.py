@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from formation_verify.certificate import Certificate
-from formation_verify.certify import CertifyOptions, certify, options_from_spec, recheck, render, simulate_errors
+from formation_verify.certify import (Certificate, CertifyOptions, certify, options_from_spec, recheck, render,
+                                      simulate_errors)
 from formation_verify.errors import SpecError
 from formation_verify.spec import chain_spec, paper_spec, spec_from_dict
 
@@ -32,7 +32,7 @@ def test_paper_gain_sets_certified(paper):
         for key in ("certified", "model", "nominal_rate", "heading_rate", "closed_loop_rate", "overshoot", "pe"):
             assert key in data
         json.dumps(data)
-        assert recheck(Certificate.from_json(json.loads(json.dumps(data))))[0]
+        assert recheck(Certificate.from_json(json.loads(json.dumps(data)))).ok
         assert "CERTIFIED" in render(cert)
     assert paper["kinematic"].heading_rate == 2.0  # (17b): exactly c1
     assert 0.99 * 2.5 <= paper["kinematic"].nominal_rate <= 2.5
@@ -153,10 +153,10 @@ def test_route_d_quasi_periodic_kinematic_conservative():
     assert data["conservative"] is True and data["lyapunov"]["nominal-1"]["pe_bound"]["conservative"] is True
     assert "CONSERVATIVE" in render(cert)
     assert 0 < cert.nominal_rate < 0.05  # far below the truth (~ c2/2-ish), and labelled so
-    assert recheck(Certificate.from_json(json.loads(json.dumps(data))))[0]
+    assert recheck(Certificate.from_json(json.loads(json.dumps(data)))).ok
     bad = json.loads(json.dumps(data))
     bad["lyapunov"]["nominal-1"]["rate"] = "1/10"
-    assert not recheck(Certificate.from_json(bad))[0]
+    assert not recheck(Certificate.from_json(bad)).ok
 
 
 def test_route_d_refusals():

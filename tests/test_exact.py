@@ -6,9 +6,15 @@ import flint
 import pytest
 import sympy as sp
 
-from formation_verify.certify import subsystem_certificate
-from formation_verify.exact import (arb_eval, check_lyapunov, principal_minors_nonneg, q_str,
-                                    segment_enclosures)
+from formation_verify.arith import arb_eval, principal_minors_nonneg, q_str
+from formation_verify.certify.routes import check_lyapunov
+from formation_verify.certify.routes.periodic import segment_enclosures
+from formation_verify.certify.subsystem import select_certificate
+
+
+def subsystem_certificate(*args):
+    sel = select_certificate(*args)
+    return sel.certificate, sel.reason
 from formation_verify.expr import parse_expression
 
 

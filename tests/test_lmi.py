@@ -4,9 +4,15 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from formation_verify.certify import subsystem_certificate
+from formation_verify.certify.family import family
+from formation_verify.certify.routes import constant, polytopic
+from formation_verify.certify.subsystem import select_certificate
 from formation_verify.expr import T as t, parse_expression
-from formation_verify.lmi import family, solve_constant
+
+
+def subsystem_certificate(*args):
+    sel = select_certificate(*args)
+    return sel.certificate, sel.reason
 
 
 def monodromy_rate(A, w0, period):
@@ -87,12 +93,14 @@ def test_periodic_route_sound_and_tight(model, gains, A):
 
 def test_no_common_quadratic_lyapunov_for_sign_changing_w0():
     # with w0 in [-3, 3] the vertex w = 0 of the kinematic family is not Hurwitz: route (b) must fail
-    from formation_verify.lmi import solve_polytopic
-    assert not solve_polytopic(family("kinematic", "nominal", {"c2": 5}), -3.0, 3.0).found
+    import flint
+    fam = family("kinematic", "nominal", {"c2": 5})
+    assert not polytopic.propose_on(fam, flint.fmpq(-3), flint.fmpq(3), sp.Integer(0)).found
 
 
 def test_unstable_constant_not_found():
-    assert not solve_constant(family("kinematic", "nominal", {"c2": 5}), 0.0).found
+    import flint
+    assert not constant.propose_at(family("kinematic", "nominal", {"c2": 5}), flint.fmpq(0), sp.Integer(0)).found
 
 
 # -- route (d): the explicit PE bound never exceeds the true rate -----------------------------
@@ -100,11 +108,11 @@ def _pe_bound_rates(c, mu, T, bw, bd):
     """Route (d) constants for exact (sympy) c, mu, T, bw, bd: (upper endpoints as floats, balls)."""
     import flint
 
-    from formation_verify.exact import arb_eval, ball_bounds, pe_bound, rational_down
-    from formation_verify.lmi import solve_pe_bound
-    delta, a, _ = solve_pe_bound(*(float(x) for x in (c, mu, T, bw, bd)))
+    from formation_verify.arith import arb_eval, ball_bounds, rational_down
+    from formation_verify.certify.routes.pe_bound import choose_parameters, decay_bound
+    delta, a, _ = choose_parameters(*(float(x) for x in (c, mu, T, bw, bd)))
     ev = lambda x: arb_eval(sp.sympify(x), flint.arb(0))  # noqa: E731
-    got = pe_bound(ev(c), ev(mu), ev(T), ev(bw), ev(bd), rational_down(delta, 6), rational_down(a, 6))
+    got = decay_bound(ev(c), ev(mu), ev(T), ev(bw), ev(bd), rational_down(delta, 6), rational_down(a, 6))
     return {k: float(ball_bounds(v)[1]) for k, v in got.items()}, got
 
 
@@ -129,7 +137,7 @@ def test_pe_bound_below_floquet_rate(c, amp):
 
 def test_pe_bound_transition_bound_holds_quasi_periodic():
     """The claimed |Phi(t, t0)| <= k e^{-lambda (t - t0)} on sin t + sin(sqrt 2 t), several t0 (simulation)."""
-    from formation_verify.pe import pe_constants
+    from formation_verify.certify.reference import pe_constants
     w0 = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
     pe = pe_constants(w0, t)
     rates, _ = _pe_bound_rates(5, pe.mu, pe.T, 2, 1 + sp.sqrt(2))

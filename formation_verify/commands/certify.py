@@ -23,8 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certificate import save_certificate
-    from formation_verify.certify import certify, options_from_spec, render
+    from formation_verify.certify import certify, options_from_spec, render, save_certificate
 
     specs = specs_from_args(args)
     opts = [options_from_spec(s) for s in specs]  # validate every [certify] before any work
@@ -33,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pe_curve:
         from pathlib import Path
 
-        from formation_verify.pe import plot_mu_curve
+        from formation_verify.certify.reference import plot_mu_curve
         base = Path(args.pe_curve)
         for c in certs:
             if not c.pe.get("curve"):

@@ -13,12 +13,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certificate import load_certificate
-    from formation_verify.certify import recheck
+    from formation_verify.certify import load_certificate, recheck
 
     cert = load_certificate(args.certificate)
-    ok, msgs = recheck(cert)
-    for m in msgs:
+    result = recheck(cert)
+    ok = result.ok
+    for m in result.messages:
         sys.stdout.write(m + "\n")
     sys.stdout.write(("VALID" if ok else "REJECTED") + f": {args.certificate}\n")
     return 0 if ok else 1

@@ -22,6 +22,11 @@ def _range(text: str, key: str) -> tuple[float, float, int]:
     return lo_f, hi_f, n_i
 
 
+# MODEL-SPECIFIC: the default gain axes of each model's sweep; swap for the models registry
+# (``m.gains`` and a default grid) when it lands.
+_DEFAULT_AXES = {"kinematic": ("c1=0.5:6:12", "c2=0.5:12:12"), "dynamic": ("c3=2:30:10", "c4=1:12:10")}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser, allow_all=False)
     parser.add_argument("--x", default=None, metavar="GAIN=LO:HI:N", help="first gain and its grid (default c1 / c3)")
@@ -40,12 +45,12 @@ def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, f
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.sweep import plot_sweep, sweep
+    from formation_verify.certify.sweep import plot_sweep, sweep
 
     if args.model is None and args.config is None:
         args.model = "kinematic"
     (spec,) = specs_from_args(args, default_model="kinematic")
-    dx, dy = ("c1=0.5:6:12", "c2=0.5:12:12") if spec.model == "kinematic" else ("c3=2:30:10", "c4=1:12:10")
+    dx, dy = _DEFAULT_AXES[spec.model]
     xname, xr = _axis(args.x, dx, "--x")
     yname, yr = _axis(args.y, dy, "--y")
     result = sweep(spec, xname, xr, yname, yr, target=args.target)

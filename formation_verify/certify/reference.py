@@ -1,4 +1,4 @@
-"""Persistency of excitation (11) and the bounds (19) of the reference.
+"""The reference's hypotheses: persistency of excitation (11) and the bounds (19).
 
 * :func:`sup_bound` -- sup over t >= 0 of |v_0|, |w_0|, |w_0'| for (19), by interval
   enclosure (sympy ``AccumBounds``), or why there is none.
@@ -23,14 +23,18 @@ Nothing else is accepted: a reference whose PE cannot be decided is reported
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import flint
 import sympy as sp
 
+from formation_verify.arith import arb_eval, ball_bounds, rational_down
 from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
+from formation_verify.defaults import MU_CURVE_FRACTIONS, TORUS_BUDGET, TORUS_MU_FRACTIONS, TRIG_MAX_FREQUENCIES
 
 __all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
            "mu_of_T", "mu_curve", "plot_mu_curve", "period_of", "trig_terms", "trig_pe",
@@ -76,10 +80,6 @@ def _oscillation_bound(expr: sp.Expr, t: sp.Symbol) -> sp.Expr | None:
     remaining +, *, integer powers are evaluated in ball arithmetic (arb); repeated atoms are
     treated as independent, which only over-approximates.  None when t occurs elsewhere.
     """
-    import flint
-
-    from formation_verify.exact import arb_eval, ball_bounds
-
     atoms = {f for f in expr.atoms(sp.sin, sp.cos) if f.args[0].is_real}
     if not atoms:
         return None
@@ -262,10 +262,6 @@ def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[
     ``<= T h^2 sup|(w0^2)''| / 24``.  A non-periodic trigonometric polynomial gets the
     torus lower bound of :func:`trig_pe` (never exact).
     """
-    import flint
-
-    from formation_verify.exact import arb_eval, ball_bounds
-
     w0, T = sp.sympify(w0), sp.sympify(T)
     if not w0.has(t):
         return float(w0**2 * T), True
@@ -299,10 +295,8 @@ def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[
 
 def _trig_mu(parsed, T) -> float:
     """Validated lower bound of ``mu(T)`` of a trigonometric polynomial (torus bound, see :func:`trig_pe`)."""
-    from formation_verify.exact import rational_down
-
     est = torus_min_estimate(parsed[0], parsed[1], float(T))
-    for frac in (0.95, 0.8, 0.5, 0.2):
+    for frac in MU_CURVE_FRACTIONS:
         q = rational_down(frac * est, 6)
         mu = sp.Rational(int(q.p), int(q.q))
         if mu > 0 and torus_window_bound(parsed[0], parsed[1], T, mu):
@@ -312,10 +306,6 @@ def _trig_mu(parsed, T) -> float:
 
 def _sup_on(expr: sp.Expr, t: sp.Symbol, ball) -> "object":
     """Rational upper bound of expr over a ball of t, by subdividing it into 64 pieces."""
-    import flint
-
-    from formation_verify.exact import arb_eval, ball_bounds
-
     lo, hi = ball_bounds(ball)
     best = None
     for j in range(64):
@@ -328,10 +318,6 @@ def _sup_on(expr: sp.Expr, t: sp.Symbol, ball) -> "object":
 
 def _quadrature(sq: sp.Expr, t: sp.Symbol, start, length, pieces: int = 200):
     """Midpoint rule for int_start^{start+length} sq, widened by its error bound (an arb ball)."""
-    import flint
-
-    from formation_verify.exact import arb_eval, ball_bounds
-
     h = length / pieces
     total = flint.arb(0)
     for j in range(pieces):
@@ -387,10 +373,6 @@ def plot_mu_curve(curve: Sequence[dict], path: str | Path, *, title: str = "PE c
 
 
 # -- trigonometric polynomials with arbitrary frequencies (quasi-periodic w0) --------------
-#: Largest number of distinct frequencies handled by the torus bound.
-TRIG_MAX_FREQUENCIES = 3
-#: Budget of box evaluations of the torus branch-and-bound.
-TORUS_BUDGET = 60000
 
 
 def trig_terms(w0: sp.Expr, t: sp.Symbol) -> tuple[sp.Expr, list[tuple[sp.Expr, sp.Expr]]] | None:
@@ -514,10 +496,6 @@ def torus_window_bound(c0, terms, T: sp.Expr, target: sp.Expr, *, budget: int = 
     halves otherwise.  Returns False when a centre has ``G(c) < target`` (the target is
     wrong) or the budget is exhausted -- never True unless every box was accepted.
     """
-    import flint
-
-    from formation_verify.exact import arb_eval
-
     zero = flint.arb(0)
     c0a = arb_eval(c0, zero)
     ta = [(arb_eval(om, zero), arb_eval(r, zero)) for om, r in terms]
@@ -528,7 +506,7 @@ def torus_window_bound(c0, terms, T: sp.Expr, target: sp.Expr, *, budget: int = 
     n0 = 16
     width = two_pi / n0
     stack = [tuple(width * (i + flint.arb(1) / 2) for i in idx) + (width / 2,)
-             for idx in __import__("itertools").product(range(n0), repeat=m)]
+             for idx in itertools.product(range(n0), repeat=m)]
     evals = 0
     while stack:
         *centre, h = stack.pop()
@@ -548,7 +526,7 @@ def torus_window_bound(c0, terms, T: sp.Expr, target: sp.Expr, *, budget: int = 
         if not (lower.is_finite()):
             return False
         h2 = h / 2
-        for signs in __import__("itertools").product((-1, 1), repeat=m):
+        for signs in itertools.product((-1, 1), repeat=m):
             stack.append(tuple(c + s * h2 for c, s in zip(centre, signs)) + (h2,))
     return True
 
@@ -566,8 +544,6 @@ def trig_pe(w0: sp.Expr, t: sp.Symbol) -> "PEResult | None":
     route-(d) decay bound grows with); mu is then the largest of ``0.95, 0.8, 0.5`` times the
     grid estimate that the branch and bound validates (rounded down to a rational).
     """
-    from formation_verify.exact import rational_down
-
     parsed = trig_terms(w0, t)
     if parsed is None:
         return None
@@ -584,7 +560,7 @@ def trig_pe(w0: sp.Expr, t: sp.Symbol) -> "PEResult | None":
     if best is None:
         return None
     _, T, est = best
-    for frac in (0.95, 0.8, 0.5):
+    for frac in TORUS_MU_FRACTIONS:
         q = rational_down(frac * est, 6)
         mu = sp.Rational(int(q.p), int(q.q))
         if mu > 0 and torus_window_bound(c0, terms, T, mu):

@@ -2,8 +2,9 @@
 
 Every grid point is certified exactly like :func:`formation_verify.certify.certify` does for
 robots with equal gains: exact Lyapunov certificates of the nominal and heading
-subsystems (:func:`~formation_verify.certify.subsystem_certificate`), combined into the
-closed-loop rate ``min(l1, l2, 0.95 max(l1, l2))`` of the cascade envelope.  A point
+subsystems (:func:`~formation_verify.certify.subsystem.select_certificate`), combined into the
+closed-loop rate ``min(l1, l2, 0.95 max(l1, l2))`` of the cascade envelope
+(:func:`~formation_verify.certify.envelope.envelope_rate`).  A point
 whose certificate fails (or a non-positive gain) has rate 0.  Because the certified rate
 never exceeds the true one, the reported region is an inner approximation of the set of
 gains achieving the target.
@@ -16,7 +17,11 @@ from pathlib import Path
 import numpy as np
 import sympy as sp
 
+from formation_verify.certify.envelope import envelope_rate
+from formation_verify.certify.reference import pe_constants
+from formation_verify.certify.subsystem import select_certificate
 from formation_verify.errors import SpecError
+from formation_verify.expr import T as t
 from formation_verify.spec import REQUIRED_GAINS, Spec
 
 __all__ = ["SweepResult", "pair_rate", "sweep", "plot_sweep"]
@@ -55,24 +60,18 @@ class SweepResult:
 
 def pair_rate(model: str, gains: dict, w0: sp.Expr) -> float:
     """Certified closed-loop rate of one robot with ``gains`` (0 if not certified)."""
-    from formation_verify.certify import subsystem_certificate
-
     if any(float(v) <= 0 for v in gains.values()):
         return 0.0
-    nominal, _ = subsystem_certificate(model, "nominal", gains, w0)
-    heading, _ = subsystem_certificate(model, "heading", gains, w0)
+    nominal = select_certificate(model, "nominal", gains, w0).certificate
+    heading = select_certificate(model, "heading", gains, w0).certificate
     if nominal is None or heading is None:
         return 0.0
-    l1, l2 = nominal.rate_float, heading.rate_float
-    return min(l1, l2, 0.95 * max(l1, l2))
+    return float(envelope_rate(nominal.rate, heading.rate))
 
 
 def sweep(spec: Spec, xname: str, xrange: tuple[float, float, int], yname: str,
           yrange: tuple[float, float, int], *, target: float = 0.0) -> SweepResult:
     """Certified rate over a grid of two gains; the other gains are robot 1's of ``spec``."""
-    from formation_verify.expr import T as t
-    from formation_verify.pe import pe_constants
-
     names = REQUIRED_GAINS[spec.model]
     for key, name in (("--x", xname), ("--y", yname)):
         if name not in names:

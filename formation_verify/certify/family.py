@@ -1,0 +1,162 @@
+"""The linear subsystems ``x' = (A0 + w A1) x`` of (20)/(32) and (17b)/(30), derived, never typed in.
+
+:func:`family` takes the derived rows of the cascade decomposition (4)
+(:func:`formation_verify.cascade.f1_rows` for x1, :func:`~formation_verify.cascade.f2_rows`
+for x2) of robot 1 of a one-robot stack, forms their sympy Jacobian with respect to the
+subsystem state, checks that the rows are linear in the state and affine in the symbol
+``w_0`` and returns ``A(w) = A0 + w A1`` with the gains substituted exactly.  This gives
+``[[-c2, w], [-w, 0]]`` on (e_x, e_y) for (20), ``[[0, -1, w], [c3, -c4, 0], [-w, 0, 0]]`` on
+(e_x, e_v, e_y) for (32), ``-c1`` for (17b) and ``[[0, -1], [c5, -c6]]`` for (30).  Every
+robot's nominal subsystem has the same ``w_0(t)`` (at x2 = 0 every ``w_k`` equals ``w_0``), so
+robots with equal gains share one certificate.
+
+Independent numeric ground truths, used to bracket the solver and by the tests (never as a
+proof): :func:`spectral_rate` (constant w) and :func:`floquet_rate` (periodic w).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Callable, Mapping
+
+import numpy as np
+import sympy as sp
+from scipy.integrate import solve_ivp
+
+from formation_verify.cascade import f1_rows, f2_rows
+from formation_verify.defaults import FLOQUET_RTOL
+from formation_verify.expr import parse_constant
+from formation_verify.symbolic.stacked import Stack, robot
+from formation_verify.symbolic.symbols import PAIR
+
+__all__ = ["SUBSYSTEMS", "Family", "family", "spectral_rate", "floquet_rate"]
+
+# MODEL-SPECIFIC: the paper's equation number of each (model, subsystem); swap for the
+# models registry's ``m.equations`` when it lands.
+#: (model, subsystem) -> equation number of the subsystem in the paper.
+SUBSYSTEMS: dict[tuple[str, str], str] = {
+    ("kinematic", "nominal"): "(20)",
+    ("kinematic", "heading"): "(17b)",
+    ("dynamic", "nominal"): "(32)",
+    ("dynamic", "heading"): "(30)",
+}
+
+
+@dataclass(frozen=True)
+class Family:
+    """A linear subsystem ``x' = (A0 + w A1) x`` derived from the cascade rows.
+
+    Attributes
+    ----------
+    model, subsystem : str
+        The model name and ``"nominal"`` (x1) or ``"heading"`` (x2).
+    equation : str
+        The paper's equation number, e.g. ``"(20)"``.
+    state : tuple of str
+        Names of the state components in order (``"ex", "ey"``, ...).
+    A0, A1 : sympy.Matrix
+        Exact matrices with the gains substituted.
+    gains : mapping of str to sympy.Rational
+        The gains used.
+    """
+
+    model: str
+    subsystem: str
+    equation: str
+    state: tuple[str, ...]
+    A0: sp.Matrix
+    A1: sp.Matrix
+    gains: Mapping[str, sp.Expr]
+
+    @property
+    def size(self) -> int:
+        return self.A0.shape[0]
+
+    @property
+    def depends_on_w(self) -> bool:
+        """Whether A depends on w_0 at all (the heading subsystems do not)."""
+        return not self.A1.is_zero_matrix
+
+    def numeric(self, w: float) -> np.ndarray:
+        """A(w) as a float array."""
+        return self.A0f + w * self.A1f
+
+    @property
+    def A0f(self) -> np.ndarray:
+        """A0 as floats."""
+        return np.array(self.A0.evalf(), dtype=float)
+
+    @property
+    def A1f(self) -> np.ndarray:
+        """A1 as floats."""
+        return np.array(self.A1.evalf(), dtype=float)
+
+
+@lru_cache(maxsize=None)
+def _symbolic(model: str, subsystem: str) -> tuple[sp.Matrix, sp.Matrix, tuple[str, ...], dict[sp.Symbol, str]]:
+    """Jacobian of the derived rows of robot 1 w.r.t. its subsystem state, split as A0 + w_0 A1."""
+    stack = Stack([0], model, dth={1: sp.Integer(0)})
+    if subsystem == "nominal":
+        rows, state = f1_rows(stack, 1), stack.x1(1)
+    elif subsystem == "heading":
+        rows, state = f2_rows(stack, 1), stack.x2(1)
+    else:
+        raise ValueError(f"subsystem must be 'nominal' or 'heading', got {subsystem!r}")
+    rows = sp.Matrix(rows)
+    J = rows.jacobian(state)
+    if any(J.has(s) for s in state) or sp.simplify(rows - J * sp.Matrix(state)) != sp.zeros(len(state), 1):
+        raise ValueError(f"{model} {subsystem} rows are not linear in the state: {rows}")
+    A1 = J.diff(PAIR.w0)
+    A0 = J.subs(PAIR.w0, 0)
+    if A1.has(PAIR.w0) or sp.simplify(J - A0 - PAIR.w0 * A1) != sp.zeros(*J.shape):
+        raise ValueError(f"{model} {subsystem} rows are not affine in w_0")
+    stray = (A0.free_symbols | A1.free_symbols) - set(robot(1).gains.values())
+    if stray:
+        raise ValueError(f"{model} {subsystem} matrix depends on {sorted(map(str, stray))}")
+    names = {sym: name for name, sym in robot(1).gains.items()}
+    return A0, A1, tuple(str(s).replace("_1", "") for s in state), names
+
+
+def family(model: str, subsystem: str, gains: Mapping[str, object]) -> Family:
+    """The subsystem ``x' = A(w) x`` of (20)/(32) (``"nominal"``) or (17b)/(30) (``"heading"``).
+
+    Parameters
+    ----------
+    model : str
+        A model name of :data:`formation_verify.spec.MODELS`.
+    subsystem : {"nominal", "heading"}
+    gains : mapping
+        Gain name -> exact value (sympy number, int, Fraction or string); only the gains
+        that occur in the matrix are needed.  Strings (from a certificate file) are read
+        through the whitelist parser.
+    """
+    A0, A1, state, names = _symbolic(model, subsystem)
+    used = {names[s] for s in (A0.free_symbols | A1.free_symbols)}
+    values = {}
+    for name in sorted(used):
+        if name not in gains:
+            raise KeyError(f"gain {name} is needed by {SUBSYSTEMS[(model, subsystem)]}")
+        # gains may come from a certificate file: read them exactly, through the whitelist
+        values[name] = parse_constant(gains[name] if isinstance(gains[name], (int, float)) else str(gains[name]),
+                                      key=f"gains.{name}")
+    sub = {s: values[n] for s, n in names.items() if n in values}
+    return Family(model, subsystem, SUBSYSTEMS[(model, subsystem)], state,
+                  A0.xreplace(sub), A1.xreplace(sub), values)
+
+
+def spectral_rate(A: np.ndarray) -> float:
+    """``-alpha(A)``: minus the largest real part of the eigenvalues (true decay rate, constant w)."""
+    return float(-np.max(np.linalg.eigvals(A).real))
+
+
+def floquet_rate(fam: Family, w0: Callable[[float], float], period: float, *, rtol: float = FLOQUET_RTOL) -> float:
+    """``-max log|mu| / T`` over the Floquet multipliers mu of ``x' = A(w0(t)) x`` (numeric)."""
+    n = fam.size
+    A0, A1 = fam.A0f, fam.A1f
+
+    def rhs(t, y):
+        return ((A0 + w0(t) * A1) @ y.reshape(n, n)).ravel()
+
+    sol = solve_ivp(rhs, (0.0, period), np.eye(n).ravel(), rtol=rtol, atol=rtol * 1e-2, method="DOP853")
+    mono = sol.y[:, -1].reshape(n, n)
+    return float(-np.log(np.max(np.abs(np.linalg.eigvals(mono)))) / period)

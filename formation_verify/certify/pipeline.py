@@ -1,0 +1,277 @@
+"""Certify a gain set: hypotheses, subsystem certificates, cascade envelope, robustness.
+
+:func:`certify` checks, in order (the first failure is the ``reason``; every step is a
+:class:`~formation_verify.certify.certificate.Hypothesis` with a stable id):
+
+1. ``gains-positive``: every gain positive (Propositions 3.1/3.2 assume ``c_ki > 0``), ``m_i, j_i > 0``;
+2. ``heading-offsets-zero``: with ``dth != 0`` the derived ``g(t, x)`` does not vanish at
+   ``x2 = 0`` (A2 (38) of Theorem 6.1 fails);
+3. ``bounds-19-*``: the bounds (19) of ``v_0, w_0, w_0'``;
+4. ``pe-11``: PE (11) of ``w_0`` (:mod:`formation_verify.certify.reference`);
+5. ``interconnection``: the interconnection structure used by the envelope, checked on the
+   derivation (:func:`~formation_verify.certify.envelope.interconnection_structure`);
+6. ``nominal-lyapunov`` / ``heading-lyapunov``: exact Lyapunov certificates of the nominal
+   subsystem (20)/(32) and of the heading subsystem (17b)/(30) for every distinct gain set
+   (:func:`~formation_verify.certify.subsystem.select_certificate`: the routes propose,
+   :func:`~formation_verify.certify.routes.check_lyapunov` decides);
+7. ``cascade-envelope``: :func:`~formation_verify.certify.envelope.compose_envelopes`;
+   robustness (:mod:`formation_verify.certify.robustness`); ``target-rate`` when a target is set.
+
+Route for the dynamic model: the paper's V (33) and Theorem 2.1 are not used (the proofs
+show (33) fails unless C3 = I and no P with PB = C gives A^T P + P A < 0); the nominal
+subsystem (32) is certified directly by a decay-rate LMI on the derived matrix.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+import flint
+import sympy as sp
+
+from formation_verify.arith import q_str, rational_upper
+from formation_verify.certify.certificate import Certificate, Hypothesis, LyapunovCertificate, RobotEnvelope
+from formation_verify.certify.envelope import compose_envelopes, interconnection_structure
+from formation_verify.certify.falsify import necessity_demo
+from formation_verify.certify.family import family
+from formation_verify.certify.reference import mu_curve, pe_constants, sup_bound
+from formation_verify.certify.robustness import disturbance_gains, ultimate_bound
+from formation_verify.certify.routes import route_named
+from formation_verify.certify.subsystem import Outcome, select_certificate
+from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
+from formation_verify.errors import SpecError
+from formation_verify.expr import T as t
+from formation_verify.spec import REQUIRED_GAINS, Spec
+from formation_verify.symbolic.symbols import PAIR
+
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data"]
+
+#: Keys accepted in the optional ``[certify]`` section of a spec.
+CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound")
+
+# MODEL-SPECIFIC: the proposition a model's certificate rests on and its physical parameters
+# that must be positive besides the gains; swap for the models registry (``m.parameters``,
+# ``m.equations``) when it lands.
+_MODEL_FACTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "kinematic": ("Proposition 3.1", ()),
+    "dynamic": ("Proposition 3.2", ("m", "j")),
+}
+
+
+@dataclass(frozen=True)
+class CertifyOptions:
+    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound)."""
+
+    ball_radius: sp.Rational = sp.Integer(1)
+    target_rate: sp.Rational = sp.Integer(0)
+    disturbance_robot: int | None = 2
+    disturbance_bound: sp.Rational = sp.Rational(1, 2)
+
+
+def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise SpecError(key, f"expected a number, got {value!r}")
+    try:
+        q = sp.Rational(str(value))
+    except (TypeError, ValueError):
+        raise SpecError(key, f"expected a number, got {value!r}") from None
+    if (positive and q <= 0) or q < 0:
+        raise SpecError(key, f"expected a {'positive' if positive else 'non-negative'} number, got {value!r}")
+    return q
+
+
+def options_from_spec(spec: Spec) -> CertifyOptions:
+    """Validate ``spec.extra["certify"]``; a bad key raises ``SpecError("certify.<key>", ...)``."""
+    raw = dict(spec.extra.get("certify", {}))
+    for key in raw:
+        if key not in CERTIFY_KEYS:
+            raise SpecError(f"certify.{key}", f"unknown key; expected one of {', '.join(CERTIFY_KEYS)}")
+    opts = {}
+    if "ball_radius" in raw:
+        opts["ball_radius"] = _number(raw["ball_radius"], "certify.ball_radius", positive=True)
+    if "target_rate" in raw:
+        opts["target_rate"] = _number(raw["target_rate"], "certify.target_rate", positive=False)
+    if "disturbance_bound" in raw:
+        opts["disturbance_bound"] = _number(raw["disturbance_bound"], "certify.disturbance_bound", positive=False)
+    if "disturbance_robot" in raw:
+        r = raw["disturbance_robot"]
+        if isinstance(r, bool) or not isinstance(r, int) or not 1 <= r <= spec.robots:
+            raise SpecError("certify.disturbance_robot", f"expected a robot index in 1..{spec.robots}, got {r!r}")
+        opts["disturbance_robot"] = r
+    elif spec.robots < 2:
+        opts["disturbance_robot"] = None
+    return CertifyOptions(**opts)
+
+
+def _hyp(hid: str, name: str, eq: str, chk: Check) -> Hypothesis:
+    return Hypothesis(hid, name, eq, chk.verdict, chk.evidence)
+
+
+def _not_certified(spec: Spec, hyps: list, reason: str, **kw: Any) -> Certificate:
+    return Certificate(False, spec.model, spec.robots, spec.reference.as_dict(), reason,
+                       tuple(hyps), kw.pop("pe", {}), kw.pop("bounds", {}), **kw)
+
+
+def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: bool | None = None,
+            pe_curve: bool = False) -> Certificate:
+    """Certify the closed loop of ``spec`` (see the module docstring); never raises for a failed hypothesis.
+
+    ``necessity``: attach :func:`~formation_verify.certify.falsify.necessity_demo` (True: always;
+    None: only when refusing because the reference is not PE; False: never).  ``pe_curve``:
+    attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
+    """
+    cert = _certify(spec, options)
+    pe = cert.hypothesis("pe-11")
+    pe_refuted = pe is not None and pe.verdict == REFUTED
+    if necessity or (necessity is None and pe_refuted):
+        cert = cert.with_(necessity=necessity_demo(spec))
+    if pe_curve:
+        curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
+        cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
+    return cert
+
+
+def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | None, str]:
+    """The mu(T) curve for the JSON and ``--pe-curve``: ``([{"T", "mu", "exact"}], note)``.
+
+    Periodic / constant ``w0``: :func:`formation_verify.certify.reference.mu_curve` (exact at
+    multiples of the period, validated lower bounds elsewhere); a trigonometric polynomial: the
+    torus lower bound.  A reference refuted as not PE has ``mu(T) = 0`` for every T (that is what
+    each refutation proves), reported exactly.  Otherwise ``(None, why)``.
+    """
+    w0 = sp.sympify(w0)
+    if refuted:
+        return [{"T": float(T), "mu": 0.0, "exact": True} for T in (0.5, 1, 2, 4, 8, 16, 32)], \
+            "not PE: inf_t int_t^(t+T) w0^2 = 0 for every T (the refutation)"
+    try:
+        Ts = None if w0.has(t) else [sp.Rational(k, 4) for k in range(1, 17)]
+        curve = mu_curve(w0, t, Ts)
+    except (ValueError, NotImplementedError) as err:
+        return None, f"no mu(T) curve: {err}"
+    return curve, "mu(T) = inf_t int_t^(t+T) w0^2: exact points, elsewhere validated lower bounds"
+
+
+def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
+    opts = options or options_from_spec(spec)
+    model, n, g = spec.model, spec.robots, spec.gains
+    prop, parameters = _MODEL_FACTS[model]
+    hyps: list[Hypothesis] = []
+    # 1. gains
+    names = REQUIRED_GAINS[model] + parameters
+    bad = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
+           if not (sp.sympify(g.of(name, i)).is_positive or float(g.of(name, i)) > 0)]
+    if bad:
+        name, i, v = bad[0]
+        chk = Check(REFUTED, f"gain {name} of robot {i} is {v} <= 0 ({prop} needs positive gains)")
+        hyps.append(_hyp("gains-positive", "gains positive", prop, chk))
+        return _not_certified(spec, hyps, f"non-positive gain: gains.{name}[{i - 1}] = {v}")
+    hyps.append(_hyp("gains-positive", "gains positive", prop,
+                     Check(VERIFIED, f"all of {', '.join(names)} > 0 for every robot")))
+    # 2. heading offsets
+    dth = [i for i in range(1, n + 1) if spec.formation.offset(i)[2] != 0]
+    if dth:
+        chk = Check(REFUTED, f"robot {dth[0]} has heading offset dth = {spec.formation.offset(dth[0])[2]}: the derived "
+                             "g(t, x) contains v_L (cos(dth + e_th) - 1), which does not vanish at x2 = 0")
+        hyps.append(_hyp("heading-offsets-zero", "A2: g(t, x)|x2=0 = 0", "(38)", chk))
+        return _not_certified(spec, hyps, f"heading offset of robot {dth[0]} is non-zero (A2 fails)")
+    # 3. bounds (19)
+    w0, v0 = spec.reference.w0_expr, spec.reference.v0_expr
+    parts = {"v0": sup_bound(v0, t, label="v0"), "w0": sup_bound(w0, t, label="w0"),
+             "w0_dot": sup_bound(sp.diff(w0, t), t, label="w0'")}
+    bounds = {k: (None if b is None else sp.sstr(b)) for k, (_, b) in parts.items()}
+    for k, (chk, _) in parts.items():
+        hyps.append(_hyp(f"bounds-19-{k}", f"sup|{k}| < oo", "(19)", chk))
+        if not chk.holds:
+            why = "unbounded reference" if chk.verdict == REFUTED else "reference bound not established"
+            return _not_certified(spec, hyps, f"{why}: {chk.evidence}", bounds=bounds)
+    # 4. PE
+    pe = pe_constants(w0, t)
+    pe_json = {"mu": None if pe.mu is None else sp.sstr(pe.mu), "T": None if pe.T is None else sp.sstr(pe.T),
+               "mu_float": None if pe.mu is None else float(pe.mu), "T_float": None if pe.T is None else float(pe.T),
+               "exact": pe.exact, "method": pe.method}
+    hyps.append(_hyp("pe-11", "w0 persistently exciting", "(11)", pe.check))
+    if not pe.check.holds:
+        why = "reference not PE" if pe.check.verdict == REFUTED else "PE of the reference not decided"
+        return _not_certified(spec, hyps, f"{why}: {pe.check.evidence}", pe=pe_json, bounds=bounds)
+    # 5. interconnection structure
+    chk, om_expr, nu_expr = interconnection_structure(model)
+    hyps.append(_hyp("interconnection", "interconnection bound", "(20)/(32), (38)", chk))
+    if not chk.holds:
+        return _not_certified(spec, hyps, "interconnection structure", pe=pe_json, bounds=bounds)
+    # 6. subsystem certificates, shared between robots with equal gains
+    lyap: dict[str, LyapunovCertificate] = {}
+    ids: dict[tuple, str] = {}
+    per: dict[str, dict[int, LyapunovCertificate]] = {"nominal": {}, "heading": {}}
+    per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
+    om, nu = {}, {}
+    for i in range(1, n + 1):
+        gi = {name: g.of(name, i) for name in REQUIRED_GAINS[model]}
+        sub = {PAIR.gains[k]: v for k, v in gi.items()}
+        om[i] = rational_upper(om_expr.xreplace(sub))
+        nu[i] = rational_upper(nu_expr.xreplace(sub))
+        for subsystem in ("nominal", "heading"):
+            fam = family(model, subsystem, gi)
+            k = (subsystem, tuple(sorted(fam.gains.items())))
+            if k not in ids:
+                sel = select_certificate(model, subsystem, gi, w0)
+                eq = fam.equation
+                hid = f"{subsystem}-lyapunov"
+                if sel.certificate is None:
+                    hyps.append(_hyp(hid, f"{subsystem} subsystem exponentially stable", eq,
+                                     Check(INCONCLUSIVE, sel.reason)))
+                    lead = "no certificate" if sel.outcome is Outcome.REFUSED else "solver could not certify"
+                    return _not_certified(spec, hyps, f"{lead} {eq} for robot {i}: {sel.reason}",
+                                          pe=pe_json, bounds=bounds)
+                cert = sel.certificate
+                ids[k] = f"{subsystem}-{len([x for x in ids if x[0] == subsystem]) + 1}"
+                lyap[ids[k]] = cert
+                route = route_named(cert.route)
+                note = (f" (CONSERVATIVE: explicit PE bound, far below the true rate; {cert.pe_bound['theorem']})"
+                        if route is not None and route.conservative else "")
+                hyps.append(_hyp(hid, f"{subsystem} subsystem {ids[k]} exponentially stable", eq,
+                                 Check(VERIFIED, f"route {cert.route}: rate {float(Fraction(cert.rate)):.6g}, "
+                                                 f"k = {cert.overshoot:.4g}; exact re-check passed{note}")))
+            per[subsystem][i] = lyap[ids[k]]
+            per_id[subsystem][i] = ids[k]
+    # 7. envelope
+    bv0 = rational_upper(parts["v0"][1])
+    env = compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
+                            om, nu, bv0, q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q))))
+    # 8. robustness
+    EF, EL = disturbance_gains(model)
+    d = opts.disturbance_bound
+    q = opts.disturbance_robot
+    robots = []
+    for e in env:
+        i = e.robot
+        nc = per["nominal"][i]
+        col = EF if i == q else (EL if q is not None and spec.formation.leaders[i - 1] == q else None)
+        ub = ultimate_bound(nc, None if q is None else col, float(d))
+        robots.append(RobotEnvelope(i, per_id["nominal"][i], per_id["heading"][i], nc.rate_float,
+                                    per["heading"][i].rate_float, e.rate_float,
+                                    e.overshoot, e.log10_overshoot, e.x1_sup, ub))
+    cl = min(r.closed_loop_rate for r in robots)
+    worst = max(robots, key=lambda r: r.log10_overshoot)
+    target = float(opts.target_rate)
+    margins = {"target_rate": target, "rate_margin": cl - target, "nominal_fraction_of_true": None}
+    hyps.append(_hyp("cascade-envelope", "cascade envelope", "Theorem 6.1", Check(
+        VERIFIED, f"|e_i(t)| <= K_i e^(-lambda_i (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= {opts.ball_radius}; "
+                  f"min lambda = {cl:.6g}, max log10 K = {worst.log10_overshoot:.4g}")))
+    certified = cl > 0 and cl >= target
+    reason = None if certified else f"certified closed-loop rate {cl:.6g} is below the target {target:.6g}"
+    if target > 0:
+        hyps.append(_hyp("target-rate", "rate >= target", "[certify].target_rate",
+                         Check(VERIFIED if certified else REFUTED, f"{cl:.6g} vs target {target:.6g}")))
+    robust = {"robot": q, "bound": float(d), "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
+              "note": "limsup of |x1_i| for |delta| <= bound on robot q's linear velocity; headings unaffected"}
+    conservative = any(getattr(route_named(c.route), "conservative", False) for c in lyap.values())
+    return Certificate(
+        certified, model, n, spec.reference.as_dict(), reason, tuple(hyps), pe_json, bounds,
+        nominal_rate=min(r.nominal_rate for r in robots), heading_rate=min(r.heading_rate for r in robots),
+        closed_loop_rate=cl, overshoot=worst.overshoot, log10_overshoot=worst.log10_overshoot,
+        ball_radius=sp.sstr(opts.ball_radius), route=", ".join(sorted({c.route for c in lyap.values()})),
+        per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
+        composition={"bv0": q_str(bv0), "om": {str(i): q_str(v) for i, v in om.items()},
+                     "nu": {str(i): q_str(v) for i, v in nu.items()}, "leaders": list(spec.formation.leaders)},
+        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names})

@@ -1,0 +1,54 @@
+"""The readable certificate printed by ``formation-verify certify`` (text only; no logic)."""
+from __future__ import annotations
+
+from formation_verify.certify.certificate import Certificate
+
+__all__ = ["render"]
+
+
+def render(cert: Certificate) -> str:
+    """The readable certificate printed by ``formation-verify certify``."""
+    lines = [f"== {cert.model} model, {cert.robots} robot(s), v0 = {cert.reference['v0']}, "
+             f"w0 = {cert.reference['w0']} ==", "hypotheses:"]
+    for h in cert.hypotheses:
+        lines.append(f"  [{h.verdict:>12}] {h.name} {h.equations}: {h.evidence}")
+    if cert.bounds:
+        lines.append("bounds (19): " + ", ".join(f"sup|{k}| <= {v}" for k, v in cert.bounds.items()))
+    if cert.pe:
+        lines.append(f"PE (11): mu = {cert.pe.get('mu')}, T = {cert.pe.get('T')} "
+                     f"({'exact' if cert.pe.get('exact') else 'lower bound'}, {cert.pe.get('method')})")
+    if cert.certified or cert.closed_loop_rate is not None:
+        lines.append(f"rates: nominal {cert.nominal_rate:.6g}, heading {cert.heading_rate:.6g}, "
+                     f"closed loop {cert.closed_loop_rate:.6g} (route {cert.route})")
+        if cert.conservative:
+            lines.append("CONSERVATIVE: route pe-bound (d) -- an explicit bound from the PE constants (mu, T) and "
+                         "(19), valid but typically orders of magnitude below the true rate")
+        k = "inf" if cert.overshoot is None else f"{cert.overshoot:.4g}"
+        lines.append(f"envelope: |e_i(t)| <= K e^(-lambda (t-t0)) |e_i(t0)| on the ball |e_j(t0)| <= "
+                     f"{cert.ball_radius}: K = {k} (log10 K = {cert.log10_overshoot:.4g})")
+        if len(cert.per_robot) <= 10:
+            for r in cert.per_robot:
+                kk = "inf" if r.overshoot is None else f"{r.overshoot:.4g}"
+                lines.append(f"  robot {r.robot}: nominal {r.nominal_rate:.6g}, heading {r.heading_rate:.6g}, "
+                             f"closed loop {r.closed_loop_rate:.6g}, K = {kk}")
+        rb = cert.robustness
+        if rb.get("robot"):
+            ub = {k: v for k, v in rb["ultimate_bounds"].items() if v}
+            lines.append(f"robustness: |delta| <= {rb['bound']} on robot {rb['robot']}'s velocity: ultimate bound "
+                         + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
+        m = cert.margins
+        lines.append(f"margins: closed-loop rate - target = {m.get('rate_margin', 0):.6g}")
+    nec = cert.necessity
+    if nec:
+        if "error" in nec:
+            lines.append(f"necessity (numeric): {nec['error']}")
+        else:
+            verdict = "converges" if nec["converged"] else "does NOT converge"
+            lines.append(f"necessity (simulation, not a proof): w0 = {nec['w0']}, robot 1 from e_y = 1: "
+                         f"e_y(0) = {nec['e_y'][0]:.4g}, e_y({nec['t_end']:g}) = {nec['e_y'][1]:.4g}, "
+                         f"|e_1| {nec['norm'][0]:.4g} -> {nec['norm'][1]:.4g}: {verdict}")
+    if cert.pe and cert.pe.get("curve"):
+        pts = ", ".join(f"mu({c['T']:.3g}) {'=' if c['exact'] else '>='} {c['mu']:.4g}" for c in cert.pe["curve"][:6])
+        lines.append(f"mu(T) curve ({len(cert.pe['curve'])} points): {pts}, ...")
+    lines.append("CERTIFIED" if cert.certified else f"NOT CERTIFIED: {cert.reason}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,63 @@
+"""Named tolerances and thresholds, one documented name each (issue 7: "named defaults").
+
+Every numeric default that changes what the toolkit proposes, accepts or reports lives here
+under a section heading comment, so that a reader finds all of them in one file and a change
+of a default is one line.  Values are plain numbers; exact rationals are given as
+``(numerator, denominator)`` pairs where the checker needs them exactly.
+"""
+from __future__ import annotations
+
+# -- certify --------------------------------------------------------------------------
+# (the rounding grid 2**-GRID_BITS of certificate matrices is formation_verify.arith.GRID_BITS: arith is a leaf)
+#: Relative back-off from the largest feasible LMI rate found, leaving an exact-check margin.
+RATE_BACKOFF = 5e-4
+#: Relative bisection tolerance of the constant and polytopic routes (a), (b).
+BISECTION_TOL = 1e-3
+#: Relative bisection tolerance of the periodic route (c) (its own discretization loses more).
+PERIODIC_TOL = 1e-2
+#: Largest condition-number bound p_max / p_min accepted for a proposed P (keeps K finite).
+P_CAP = 1e7
+#: Solver statuses that count as a proposal (never "optimal_inaccurate").
+SOLVER_OK = ("optimal",)
+#: Grid sizes N tried by the periodic route (c), in order.
+PERIODIC_GRIDS = (512, 2048, 8192)
+#: Fractions of the Floquet rate tried by the periodic route (c), in order.
+PERIODIC_FRACTIONS = (0.97, 0.94, 0.91, 0.85, 0.75, 0.6, 0.4, 0.2)
+#: Over-rates g tried by route (c): P is generated for lam + g (floquet - lam), leaving a margin.
+PERIODIC_OVERRATES = (0.2, 0.5)
+#: Relative integration tolerance of the numeric Floquet rate (bracketing only, never a proof).
+FLOQUET_RTOL = 1e-10
+#: Relative margin on the eigenvalue bounds p_min, p_max of a rounded P (p_min (1 - m), p_max (1 + m)).
+EIGENVALUE_MARGIN = 1e-7
+#: Decimal digits of the rational rates and p_min/p_max bounds written into a certificate.
+RATE_DIGITS = 9
+#: Envelope rate lambda = min(l1, l2, LAMBDA_FRACTION max(l1, l2)) (exact rational, Theorem 6.1 made explicit).
+LAMBDA_FRACTION = (95, 100)
+#: Relative slack when a saved certificate's float figures are compared with the recomputed ones.
+RECHECK_SLACK = 1e-12
+#: Relative widening of the float robustness bound (it is computed from exact data in floats).
+ROBUSTNESS_SLACK = 1e-12
+#: Route (d): fraction lambda' / lambda of the transition-matrix rate used for the converse P (exact).
+PE_BOUND_FRACTION = (1, 2)
+#: Route (d): decimal digits of the free proof parameters delta, a (rounded down to rationals).
+PE_BOUND_PARAMETER_DIGITS = 6
+#: Route (d): decimal digits of the rounded-outward constants (rate, p_min, p_max, lambda, k).
+PE_BOUND_CONSTANT_DIGITS = 12
+#: Route (d): grid sizes of the float search over delta (geometric) and a (linear in [0.02, 0.98]).
+PE_BOUND_SEARCH = (48, 49)
+#: Largest number of distinct frequencies handled by the torus bound of PE (11).
+TRIG_MAX_FREQUENCIES = 3
+#: Budget of box evaluations of the torus branch-and-bound of PE (11).
+TORUS_BUDGET = 60000
+#: Fractions of the grid estimate tried as the validated PE constant mu (torus bound), in order.
+TORUS_MU_FRACTIONS = (0.95, 0.8, 0.5)
+#: Fractions of the grid estimate tried for a point of the mu(T) curve (torus bound), in order.
+MU_CURVE_FRACTIONS = (0.95, 0.8, 0.5, 0.2)
+#: Horizon [s] of the necessity demonstration (the paper's "only if", simulated).
+NECESSITY_T_END = 20.0
+#: Output step [s] of the necessity demonstration.
+NECESSITY_DT = 0.1
+#: The demonstration "converges" when |e_1(t_end)| <= NECESSITY_CONVERGED |e_1(0)|.
+NECESSITY_CONVERGED = 1e-3
+#: Absolute and relative tolerances of the CVODES error simulation used by falsification.
+FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
