@@ -13,8 +13,6 @@ from __future__ import annotations
 RATE_BACKOFF = 5e-4
 #: Relative bisection tolerance of the constant and polytopic routes (a), (b).
 BISECTION_TOL = 1e-3
-#: Relative bisection tolerance of the periodic route (c) (its own discretization loses more).
-PERIODIC_TOL = 1e-2
 #: Largest condition-number bound p_max / p_min accepted for a proposed P (keeps K finite).
 P_CAP = 1e7
 #: Solver statuses that count as a proposal (never "optimal_inaccurate").

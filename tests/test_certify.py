@@ -192,3 +192,32 @@ def test_pe_curve_data():
     assert any(c["exact"] for c in curve) and all(c["mu"] >= 0 for c in curve)
     refused = certify(spec(reference={"v0": "1", "w0": "exp(-t)"}), pe_curve=True)
     assert all(c["mu"] == 0 for c in refused.pe["curve"])
+
+
+def test_certificate_is_frozen_and_hypothesis_ids_survive_the_file(paper):
+    import dataclasses
+
+    cert = paper["kinematic"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cert.certified = False
+    with pytest.raises(TypeError):
+        cert.pe["mu"] = "1"  # FrozenMap: no item assignment
+    assert isinstance(cert.per_robot, tuple) and isinstance(cert.hypotheses, tuple)
+    ids = [h.id for h in cert.hypotheses]
+    assert ids[:2] == ["gains-positive", "bounds-19-v0"] and "pe-11" in ids and "cascade-envelope" in ids
+    assert "nominal-lyapunov" in ids and "heading-lyapunov" in ids and "unknown" not in ids
+    back = Certificate.from_json(json.loads(json.dumps(cert.to_json())))
+    assert [h.id for h in back.hypotheses] == ids
+    assert back.to_json() == cert.to_json()
+    assert "id" not in cert.to_json()["hypotheses"][0]  # the file format is unchanged
+
+
+def test_refusal_reason_kinds_are_typed():
+    from formation_verify.certify import Outcome, select_certificate
+    from formation_verify.expr import parse_expression
+
+    q = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
+    refused = select_certificate("dynamic", "nominal", {"c3": 12, "c4": 5}, q)
+    assert refused.outcome is Outcome.REFUSED and refused.certificate is None
+    ok = select_certificate("kinematic", "nominal", {"c2": 5}, q)
+    assert ok.outcome is Outcome.CERTIFIED and ok.certificate.route == "pe-bound"

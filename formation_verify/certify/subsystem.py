@@ -15,7 +15,7 @@ from typing import Any, Mapping
 
 import sympy as sp
 
-from formation_verify.certify import routes
+import formation_verify.certify.routes as routes
 from formation_verify.certify.certificate import LyapunovCertificate
 from formation_verify.certify.family import family
 from formation_verify.certify.routes import check_lyapunov

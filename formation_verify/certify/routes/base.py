@@ -24,7 +24,7 @@ from formation_verify.arith import (leading_minors_pos, principal_minors_nonneg,
 from formation_verify.certify.certificate import LyapunovCertificate
 from formation_verify.certify.family import Family
 from formation_verify.claims import REFUTED, VERIFIED, Check
-from formation_verify.defaults import EIGENVALUE_MARGIN
+from formation_verify.defaults import EIGENVALUE_MARGIN, RATE_DIGITS
 
 __all__ = ["Acceptance", "Proposal", "Route", "fail", "ok", "matrix_text", "round_nodes", "check_nodes",
            "constant_vertex_lmis"]
@@ -102,11 +102,11 @@ def round_nodes(fam: Family, route: str, rate: float, nodes: Sequence[np.ndarray
         Q = [[to_rational(P[min(i, j), max(i, j)]) for j in range(n)] for i in range(n)]
         exact.append(tuple(tuple(q_str(x) for x in row) for row in Q))
     eig = [np.linalg.eigvalsh(P) for P in nodes]
-    pmin = rational_down(min(float(e.min()) for e in eig) * (1 - EIGENVALUE_MARGIN))
-    pmax = rational_up(max(float(e.max()) for e in eig) * (1 + EIGENVALUE_MARGIN))
+    pmin = rational_down(min(float(e.min()) for e in eig) * (1 - EIGENVALUE_MARGIN), RATE_DIGITS)
+    pmax = rational_up(max(float(e.max()) for e in eig) * (1 + EIGENVALUE_MARGIN), RATE_DIGITS)
     return LyapunovCertificate(fam.model, fam.subsystem, fam.equation, route,
                                {k: q_str(sp.Rational(v)) for k, v in fam.gains.items()},
-                               matrix_text(fam.A0), matrix_text(fam.A1), q_str(rational_down(rate)),
+                               matrix_text(fam.A0), matrix_text(fam.A1), q_str(rational_down(rate, RATE_DIGITS)),
                                q_str(pmin), q_str(pmax), tuple(exact), sp.sstr(w0),
                                tuple(q_str(x) for x in interval), None if period is None else sp.sstr(period),
                                tuple((q_str(a), q_str(b)) for a, b in segments))
