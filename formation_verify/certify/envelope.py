@@ -43,11 +43,11 @@ import flint
 import sympy as sp
 
 from formation_verify.arith import arb_of, ball_bounds, parse_q, q_str
-from formation_verify.cascade import g_rows
 from formation_verify.certify.certificate import LyapunovCertificate
 from formation_verify.certify.family import family
 from formation_verify.claims import REFUTED, VERIFIED, Check
 from formation_verify.defaults import LAMBDA_FRACTION
+from formation_verify.symbolic.cascade import g_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 

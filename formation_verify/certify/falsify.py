@@ -8,44 +8,28 @@ bound that a simulation leaves is a bug).  :func:`necessity_demo` illustrates th
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import casadi as ca
 import numpy as np
 import sympy as sp
 
-from formation_verify import numeric
 from formation_verify.certify.robustness import disturbance_columns
 from formation_verify.defaults import (FALSIFY_ABSTOL, FALSIFY_RELTOL, NECESSITY_CONVERGED, NECESSITY_DT,
                                        NECESSITY_T_END)
 from formation_verify.expr import T as t
+from formation_verify.models import get_model
 from formation_verify.numeric import to_casadi
-from formation_verify.spec import REQUIRED_GAINS, Spec
-from formation_verify.symbolic import pair as _pair
+from formation_verify.spec import Spec
+from formation_verify.symbolic.pair import closed_loop
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["simulate_errors", "necessity_demo", "error_size"]
 
 
-def _kinematic_velocities() -> dict[str, sp.Expr]:
-    ctl = _pair.kinematic_controller()
-    return {"v": ctl[PAIR.v], "w": ctl[PAIR.w]}
-
-
-# MODEL-SPECIFIC: per model, the compiled pair error function, the error state (its order is the
-# function's), and the robot's velocity (v, w) in pair symbols -- the controller (5) for the
-# kinematic model, the recursion (24) for the dynamic one.  Swap for the models registry's
-# ``m.error_state`` / ``m.velocity_recursion()`` when it lands.
-_ERROR_MODELS: dict[str, tuple[Callable[[], Any], Callable[[], tuple], Callable[[], dict[str, sp.Expr]]]] = {
-    "kinematic": (numeric.kinematic_error_function, lambda: PAIR.kinematic_state, _kinematic_velocities),
-    "dynamic": (numeric.dynamic_error_function, lambda: PAIR.dynamic_state,
-                lambda: {"v": PAIR.vL + PAIR.e_v, "w": PAIR.wL + PAIR.e_w}),
-}
-
-
 def error_size(model: str) -> int:
-    """Number of error components of one robot (3 or 5), the order of the model's error function."""
-    return len(_ERROR_MODELS[model][1]())
+    """Number of error components of one robot: the model's error state ((2)/(13), then (24) if any)."""
+    return len(get_model(model).error_state)
 
 
 def _needs_time(spec: Spec) -> bool:
@@ -56,18 +40,21 @@ def simulate_errors(spec: Spec, e0: np.ndarray, t_end: float, *, dt: float = 0.0
                     disturbance: Any = None, t0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Integrate every robot's closed-loop error dynamics (16)/(27) through the numeric layer.
 
-    ``e0`` has one row per robot (:func:`error_size` errors, the order of
-    :func:`formation_verify.numeric.kinematic_error_function` / ``dynamic_error_function``).
+    ``e0`` has one row per robot (:func:`error_size` errors, in the order of the model's
+    ``error_state``).  The right-hand sides are the derived closed loop
+    (:func:`formation_verify.symbolic.pair.closed_loop`) of the registered model and its
+    velocity recursion (15)/(24) (``velocity_recursion()``), translated to CasADi.
     ``disturbance(t) -> array(n)`` is an additive disturbance on each robot's linear
     velocity, held constant over each step ``dt``; it enters robot i's rows through the
     derived columns ``E_F`` and its followers' through ``E_L(e_th)``.
     Returns ``(times, errors)`` with ``errors[k, i, :]``.
     """
-    model, n = spec.model, spec.robots
-    make_f, state_of, velocities = _ERROR_MODELS[model]
-    f, state_syms, vel = make_f(), state_of(), velocities()
+    declared, n = get_model(spec.model), spec.robots
+    ed = closed_loop(declared)
+    state_syms = tuple(declared.error_state)
+    vel = declared.velocity_recursion()
     ns = len(state_syms)
-    gnames = REQUIRED_GAINS[model]
+    gnames = tuple(declared.all_gains)
     tt = ca.SX.sym("t")
     x = ca.SX.sym("x", n * ns)
     d = ca.SX.sym("d", n)
@@ -80,19 +67,18 @@ def simulate_errors(spec: Spec, e0: np.ndarray, t_end: float, *, dt: float = 0.0
     for i in spec.formation.order:
         L = spec.formation.leaders[i - 1]
         e = x[(i - 1) * ns: i * ns]
-        gains = ca.DM([float(spec.gains.of(g, i)) for g in gnames])
         dth = float(spec.formation.offset(i)[2])
         vL, wL = vw[L]
-        edot = f(e, ca.vertcat(vL, wL), gains, dth)
         m = {s: e[k] for k, s in enumerate(state_syms)}
         m.update({PAIR.vL: vL, PAIR.wL: wL, PAIR.dth: dth})
-        m.update({PAIR.gains[g]: gains[k] for k, g in enumerate(gnames)})
+        m.update({PAIR.gain(g): float(spec.gains.of(g, i)) for g in gnames})
+        edot = ca.vertcat(*[to_casadi(ed.rhs[s], m) for s in state_syms])
         col_f = ca.vertcat(*[to_casadi(sp.sympify(c), m) if sp.sympify(c).free_symbols else float(c) for c in EF])
         col_l = ca.vertcat(*[to_casadi(sp.sympify(c), m) if sp.sympify(c).free_symbols else float(c) for c in EL])
         pad = lambda c: ca.vertcat(c[0], c[1], *([0] * (ns - 2)))  # noqa: E731  rows (e_x, e_y, 0...)
         edot = edot + pad(col_f) * d[i - 1] + (pad(col_l) * d[L - 1] if L > 0 else 0)
         rhs[i - 1] = edot
-        vw[i] = (to_casadi(vel["v"], m), to_casadi(vel["w"], m))
+        vw[i] = (to_casadi(vel[PAIR.v], m), to_casadi(vel[PAIR.w], m))
     ode = ca.vertcat(*rhs)
     steps = int(round((t_end - t0) / dt))
     grid = t0 + dt * np.arange(steps + 1)

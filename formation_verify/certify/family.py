@@ -23,23 +23,17 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from formation_verify.cascade import f1_rows, f2_rows
 from formation_verify.defaults import FLOQUET_RTOL
 from formation_verify.expr import parse_constant
+from formation_verify.models import get_model
+from formation_verify.symbolic.cascade import f1_rows, f2_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["SUBSYSTEMS", "Family", "family", "spectral_rate", "floquet_rate"]
 
-# MODEL-SPECIFIC: the paper's equation number of each (model, subsystem); swap for the
-# models registry's ``m.equations`` when it lands.
-#: (model, subsystem) -> equation number of the subsystem in the paper.
-SUBSYSTEMS: dict[tuple[str, str], str] = {
-    ("kinematic", "nominal"): "(20)",
-    ("kinematic", "heading"): "(17b)",
-    ("dynamic", "nominal"): "(32)",
-    ("dynamic", "heading"): "(30)",
-}
+#: The two subsystems of the cascade split (4): x1 (``"nominal"``) and x2 (``"heading"``).
+SUBSYSTEMS = ("nominal", "heading")
 
 
 @dataclass(frozen=True)
@@ -49,9 +43,9 @@ class Family:
     Attributes
     ----------
     model, subsystem : str
-        The model name and ``"nominal"`` (x1) or ``"heading"`` (x2).
+        The registered model's name and ``"nominal"`` (x1) or ``"heading"`` (x2).
     equation : str
-        The paper's equation number, e.g. ``"(20)"``.
+        The equation label the model declares for the subsystem, e.g. ``"(20)"``.
     state : tuple of str
         Names of the state components in order (``"ex", "ey"``, ...).
     A0, A1 : sympy.Matrix
@@ -123,7 +117,7 @@ def family(model: str, subsystem: str, gains: Mapping[str, object]) -> Family:
     Parameters
     ----------
     model : str
-        A model name of :data:`formation_verify.spec.MODELS`.
+        The name of a registered model (:func:`formation_verify.models.get_model`).
     subsystem : {"nominal", "heading"}
     gains : mapping
         Gain name -> exact value (sympy number, int, Fraction or string); only the gains
@@ -131,16 +125,17 @@ def family(model: str, subsystem: str, gains: Mapping[str, object]) -> Family:
         through the whitelist parser.
     """
     A0, A1, state, names = _symbolic(model, subsystem)
+    equation = get_model(model).equations[subsystem]
     used = {names[s] for s in (A0.free_symbols | A1.free_symbols)}
     values = {}
     for name in sorted(used):
         if name not in gains:
-            raise KeyError(f"gain {name} is needed by {SUBSYSTEMS[(model, subsystem)]}")
+            raise KeyError(f"gain {name} is needed by {equation}")
         # gains may come from a certificate file: read them exactly, through the whitelist
         values[name] = parse_constant(gains[name] if isinstance(gains[name], (int, float)) else str(gains[name]),
                                       key=f"gains.{name}")
     sub = {s: values[n] for s, n in names.items() if n in values}
-    return Family(model, subsystem, SUBSYSTEMS[(model, subsystem)], state,
+    return Family(model, subsystem, equation, state,
                   A0.xreplace(sub), A1.xreplace(sub), values)
 
 

@@ -42,21 +42,14 @@ from formation_verify.certify.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
-from formation_verify.spec import REQUIRED_GAINS, Spec
+from formation_verify.models import get_model
+from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
 CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound")
-
-# MODEL-SPECIFIC: the proposition a model's certificate rests on and its physical parameters
-# that must be positive besides the gains; swap for the models registry (``m.parameters``,
-# ``m.equations``) when it lands.
-_MODEL_FACTS: dict[str, tuple[str, tuple[str, ...]]] = {
-    "kinematic": ("Proposition 3.1", ()),
-    "dynamic": ("Proposition 3.2", ("m", "j")),
-}
 
 
 @dataclass(frozen=True)
@@ -155,10 +148,11 @@ def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | N
 def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
     opts = options or options_from_spec(spec)
     model, n, g = spec.model, spec.robots, spec.gains
-    prop, parameters = _MODEL_FACTS[model]
+    declared = get_model(model)
+    prop = declared.paper_result or "the cascade hypotheses"
     hyps: list[Hypothesis] = []
-    # 1. gains
-    names = REQUIRED_GAINS[model] + parameters
+    # 1. gains (and physical parameters such as m, j)
+    names = tuple(declared.gains) + tuple(declared.parameters)
     bad = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
            if not (sp.sympify(g.of(name, i)).is_positive or float(g.of(name, i)) > 0)]
     if bad:
@@ -206,7 +200,7 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
     per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
     om, nu = {}, {}
     for i in range(1, n + 1):
-        gi = {name: g.of(name, i) for name in REQUIRED_GAINS[model]}
+        gi = {name: g.of(name, i) for name in declared.gains}
         sub = {PAIR.gains[k]: v for k, v in gi.items()}
         om[i] = rational_upper(om_expr.xreplace(sub))
         nu[i] = rational_upper(nu_expr.xreplace(sub))

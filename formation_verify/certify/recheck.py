@@ -24,7 +24,8 @@ from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.expr import T as t
 from formation_verify.expr import parse_expression
-from formation_verify.spec import REQUIRED_GAINS, Formation
+from formation_verify.models import get_model
+from formation_verify.spec import Formation
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["Recheck", "recheck"]
@@ -78,7 +79,7 @@ def _recheck(cert: Certificate) -> tuple[bool, list[str]]:
         _, om_expr, nu_expr = interconnection_structure(cert.model)
         om, nu = {}, {}
         for i in range(1, n + 1):
-            sub = {PAIR.gains[k]: _exact(cert.gains[k][i - 1]) for k in REQUIRED_GAINS[cert.model]}
+            sub = {PAIR.gains[k]: _exact(cert.gains[k][i - 1]) for k in get_model(cert.model).gains}
             om[i], nu[i] = rational_upper(om_expr.xreplace(sub)), rational_upper(nu_expr.xreplace(sub))
             if om[i] > parse_q(comp["om"][str(i)]) or nu[i] > parse_q(comp["nu"][str(i)]):
                 return False, msgs + [f"robot {i}: recursion gradient bounds are not valid"]
@@ -86,7 +87,7 @@ def _recheck(cert: Certificate) -> tuple[bool, list[str]]:
         for r in cert.per_robot:
             i = int(r.robot)
             nominal[i], heading[i] = cert.lyapunov[r.nominal], cert.lyapunov[r.heading]
-            gi = {k: _exact(cert.gains[k][i - 1]) for k in REQUIRED_GAINS[cert.model]}
+            gi = {k: _exact(cert.gains[k][i - 1]) for k in get_model(cert.model).gains}
             for lc in (nominal[i], heading[i]):
                 want = {k: sp.Rational(v) for k, v in family(cert.model, lc.subsystem, gi).gains.items()}
                 if {k: _exact(v) for k, v in lc.gains.items()} != want:

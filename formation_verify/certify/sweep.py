@@ -12,7 +12,6 @@ gains achieving the target.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import sympy as sp
@@ -22,9 +21,10 @@ from formation_verify.certify.reference import pe_constants
 from formation_verify.certify.subsystem import select_certificate
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
-from formation_verify.spec import REQUIRED_GAINS, Spec
+from formation_verify.models import get_model
+from formation_verify.spec import Spec
 
-__all__ = ["SweepResult", "pair_rate", "sweep", "plot_sweep"]
+__all__ = ["SweepResult", "pair_rate", "sweep"]
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ def pair_rate(model: str, gains: dict, w0: sp.Expr) -> float:
 def sweep(spec: Spec, xname: str, xrange: tuple[float, float, int], yname: str,
           yrange: tuple[float, float, int], *, target: float = 0.0) -> SweepResult:
     """Certified rate over a grid of two gains; the other gains are robot 1's of ``spec``."""
-    names = REQUIRED_GAINS[spec.model]
+    names = get_model(spec.model).gains
     for key, name in (("--x", xname), ("--y", yname)):
         if name not in names:
             raise SpecError(key, f"gain {name!r} is not a gain of the {spec.model} model ({', '.join(names)})")
@@ -90,28 +90,3 @@ def sweep(spec: Spec, xname: str, xrange: tuple[float, float, int], yname: str,
                 g[xname], g[yname] = sp.nsimplify(round(x, 6)), sp.nsimplify(round(y, 6))
                 rates[iy, ix] = pair_rate(spec.model, g, w0)
     return SweepResult(xname, yname, xs, ys, rates, target, spec.model)
-
-
-def plot_sweep(result: SweepResult, path: str | Path) -> Path:
-    """Write the heatmap PNG (target contour drawn when a target is set)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    mesh = ax.pcolormesh(result.xs, result.ys, result.rates, shading="nearest", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label="certified closed-loop rate [1/s]")
-    if result.target > 0 and result.rates.max() >= result.target > result.rates.min():
-        ax.contour(result.xs, result.ys, result.rates, levels=[result.target], colors="w")
-    bx, by, br = result.best
-    ax.plot([bx], [by], "r*", ms=12, label=f"max {br:.3g}")
-    ax.set_xlabel(result.xname)
-    ax.set_ylabel(result.yname)
-    ax.set_title(f"{result.model}: certified rate")
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path

@@ -22,9 +22,21 @@ def _range(text: str, key: str) -> tuple[float, float, int]:
     return lo_f, hi_f, n_i
 
 
-# MODEL-SPECIFIC: the default gain axes of each model's sweep; swap for the models registry
-# (``m.gains`` and a default grid) when it lands.
+# CLI defaults: the gain axes swept for the paper's two models; any other registered model
+# sweeps its first two declared gains over _GENERIC_GRID.
 _DEFAULT_AXES = {"kinematic": ("c1=0.5:6:12", "c2=0.5:12:12"), "dynamic": ("c3=2:30:10", "c4=1:12:10")}
+_GENERIC_GRID = "0.5:10:10"
+
+
+def _default_axes(model: str) -> tuple[str, str]:
+    from formation_verify.models import get_model
+
+    if model in _DEFAULT_AXES:
+        return _DEFAULT_AXES[model]
+    gains = get_model(model).gains
+    if len(gains) < 2:
+        raise SpecError("--x", f"the {model} model has fewer than two gains to sweep")
+    return f"{gains[0]}={_GENERIC_GRID}", f"{gains[1]}={_GENERIC_GRID}"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,12 +57,13 @@ def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, f
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certify.sweep import plot_sweep, sweep
+    from formation_verify.certify.sweep import sweep
+    from formation_verify.report.plots import plot_sweep
 
     if args.model is None and args.config is None:
         args.model = "kinematic"
     (spec,) = specs_from_args(args, default_model="kinematic")
-    dx, dy = _DEFAULT_AXES[spec.model]
+    dx, dy = _default_axes(spec.model)
     xname, xr = _axis(args.x, dx, "--x")
     yname, yr = _axis(args.y, dy, "--y")
     result = sweep(spec, xname, xr, yname, yr, target=args.target)
