@@ -221,3 +221,26 @@ def test_refusal_reason_kinds_are_typed():
     assert refused.outcome is Outcome.REFUSED and refused.certificate is None
     ok = select_certificate("kinematic", "nominal", {"c2": 5}, q)
     assert ok.outcome is Outcome.CERTIFIED and ok.certificate.route == "pe-bound"
+
+
+def test_toy_model_certified_without_library_knowledge():
+    """The test suite's toy model (tests/test_models.py) certifies and re-checks like the paper's."""
+    from test_models import TOY, TOY_CONFIG
+
+    from formation_verify.certify.family import family, spectral_rate
+    from formation_verify.models import register_model, unregister_model
+
+    register_model(TOY)
+    try:
+        cert = certify(spec_from_dict(TOY_CONFIG))
+        assert cert.certified, cert.reason
+        assert recheck(Certificate.from_json(json.loads(json.dumps(cert.to_json())))).ok
+        fam = family("toy_cross", "nominal", {"k_x": 4, "k_y": 1})
+        assert fam.equation == "(toy-20)"
+        true = spectral_rate(np.array((fam.A0 + 3 * fam.A1).evalf(), dtype=float))
+        assert 0.99 * true <= cert.nominal_rate <= true
+        bad = cert.to_json()
+        bad["lyapunov"]["nominal-1"]["rate"] = str(true * 1.01)
+        assert not recheck(Certificate.from_json(bad)).ok
+    finally:
+        unregister_model(TOY.name)

@@ -186,8 +186,6 @@ class LyapunovCertificate(_Keyed):
         except TypeError as err:
             raise SpecError("certificate", f"malformed Lyapunov certificate: {err}") from None
 
-    from_dict = from_json
-
 
 #: Stable hypothesis ids (what logic uses) -> the display name pattern written to files.
 HYPOTHESIS_IDS: dict[str, str] = {

@@ -1,7 +1,7 @@
 """The linear subsystems ``x' = (A0 + w A1) x`` of (20)/(32) and (17b)/(30), derived, never typed in.
 
 :func:`family` takes the derived rows of the cascade decomposition (4)
-(:func:`formation_verify.cascade.f1_rows` for x1, :func:`~formation_verify.cascade.f2_rows`
+(:func:`formation_verify.symbolic.cascade.f1_rows` for x1, :func:`~formation_verify.symbolic.cascade.f2_rows`
 for x2) of robot 1 of a one-robot stack, forms their sympy Jacobian with respect to the
 subsystem state, checks that the rows are linear in the state and affine in the symbol
 ``w_0`` and returns ``A(w) = A0 + w A1`` with the gains substituted exactly.  This gives
