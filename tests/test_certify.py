@@ -244,3 +244,12 @@ def test_toy_model_certified_without_library_knowledge():
         assert not recheck(Certificate.from_json(bad)).ok
     finally:
         unregister_model(TOY.name)
+
+
+def test_package_attribute_certify_stays_callable():
+    """``fv.certify(spec)`` works even after a module of the certify package was imported (the proofs do)."""
+    import formation_verify as fv
+    import formation_verify.certify.reference  # noqa: F401  binds the package to fv.certify
+
+    cert = fv.certify(spec(), necessity=False)
+    assert cert.certified and isinstance(cert, Certificate)

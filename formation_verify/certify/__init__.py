@@ -18,6 +18,10 @@ Modules (imports run downward):
 """
 from __future__ import annotations
 
+import sys
+import types
+from typing import Any
+
 from formation_verify.certify.certificate import (Certificate, Hypothesis, LyapunovCertificate, RobotEnvelope,
                                                   load_certificate, save_certificate)
 from formation_verify.certify.falsify import necessity_demo, simulate_errors
@@ -31,3 +35,20 @@ __all__ = ["Certificate", "Hypothesis", "LyapunovCertificate", "RobotEnvelope", 
            "save_certificate", "necessity_demo", "simulate_errors", "CERTIFY_KEYS", "CertifyOptions", "certify",
            "options_from_spec", "pe_curve_data", "Recheck", "recheck", "REGISTRY", "check_lyapunov", "Outcome",
            "Selection", "select_certificate", "render"]
+
+
+class _CertifyPackage(types.ModuleType):
+    """This package, callable as :func:`certify`.
+
+    ``formation_verify.certify`` is both this package and, lazily, the function
+    ``formation_verify.certify(spec)`` (see ``formation_verify.__init__``).  Python's import
+    system binds the package to the parent's attribute as soon as any of its modules is
+    imported (the proofs import :mod:`~formation_verify.certify.reference`), so the package
+    delegates a call to the function: ``fv.certify(spec)`` works either way.
+    """
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Certificate:
+        return certify(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CertifyPackage
