@@ -7,7 +7,7 @@ of a default is one line.  Values are plain numbers; exact rationals are given a
 """
 from __future__ import annotations
 
-# -- certify --------------------------------------------------------------------------
+# -- certify --
 # (the rounding grid 2**-GRID_BITS of certificate matrices is formation_verify.arith.GRID_BITS: arith is a leaf)
 #: Relative back-off from the largest feasible LMI rate found, leaving an exact-check margin.
 RATE_BACKOFF = 5e-4
@@ -23,6 +23,8 @@ PERIODIC_GRIDS = (512, 2048, 8192)
 PERIODIC_FRACTIONS = (0.97, 0.94, 0.91, 0.85, 0.75, 0.6, 0.4, 0.2)
 #: Over-rates g tried by route (c): P is generated for lam + g (floquet - lam), leaving a margin.
 PERIODIC_OVERRATES = (0.2, 0.5)
+#: Relative and absolute tolerances of the converse-Lyapunov integration of route (c) (float stage).
+PERIODIC_RTOL, PERIODIC_ATOL = 1e-11, 1e-13
 #: Relative integration tolerance of the numeric Floquet rate (bracketing only, never a proof).
 FLOQUET_RTOL = 1e-10
 #: Relative margin on the eigenvalue bounds p_min, p_max of a rounded P (p_min (1 - m), p_max (1 + m)).

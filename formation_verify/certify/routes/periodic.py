@@ -46,7 +46,8 @@ from formation_verify.certify.family import Family, floquet_rate
 from formation_verify.certify.reference import period_of
 from formation_verify.certify.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
 from formation_verify.claims import Check
-from formation_verify.defaults import PERIODIC_FRACTIONS, PERIODIC_GRIDS, PERIODIC_OVERRATES
+from formation_verify.defaults import (PERIODIC_ATOL, PERIODIC_FRACTIONS, PERIODIC_GRIDS, PERIODIC_OVERRATES,
+                                       PERIODIC_RTOL)
 from formation_verify.expr import T, parse_constant, parse_expression
 
 NAME = "periodic"
@@ -104,7 +105,7 @@ def periodic_lyapunov(fam: Family, w0: Callable[[float], float], period: float, 
         return np.concatenate([(Ab @ Phi).ravel(), (Phi.T @ Phi).ravel()])
 
     sol = solve_ivp(fwd, (0.0, period), np.concatenate([eye.ravel(), np.zeros(n * n)]),
-                    rtol=1e-11, atol=1e-13, method="DOP853")
+                    rtol=PERIODIC_RTOL, atol=PERIODIC_ATOL, method="DOP853")
     M, W = sol.y[: n * n, -1].reshape(n, n), sol.y[n * n:, -1].reshape(n, n)
     if np.max(np.abs(np.linalg.eigvals(M))) >= 1:
         return None
@@ -116,7 +117,8 @@ def periodic_lyapunov(fam: Family, w0: Callable[[float], float], period: float, 
         return (-(Ab.T @ P) - P @ Ab - eye).ravel()
 
     grid = np.linspace(0.0, period, N + 1)
-    sol = solve_ivp(bwd, (period, 0.0), X.ravel(), t_eval=grid[::-1], rtol=1e-11, atol=1e-13, method="DOP853")
+    sol = solve_ivp(bwd, (period, 0.0), X.ravel(), t_eval=grid[::-1], rtol=PERIODIC_RTOL,
+                    atol=PERIODIC_ATOL, method="DOP853")
     if not sol.success:
         return None
     nodes = [sol.y[:, -1 - k].reshape(n, n) for k in range(N)]
