@@ -4,8 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from formation_verify.certificate import Certificate
-from formation_verify.certify import CertifyOptions, certify, options_from_spec, recheck, render, simulate_errors
+from formation_verify.certify import (Certificate, CertifyOptions, certify, options_from_spec, recheck, render,
+                                      simulate_errors)
 from formation_verify.errors import SpecError
 from formation_verify.spec import chain_spec, paper_spec, spec_from_dict
 
@@ -32,7 +32,7 @@ def test_paper_gain_sets_certified(paper):
         for key in ("certified", "model", "nominal_rate", "heading_rate", "closed_loop_rate", "overshoot", "pe"):
             assert key in data
         json.dumps(data)
-        assert recheck(Certificate.from_json(json.loads(json.dumps(data))))[0]
+        assert recheck(Certificate.from_json(json.loads(json.dumps(data)))).ok
         assert "CERTIFIED" in render(cert)
     assert paper["kinematic"].heading_rate == 2.0  # (17b): exactly c1
     assert 0.99 * 2.5 <= paper["kinematic"].nominal_rate <= 2.5
@@ -153,10 +153,10 @@ def test_route_d_quasi_periodic_kinematic_conservative():
     assert data["conservative"] is True and data["lyapunov"]["nominal-1"]["pe_bound"]["conservative"] is True
     assert "CONSERVATIVE" in render(cert)
     assert 0 < cert.nominal_rate < 0.05  # far below the truth (~ c2/2-ish), and labelled so
-    assert recheck(Certificate.from_json(json.loads(json.dumps(data))))[0]
+    assert recheck(Certificate.from_json(json.loads(json.dumps(data)))).ok
     bad = json.loads(json.dumps(data))
     bad["lyapunov"]["nominal-1"]["rate"] = "1/10"
-    assert not recheck(Certificate.from_json(bad))[0]
+    assert not recheck(Certificate.from_json(bad)).ok
 
 
 def test_route_d_refusals():
@@ -192,3 +192,64 @@ def test_pe_curve_data():
     assert any(c["exact"] for c in curve) and all(c["mu"] >= 0 for c in curve)
     refused = certify(spec(reference={"v0": "1", "w0": "exp(-t)"}), pe_curve=True)
     assert all(c["mu"] == 0 for c in refused.pe["curve"])
+
+
+def test_certificate_is_frozen_and_hypothesis_ids_survive_the_file(paper):
+    import dataclasses
+
+    cert = paper["kinematic"]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cert.certified = False
+    with pytest.raises(TypeError):
+        cert.pe["mu"] = "1"  # FrozenMap: no item assignment
+    assert isinstance(cert.per_robot, tuple) and isinstance(cert.hypotheses, tuple)
+    ids = [h.id for h in cert.hypotheses]
+    assert ids[:2] == ["gains-positive", "bounds-19-v0"] and "pe-11" in ids and "cascade-envelope" in ids
+    assert "nominal-lyapunov" in ids and "heading-lyapunov" in ids and "unknown" not in ids
+    back = Certificate.from_json(json.loads(json.dumps(cert.to_json())))
+    assert [h.id for h in back.hypotheses] == ids
+    assert back.to_json() == cert.to_json()
+    assert "id" not in cert.to_json()["hypotheses"][0]  # the file format is unchanged
+
+
+def test_refusal_reason_kinds_are_typed():
+    from formation_verify.certify import Outcome, select_certificate
+    from formation_verify.expr import parse_expression
+
+    q = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
+    refused = select_certificate("dynamic", "nominal", {"c3": 12, "c4": 5}, q)
+    assert refused.outcome is Outcome.REFUSED and refused.certificate is None
+    ok = select_certificate("kinematic", "nominal", {"c2": 5}, q)
+    assert ok.outcome is Outcome.CERTIFIED and ok.certificate.route == "pe-bound"
+
+
+def test_toy_model_certified_without_library_knowledge():
+    """The test suite's toy model (tests/test_models.py) certifies and re-checks like the paper's."""
+    from test_models import TOY, TOY_CONFIG
+
+    from formation_verify.certify.family import family, spectral_rate
+    from formation_verify.models import register_model, unregister_model
+
+    register_model(TOY)
+    try:
+        cert = certify(spec_from_dict(TOY_CONFIG))
+        assert cert.certified, cert.reason
+        assert recheck(Certificate.from_json(json.loads(json.dumps(cert.to_json())))).ok
+        fam = family("toy_cross", "nominal", {"k_x": 4, "k_y": 1})
+        assert fam.equation == "(toy-20)"
+        true = spectral_rate(np.array((fam.A0 + 3 * fam.A1).evalf(), dtype=float))
+        assert 0.99 * true <= cert.nominal_rate <= true
+        bad = cert.to_json()
+        bad["lyapunov"]["nominal-1"]["rate"] = str(true * 1.01)
+        assert not recheck(Certificate.from_json(bad)).ok
+    finally:
+        unregister_model(TOY.name)
+
+
+def test_package_attribute_certify_stays_callable():
+    """``fv.certify(spec)`` works even after a module of the certify package was imported (the proofs do)."""
+    import formation_verify as fv
+    import formation_verify.certify.reference  # noqa: F401  binds the package to fv.certify
+
+    cert = fv.certify(spec(), necessity=False)
+    assert cert.certified and isinstance(cert, Certificate)
