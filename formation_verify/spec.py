@@ -27,7 +27,7 @@ import sympy
 from formation_verify import tree
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant, parse_expression
-from formation_verify.models import KINEMATIC, get_model, registered_models
+from formation_verify.models import KINEMATIC, get_model
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -607,9 +607,3 @@ def chain_spec(n: int, model: str = DEFAULT_MODEL, gains: Gains | Mapping[str, A
     if not isinstance(gains, Gains):
         gains = Gains.from_user(gains, n, model)
     return Spec(model, n, Reference("15", "3"), gains, Formation.chain(n), source="chain")
-
-
-# TRANSITION (issue 7): removed once every layer reads formation_verify.models; do not use in new code.
-MODELS = tuple(m.name for m in registered_models())
-REQUIRED_GAINS = {m.name: tuple(m.gains) for m in registered_models()}
-OPTIONAL_GAINS = {m.name: dict(m.parameters) for m in registered_models()}

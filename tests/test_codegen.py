@@ -18,7 +18,7 @@ import sympy as sp
 from formation_verify import codegen
 from formation_verify.errors import SpecError
 from formation_verify.symbolic import pair
-from formation_verify.symbolic.models import unicycle
+from formation_verify.models import DYNAMIC, unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t as T
 
 RTOL = 1e-12
@@ -87,13 +87,13 @@ DC_ARGS = [xL, yL, thL, P.vL, P.wL, P.vL_dot, P.wL_dot, xF, yF, thF, P.v, P.w, P
 
 
 def kc_reference():
-    ctl, err = pair.kinematic_controller(), _errors(False)
+    ctl, err = pair.controller("kinematic"), _errors(False)
     f = _mp(KC_ARGS, [ctl[P.v].subs(err), ctl[P.w].subs(err)])
     return _high_precision(lambda row: f(_as_mp(row)))
 
 
 def dc_reference():
-    ctl, err = pair.dynamic_controller(), _errors(True)
+    ctl, err = pair.controller("dynamic"), _errors(True)
     f = _mp(DC_ARGS, [ctl[P.u1].subs(err), ctl[P.u2].subs(err)])
     return _high_precision(lambda row: f(_as_mp(row)))
 
@@ -109,7 +109,7 @@ def _rk4(f, z, h):
 def ks_reference():
     """RK4 of leader (1) with held (v_L, w_L) and follower (1) under (15)."""
     L, F = unicycle("L"), unicycle("F")
-    ctl, err = pair.kinematic_controller(), _errors(False)
+    ctl, err = pair.controller("kinematic"), _errors(False)
     names = {L.x: xL, L.y: yL, L.th: thL, L.v: P.vL, L.w: P.wL, F.x: xF, F.y: yF, F.th: thF,
              F.v: ctl[P.v].subs(err), F.w: ctl[P.w].subs(err)}
     rules = {**L.kinematics(), **F.kinematics()}
@@ -126,8 +126,9 @@ def ks_reference():
 def ds_reference():
     """RK4 of leader (1) with held accelerations and follower (22) under (26)."""
     L, F = unicycle("L"), unicycle("F")
-    ctl, err = pair.dynamic_controller(), _errors(True)
-    rules = {**L.kinematics(), **F.force_controlled(ctl[P.u1].subs(err), ctl[P.u2].subs(err), P.m, P.j)}
+    ctl, err = pair.controller("dynamic"), _errors(True)
+    rules = {**L.kinematics(), **{k: v.subs({P.u1: ctl[P.u1].subs(err), P.u2: ctl[P.u2].subs(err)})
+                                   for k, v in DYNAMIC.plant_rules(F).items()}}
     rules[sp.Derivative(L.v, T)], rules[sp.Derivative(L.w, T)] = P.vL_dot, P.wL_dot
     names = {L.x: xL, L.y: yL, L.th: thL, L.v: P.vL, L.w: P.wL, F.x: xF, F.y: yF, F.th: thF, F.v: P.v, F.w: P.w}
     coords = (L.x, L.y, L.th, L.v, L.w, F.x, F.y, F.th, F.v, F.w)

@@ -22,7 +22,7 @@ from formation_verify.scenarios import Scenario
 from formation_verify.simulation import simulate
 from formation_verify.spec import Formation, spec_from_dict
 from formation_verify.symbolic import pair
-from formation_verify.symbolic.models import unicycle
+from formation_verify.models import DYNAMIC, unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t as T
 
 RTOL = 1e-12
@@ -60,12 +60,12 @@ def _inputs_dynamic():
 
 
 def kinematic_reference():
-    ctl, err = pair.kinematic_controller(), _error_subs(False)
+    ctl, err = pair.controller("kinematic"), _error_subs(False)
     return _reference(_inputs_kinematic(), [ctl[P.v].subs(err), ctl[P.w].subs(err)])
 
 
 def dynamic_reference():
-    ctl, err = pair.dynamic_controller(), _error_subs(True)
+    ctl, err = pair.controller("dynamic"), _error_subs(True)
     return _reference(_inputs_dynamic(), [ctl[P.u1].subs(err), ctl[P.u2].subs(err)])
 
 
@@ -151,7 +151,7 @@ def test_dynamic_controller_agrees_with_sympy():
 
 def test_swapped_mapping_is_detected():
     """A translation with two inputs swapped must fail the same comparison that passes above."""
-    ctl, err = pair.kinematic_controller(), _error_subs(False)
+    ctl, err = pair.controller("kinematic"), _error_subs(False)
     exprs = sp.Matrix([ctl[P.v].subs(err), ctl[P.w].subs(err)])
     syms = _inputs_kinematic()
     arg = ca.SX.sym("a", len(syms))
@@ -175,7 +175,7 @@ def test_swapped_mapping_is_detected():
 def test_plants_agree_with_models():
     R = unicycle("R")
     names = {R.x: xF, R.y: yF, R.th: thF, R.v: P.v, R.w: P.w}
-    rules = R.force_controlled(P.u1, P.u2, P.m, P.j)
+    rules = DYNAMIC.plant_rules(R)  # (22)
     coords = [R.x, R.y, R.th, R.v, R.w]
     rhs = [rules[sp.Derivative(c, T)].xreplace(names) for c in coords]
     kin = _reference([xF, yF, thF, P.v, P.w], rhs[:3])
@@ -186,7 +186,7 @@ def test_plants_agree_with_models():
 
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 def test_error_dynamics_agree_with_derivation(model):
-    ed = pair.kinematic_closed_loop() if model == "kinematic" else pair.dynamic_closed_loop()
+    ed = pair.closed_loop(model)
     gains = [P.c1, P.c2] if model == "kinematic" else [P.c3, P.c4, P.c5, P.c6]
     args = list(ed.state) + [P.vL, P.wL] + gains + [P.dth]
     ref = _reference(args, [ed.rhs[s] for s in ed.state])

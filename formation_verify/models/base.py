@@ -47,13 +47,6 @@ class Unicycle:
             sp.Derivative(self.th, t): self.w,
         }
 
-    def force_controlled(self, u1: sp.Expr, u2: sp.Expr, m: sp.Expr, j: sp.Expr) -> dict[sp.Expr, sp.Expr]:
-        """TRANSITION (issue 7): eq. (22); use the dynamic model's ``plant_rules`` instead."""
-        rules = self.kinematics()
-        rules[sp.Derivative(self.v, t)] = u1 / m
-        rules[sp.Derivative(self.w, t)] = u2 / j
-        return rules
-
     @property
     def pose(self) -> tuple[sp.Function, sp.Function, sp.Function]:
         return (self.x, self.y, self.th)

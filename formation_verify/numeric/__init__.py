@@ -36,18 +36,3 @@ __all__ = [
     "dop853_error_weights", "dop853_dense_coefficients", "embedded_runge_kutta_step",
     "CompiledFunction", "compile_function",
 ]
-
-
-#: Per-model names of the flat module this package replaced (``<model>_controller_function``,
-#: ``<model>_plant_function``, ``<model>_error_function``), still served for callers that have not
-#: moved to the generic functions (formation_verify.certify); resolved for any declared model.
-_LEGACY = {"_controller_function": controller_function, "_plant_function": plant_function,
-           "_error_function": error_function}
-
-
-def __getattr__(name: str):
-    for suffix, generic in _LEGACY.items():
-        model = name[:-len(suffix)] if name.endswith(suffix) else None
-        if model in model_names():
-            return lambda: generic(model)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -155,28 +155,3 @@ def leader_error_dynamics() -> ErrorDynamics:
 def leader_closed_loop() -> ErrorDynamics:
     """Eq. (6): (3) in closed loop with (5), i.e. (15) with v_(i-1), w_(i-1) replaced by v_0, w_0."""
     return _as_leader_of_r1(closed_loop(KINEMATIC), "leader closed loop", ("(3)", "(5)", "(6)"))
-
-
-# TRANSITION (issue 7): the old per-model entry points, removed once every layer passes a model.
-def kinematic_error_dynamics() -> ErrorDynamics:
-    return open_loop(KINEMATIC)
-
-
-def kinematic_controller() -> dict[sp.Symbol, sp.Expr]:
-    return controller(KINEMATIC)
-
-
-def kinematic_closed_loop() -> ErrorDynamics:
-    return closed_loop(KINEMATIC)
-
-
-def dynamic_error_dynamics() -> ErrorDynamics:
-    return open_loop("dynamic")
-
-
-def dynamic_controller() -> dict[sp.Symbol, sp.Expr]:
-    return controller("dynamic")
-
-
-def dynamic_closed_loop() -> ErrorDynamics:
-    return closed_loop("dynamic")

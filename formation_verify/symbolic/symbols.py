@@ -88,15 +88,6 @@ class PairSymbols:
         """(e_v, e_w): the velocity errors (24) of models whose velocities are states."""
         return (self.e_v, self.e_w)
 
-    # TRANSITION (issue 7): use RobotModel.error_state
-    @property
-    def kinematic_state(self) -> tuple[sp.Symbol, ...]:
-        return self.pose_errors
-
-    @property
-    def dynamic_state(self) -> tuple[sp.Symbol, ...]:
-        return self.pose_errors + self.velocity_errors
-
     @property
     def gains(self) -> dict[str, sp.Symbol]:
         """Gain and parameter symbols of every registered model, by name (``c1``, ..., ``m``, ``j``)."""
