@@ -21,8 +21,8 @@ def _time(label, fn):
 
 def main() -> None:
     t0 = time.perf_counter()
-    from formation_verify.certify import certify, recheck, simulate_errors
-    from formation_verify.certify.falsify import error_size
+    from formation_verify.certification import certify, recheck, simulate_errors
+    from formation_verify.certification.falsify import error_size
     from formation_verify.spec import chain_spec, paper_spec, spec_from_dict
     print(f"{'import':<58s} {time.perf_counter() - t0:8.2f} s")
 

@@ -25,7 +25,7 @@ _LAZY = {
     "monte_carlo": ("formation_verify.simulation", "monte_carlo"),
     "scenarios": ("formation_verify.scenarios", None),
     "prove": ("formation_verify.proofs", "prove"),
-    "certify": ("formation_verify.certify", "certify"),
+    "certify": ("formation_verify.certification", "certify"),
     "paper_spec": ("formation_verify.spec", "paper_spec"),
     "chain_spec": ("formation_verify.spec", "chain_spec"),
     "load_spec": ("formation_verify.spec", "load_spec"),

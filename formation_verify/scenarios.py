@@ -32,7 +32,7 @@ from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_RTOL, FORMATION_T
 from formation_verify.numeric.compose import disturbance_channels
 from formation_verify.numeric.model_view import model_names, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS
-from formation_verify.spec import (PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
+from formation_verify.spec import (DEFAULT_MODEL, PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
 
 __all__ = [
     "PAPER_INITIAL_POSES",
@@ -386,7 +386,7 @@ class Scenario:
 
 
 # -- factories --------------------------------------------------------------------------
-def paper(model: str = "kinematic", disturbance: bool = False) -> Scenario:
+def paper(model: str = DEFAULT_MODEL, disturbance: bool = False) -> Scenario:
     """The simulation set-up of the paper's Section 4.
 
     Five robots R0 -> R1 -> ... -> R5 with the printed initial poses, the triangle
@@ -438,7 +438,7 @@ def seeded_initial_poses(formation: Formation, seed: int = 0, *, r0_pose: Sequen
     return tuple((float(p[0]), float(p[1]), float(h)) for p, h in zip(pos, th))
 
 
-def chain(n: int, model: str = "kinematic", duration: float = 120.0, *, seed: int = 0) -> Scenario:
+def chain(n: int, model: str = DEFAULT_MODEL, duration: float = 120.0, *, seed: int = 0) -> Scenario:
     """A chain R0 -> R1 -> ... -> Rn in a column (:func:`chain_formation`), seeded initial poses.
 
     The paper's reference (15, 3) and gains (dynamic: c3 = 12 for R1 and 17 for the

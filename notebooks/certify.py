@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from formation_verify.certify import certify, load_certificate, recheck, render, save_certificate
-from formation_verify.certify.family import family, spectral_rate
+from formation_verify.certification import certify, load_certificate, recheck, render, save_certificate
+from formation_verify.certification.family import family, spectral_rate
 from formation_verify.spec import paper_spec, spec_from_dict
 
 # %% [markdown]

@@ -6,7 +6,7 @@ import sympy as sp
 from formation_verify.bounds import growth_bound, superlinear_witness, trig_lemmas
 from formation_verify.symbolic.cascade import bound_table, deviation_rows, f2_rows, g_rows, pair_f1
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, all_positive, identical, independent_of
-from formation_verify.certify.reference import persistently_exciting, sup_bound
+from formation_verify.certification.reference import persistently_exciting, sup_bound
 from formation_verify.proof import all_hold
 from formation_verify.symbolic.stacked import robot
 from formation_verify.symbolic.symbols import PAIR, t

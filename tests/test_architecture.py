@@ -31,7 +31,6 @@ MODEL_NAMES = ("kinematic", "dynamic")
 #: where the model names may be string literals: the registry and the CLI's choices
 MODEL_NAMES_ALLOWED = ("formation_verify.models", "formation_verify.commands")
 
-UNTIL_MERGE = pytest.mark.xfail(strict=False, reason="until the architecture merge")
 
 
 @dataclass(frozen=True)
@@ -235,20 +234,17 @@ def test_the_walker_sees_the_package(edges):
     assert any(e.function_level for e in edges if e.source.startswith("formation_verify.commands."))
 
 
-@UNTIL_MERGE
 def test_no_import_cycles(edges):
     found = cycles(edges)
     assert not found, "import cycles:\n  " + "\n  ".join(_describe(c, edges) for c in found)
 
 
-@UNTIL_MERGE
 def test_no_function_level_package_imports_outside_commands(edges):
     hidden = hidden_imports(edges)
     assert not hidden, (f"{len(hidden)} function-level imports of the package outside commands/:\n  "
                         + "\n  ".join(f"{e.path}:{e.line}: {e.source} imports {e.target}" for e in hidden))
 
 
-@UNTIL_MERGE
 def test_model_names_are_not_literals_of_library_code():
     found = model_name_literals(ROOT)
     assert not found, (f"{len(found)} model-name literals outside models/ and commands/:\n  "

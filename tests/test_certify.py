@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from formation_verify.certify import (Certificate, CertifyOptions, certify, options_from_spec, recheck, render,
+from formation_verify.certification import (Certificate, CertifyOptions, certify, options_from_spec, recheck, render,
                                       simulate_errors)
 from formation_verify.errors import SpecError
 from formation_verify.spec import chain_spec, paper_spec, spec_from_dict
@@ -213,7 +213,7 @@ def test_certificate_is_frozen_and_hypothesis_ids_survive_the_file(paper):
 
 
 def test_refusal_reason_kinds_are_typed():
-    from formation_verify.certify import Outcome, select_certificate
+    from formation_verify.certification import Outcome, select_certificate
     from formation_verify.expr import parse_expression
 
     q = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
@@ -227,7 +227,7 @@ def test_toy_model_certified_without_library_knowledge():
     """The test suite's toy model (tests/test_models.py) certifies and re-checks like the paper's."""
     from test_models import TOY, TOY_CONFIG
 
-    from formation_verify.certify.family import family, spectral_rate
+    from formation_verify.certification.family import family, spectral_rate
     from formation_verify.models import register_model, unregister_model
 
     register_model(TOY)
@@ -247,9 +247,10 @@ def test_toy_model_certified_without_library_knowledge():
 
 
 def test_package_attribute_certify_stays_callable():
-    """``fv.certify(spec)`` works even after a module of the certify package was imported (the proofs do)."""
+    """``fv.certify`` is the function in every import order: the package is named ``certification``."""
     import formation_verify as fv
-    import formation_verify.certify.reference  # noqa: F401  binds the package to fv.certify
+    import formation_verify.certification.reference  # noqa: F401  (the proofs import it)
 
+    assert callable(fv.certify) and not isinstance(fv.certify, type(fv))
     cert = fv.certify(spec(), necessity=False)
     assert cert.certified and isinstance(cert, Certificate)

@@ -12,7 +12,7 @@ from formation_verify.claims import (REFUTED, VERDICTS, VERIFIED, BoundCheck, Ch
                                      hurwitz, identical, independent_of, negative_definite, negative_semidefinite,
                                      positive_definite, vanishes)
 from formation_verify.lyapunov import quadratic_constants
-from formation_verify.certify.reference import persistently_exciting, sup_bound
+from formation_verify.certification.reference import persistently_exciting, sup_bound
 from formation_verify.symbolic.symbols import PAIR as P, t
 
 x, y, th = P.e_x, P.e_y, P.e_th

@@ -7,9 +7,9 @@ import pytest
 import sympy as sp
 
 from formation_verify.arith import arb_eval, principal_minors_nonneg, q_str
-from formation_verify.certify.routes import check_lyapunov
-from formation_verify.certify.routes.periodic import segment_enclosures
-from formation_verify.certify.subsystem import select_certificate
+from formation_verify.certification.routes import check_lyapunov
+from formation_verify.certification.routes.periodic import segment_enclosures
+from formation_verify.certification.subsystem import select_certificate
 
 
 def subsystem_certificate(*args):

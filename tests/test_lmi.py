@@ -4,9 +4,9 @@ import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from formation_verify.certify.family import family
-from formation_verify.certify.routes import constant, polytopic
-from formation_verify.certify.subsystem import select_certificate
+from formation_verify.certification.family import family
+from formation_verify.certification.routes import constant, polytopic
+from formation_verify.certification.subsystem import select_certificate
 from formation_verify.expr import T as t, parse_expression
 
 
@@ -109,7 +109,7 @@ def _pe_bound_rates(c, mu, T, bw, bd):
     import flint
 
     from formation_verify.arith import arb_eval, ball_bounds, rational_down
-    from formation_verify.certify.routes.pe_bound import choose_parameters, decay_bound
+    from formation_verify.certification.routes.pe_bound import choose_parameters, decay_bound
     delta, a, _ = choose_parameters(*(float(x) for x in (c, mu, T, bw, bd)))
     ev = lambda x: arb_eval(sp.sympify(x), flint.arb(0))  # noqa: E731
     got = decay_bound(ev(c), ev(mu), ev(T), ev(bw), ev(bd), rational_down(delta, 6), rational_down(a, 6))
@@ -137,7 +137,7 @@ def test_pe_bound_below_floquet_rate(c, amp):
 
 def test_pe_bound_transition_bound_holds_quasi_periodic():
     """The claimed |Phi(t, t0)| <= k e^{-lambda (t - t0)} on sin t + sin(sqrt 2 t), several t0 (simulation)."""
-    from formation_verify.certify.reference import pe_constants
+    from formation_verify.certification.reference import pe_constants
     w0 = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
     pe = pe_constants(w0, t)
     rates, _ = _pe_bound_rates(5, pe.mu, pe.T, 2, 1 + sp.sqrt(2))

@@ -6,7 +6,7 @@ from scipy.integrate import quad
 
 from formation_verify.claims import REFUTED, VERIFIED
 from formation_verify.expr import T as t, parse_expression
-from formation_verify.certify.reference import mu_curve, mu_of_T, pe_constants, persistently_exciting, sup_bound
+from formation_verify.certification.reference import mu_curve, mu_of_T, pe_constants, persistently_exciting, sup_bound
 from formation_verify.report.plots import plot_mu_curve
 
 
@@ -51,7 +51,7 @@ def _brute_inf(f, T, horizon=4000.0, n=1_000_001):
 ])
 def test_quasi_periodic_validated_lower_bound(text, f):
     """Incommensurate frequencies: mu is a validated lower bound for ALL t (torus), below brute force."""
-    from formation_verify.certify.reference import window_bound_holds
+    from formation_verify.certification.reference import window_bound_holds
     r = pe_constants(w(text), t)
     assert r.check.verdict == VERIFIED and not r.exact and r.method == "torus"
     brute = _brute_inf(f, float(r.T))

@@ -18,13 +18,13 @@ import sympy as sp
 
 import formation_verify
 from formation_verify.arith import q_str
-from formation_verify.certify import routes
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import family
-from formation_verify.certify.routes import Route, check_lyapunov, register, route_named, unregister
-from formation_verify.certify.routes.base import Acceptance, Proposal, matrix_text
-from formation_verify.certify.routes.pe_bound import decay_bound
-from formation_verify.certify.routes.periodic import segment_enclosures
+from formation_verify.certification import routes
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import family
+from formation_verify.certification.routes import Route, check_lyapunov, register, route_named, unregister
+from formation_verify.certification.routes.base import Acceptance, Proposal, matrix_text
+from formation_verify.certification.routes.pe_bound import decay_bound
+from formation_verify.certification.routes.periodic import segment_enclosures
 from formation_verify.arith import ceil_q, floor_q
 from formation_verify.claims import VERIFIED, Check
 from formation_verify.expr import parse_expression

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certify import certify, options_from_spec, render, save_certificate
+    from formation_verify.certification import certify, options_from_spec, render, save_certificate
 
     specs = specs_from_args(args)
     opts = [options_from_spec(s) for s in specs]  # validate every [certify] before any work

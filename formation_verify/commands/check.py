@@ -13,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certify import load_certificate, recheck
+    from formation_verify.certification import load_certificate, recheck
 
     cert = load_certificate(args.certificate)
     result = recheck(cert)

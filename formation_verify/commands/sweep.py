@@ -57,7 +57,7 @@ def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, f
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certify.sweep import sweep
+    from formation_verify.certification.sweep import sweep
     from formation_verify.report.plots import plot_sweep
 
     if args.model is None and args.config is None:

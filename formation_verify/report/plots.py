@@ -2,8 +2,8 @@
 
 Each function takes computed results and a path, writes one PNG and returns the path;
 nothing here computes: trajectories come from :mod:`formation_verify.simulation`, the
-mu(T) curve from :func:`formation_verify.certify.reference.mu_curve`, the gain grid from
-:func:`formation_verify.certify.sweep.sweep`.
+mu(T) curve from :func:`formation_verify.certification.reference.mu_curve`, the gain grid from
+:func:`formation_verify.certification.sweep.sweep`.
 
 - simulated trajectories (:class:`~formation_verify.simulation.Trajectory`):
   :func:`plot_errors`, :func:`plot_paths`, :func:`plot_overview`, :func:`plot_chain`, :func:`plot_pe`;
@@ -162,7 +162,7 @@ def plot_pe(trajs: Sequence[tuple[str, object]], path: str | Path, *, title: str
 def plot_mu_curve(curve: Sequence[Mapping[str, Any]], path: str | Path, *, title: str = "PE constant mu(T)") -> Path:
     """The PE constant mu(T) = inf_t int_t^{t+T} w0^2 of (11) against the window T.
 
-    ``curve`` is :func:`formation_verify.certify.reference.mu_curve`'s list of ``{"T", "mu", "exact"}``;
+    ``curve`` is :func:`formation_verify.certification.reference.mu_curve`'s list of ``{"T", "mu", "exact"}``;
     exact points are drawn filled, validated lower bounds hollow.
     """
     plt = _pyplot()
@@ -187,7 +187,7 @@ def plot_mu_curve(curve: Sequence[Mapping[str, Any]], path: str | Path, *, title
 def plot_sweep(result: Any, path: str | Path) -> Path:
     """Heatmap of the certified closed-loop rate over a grid of two gains (target contour when set).
 
-    ``result`` is a :class:`formation_verify.certify.sweep.SweepResult` (``xs``, ``ys``, ``rates``,
+    ``result`` is a :class:`formation_verify.certification.sweep.SweepResult` (``xs``, ``ys``, ``rates``,
     ``target``, ``best``, ``xname``, ``yname``, ``model``).
     """
     plt = _pyplot()

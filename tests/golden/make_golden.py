@@ -22,7 +22,7 @@ MODELS = ("kinematic", "dynamic")
 
 def collect() -> dict:
     import formation_verify as fv
-    from formation_verify.certify import certify
+    from formation_verify.certification import certify
     from formation_verify.proofs import prove
     from formation_verify.spec import paper_spec, spec_from_dict
 

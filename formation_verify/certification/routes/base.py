@@ -8,7 +8,7 @@ The route's soundness argument is its module's docstring.  ``fallback`` routes a
 when no preferred route produced a proposal.
 
 The solver proposes and exact arithmetic decides: a :class:`Proposal` is never trusted; the
-pipeline keeps it only after :func:`formation_verify.certify.routes.check_lyapunov` verified it.
+pipeline keeps it only after :func:`formation_verify.certification.routes.check_lyapunov` verified it.
 """
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ import sympy as sp
 
 from formation_verify.arith import (leading_minors_pos, principal_minors_nonneg, q_str, qeye, qlin, qmat, qmul,
                                     qneg, qsym, qT, rational_down, rational_up, to_rational)
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import Family
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import Family
 from formation_verify.claims import REFUTED, VERIFIED, Check
 from formation_verify.defaults import EIGENVALUE_MARGIN, RATE_DIGITS
 

@@ -43,8 +43,8 @@ import flint
 import sympy as sp
 
 from formation_verify.arith import arb_of, ball_bounds, parse_q, q_str
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import family
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import family
 from formation_verify.claims import REFUTED, VERIFIED, Check
 from formation_verify.defaults import LAMBDA_FRACTION
 from formation_verify.symbolic.cascade import g_rows

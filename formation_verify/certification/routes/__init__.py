@@ -30,10 +30,10 @@ from typing import Any
 import sympy as sp
 
 from formation_verify.arith import parse_q, q_of, q_str, qmat
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import family
-from formation_verify.certify.routes import constant, pe_bound, periodic, polytopic, scalar
-from formation_verify.certify.routes.base import Acceptance, Proposal, Route, fail
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import family
+from formation_verify.certification.routes import constant, pe_bound, periodic, polytopic, scalar
+from formation_verify.certification.routes.base import Acceptance, Proposal, Route, fail
 from formation_verify.claims import Check
 from formation_verify.expr import parse_expression
 
@@ -77,10 +77,10 @@ def route_named(name: Any) -> Route | None:
 
 
 def check_lyapunov(cert: LyapunovCertificate) -> Check:
-    """Exactly re-check one :class:`~formation_verify.certify.certificate.LyapunovCertificate`.
+    """Exactly re-check one :class:`~formation_verify.certification.certificate.LyapunovCertificate`.
 
     First what all routes share: the system matrices ``A(w) = A0 + w A1`` are regenerated from
-    the sympy derivation (:func:`~formation_verify.certify.family.family`, gains read as exact
+    the sympy derivation (:func:`~formation_verify.certification.family.family`, gains read as exact
     rationals) and must equal the stored ones exactly; ``rate > 0``, ``0 < p_min <= p_max``;
     ``w_0`` parses by the whitelist.  Then the route's own ``check``, found in :data:`REGISTRY`
     by the certificate's route name.  Returns ``Check(verified)`` only if every inequality

@@ -16,10 +16,10 @@ import flint
 import sympy as sp
 
 from formation_verify.arith import parse_q, q_str, qmat
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import Family, spectral_rate
-from formation_verify.certify.routes._sdp import DecayProblem, maximize_rate
-from formation_verify.certify.routes.base import (Acceptance, Proposal, Route, check_nodes, constant_vertex_lmis,
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import Family, spectral_rate
+from formation_verify.certification.routes._sdp import DecayProblem, maximize_rate
+from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_nodes, constant_vertex_lmis,
                                                   fail, ok, round_nodes)
 from formation_verify.claims import Check
 from formation_verify.defaults import BISECTION_TOL

@@ -1,10 +1,10 @@
 """Gain bounds: certified rate over a gain grid, the region at or above a target, the maximizer.
 
-Every grid point is certified exactly like :func:`formation_verify.certify.certify` does for
+Every grid point is certified exactly like :func:`formation_verify.certification.certify` does for
 robots with equal gains: exact Lyapunov certificates of the nominal and heading
-subsystems (:func:`~formation_verify.certify.subsystem.select_certificate`), combined into the
+subsystems (:func:`~formation_verify.certification.subsystem.select_certificate`), combined into the
 closed-loop rate ``min(l1, l2, 0.95 max(l1, l2))`` of the cascade envelope
-(:func:`~formation_verify.certify.envelope.envelope_rate`).  A point
+(:func:`~formation_verify.certification.envelope.envelope_rate`).  A point
 whose certificate fails (or a non-positive gain) has rate 0.  Because the certified rate
 never exceeds the true one, the reported region is an inner approximation of the set of
 gains achieving the target.
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import sympy as sp
 
-from formation_verify.certify.envelope import envelope_rate
-from formation_verify.certify.reference import pe_constants
-from formation_verify.certify.subsystem import select_certificate
+from formation_verify.certification.envelope import envelope_rate
+from formation_verify.certification.reference import pe_constants
+from formation_verify.certification.subsystem import select_certificate
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.models import get_model

@@ -1,10 +1,10 @@
 """``formation-verify check``: re-check a saved certificate without any solver.
 
 Every Lyapunov certificate is decided again by
-:func:`~formation_verify.certify.routes.check_lyapunov`; the reference, the gains and the
+:func:`~formation_verify.certification.routes.check_lyapunov`; the reference, the gains and the
 composition data (``sup|v0|``, the recursion gradient bounds of (15)/(24)) are recomputed from
 the file's exact data (expressions through the whitelist parser); the envelope of
-:mod:`formation_verify.certify.envelope` is recomputed, and no stated rate may exceed, no
+:mod:`formation_verify.certification.envelope` is recomputed, and no stated rate may exceed, no
 stated overshoot fall below, the recomputed one (relative slack
 :data:`~formation_verify.defaults.RECHECK_SLACK` on the float figures only).
 """
@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import sympy as sp
 
 from formation_verify.arith import parse_q, pq, rational_upper
-from formation_verify.certify.certificate import Certificate
-from formation_verify.certify.envelope import compose_envelopes, interconnection_structure
-from formation_verify.certify.family import family
-from formation_verify.certify.reference import sup_bound
-from formation_verify.certify.routes import check_lyapunov
+from formation_verify.certification.certificate import Certificate
+from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
+from formation_verify.certification.family import family
+from formation_verify.certification.reference import sup_bound
+from formation_verify.certification.routes import check_lyapunov
 from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.expr import T as t

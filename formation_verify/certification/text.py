@@ -1,7 +1,7 @@
 """The readable certificate printed by ``formation-verify certify`` (text only; no logic)."""
 from __future__ import annotations
 
-from formation_verify.certify.certificate import Certificate
+from formation_verify.certification.certificate import Certificate
 
 __all__ = ["render"]
 

@@ -61,7 +61,7 @@ Unlike routes (a)-(c), ``P(t)`` here is not normalized to ``P >= I``: the certif
 
 The checker re-establishes (H1) on the regenerated matrices, (H2) by enclosure (the stored
 ``bw, bd`` must bound the recomputed sups), (H3) by
-:func:`formation_verify.certify.reference.window_bound_holds`, recomputes the constants in
+:func:`formation_verify.certification.reference.window_bound_holds`, recomputes the constants in
 ball arithmetic, and requires the stated rate, ``p_min`` and ``p_max`` to be implied by them.
 """
 from __future__ import annotations
@@ -75,10 +75,10 @@ import sympy as sp
 
 from formation_verify.arith import arb_eval, arb_of, ball_bounds, ceil_q, floor_q, parse_q, q_of, q_str, rational_down
 from formation_verify.arith import rational_upper as _rational_upper
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import Family
-from formation_verify.certify.reference import pe_constants, sup_bound, window_bound_holds
-from formation_verify.certify.routes.base import Acceptance, Proposal, Route, fail, matrix_text, ok
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import Family
+from formation_verify.certification.reference import pe_constants, sup_bound, window_bound_holds
+from formation_verify.certification.routes.base import Acceptance, Proposal, Route, fail, matrix_text, ok
 from formation_verify.claims import Check
 from formation_verify.defaults import (PE_BOUND_CONSTANT_DIGITS, PE_BOUND_FRACTION, PE_BOUND_PARAMETER_DIGITS,
                                        PE_BOUND_SEARCH)
@@ -89,7 +89,7 @@ NAME = "pe-bound"
 FRACTION = flint.fmpq(*PE_BOUND_FRACTION)
 #: The statement written into route-(d) certificates.
 THEOREM = ("explicit UCO/PE decay bound for x' = [[-c, w], [-w, 0]] x (Theorem 2.1 structure, Q = 2c > 0), "
-           "proved in formation_verify.certify.routes.pe_bound (method of Narendra & Annaswamy 1989; "
+           "proved in formation_verify.certification.routes.pe_bound (method of Narendra & Annaswamy 1989; "
            "Loria & Panteley, Systems & Control Letters 47 (2002) 13-24); conservative")
 
 __all__ = ["NAME", "ROUTE", "FRACTION", "THEOREM", "FLOATS", "BALLS", "decay_bound", "choose_parameters",

@@ -41,10 +41,10 @@ from scipy.linalg import solve_discrete_lyapunov
 
 from formation_verify.arith import (arb_eval, ball_bounds, grid_down, grid_up, parse_q, principal_minors_nonneg,
                                     q_str, qlin, qmat, qmul, qneg, qT)
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import Family, floquet_rate
-from formation_verify.certify.reference import period_of
-from formation_verify.certify.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import Family, floquet_rate
+from formation_verify.certification.reference import period_of
+from formation_verify.certification.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
 from formation_verify.claims import Check
 from formation_verify.defaults import (PERIODIC_ATOL, PERIODIC_FRACTIONS, PERIODIC_GRIDS, PERIODIC_OVERRATES,
                                        PERIODIC_RTOL)

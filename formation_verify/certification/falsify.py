@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 import sympy as sp
 
-from formation_verify.certify.robustness import disturbance_columns
+from formation_verify.certification.robustness import disturbance_columns
 from formation_verify.defaults import (FALSIFY_ABSTOL, FALSIFY_RELTOL, NECESSITY_CONVERGED, NECESSITY_DT,
                                        NECESSITY_T_END)
 from formation_verify.expr import T as t

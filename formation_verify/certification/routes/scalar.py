@@ -14,9 +14,9 @@ import numpy as np
 import sympy as sp
 
 from formation_verify.arith import parse_q, q_str, qmat
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import Family
-from formation_verify.certify.routes.base import (Acceptance, Proposal, Route, check_nodes, constant_vertex_lmis,
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import Family
+from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_nodes, constant_vertex_lmis,
                                                   fail, ok, round_nodes)
 from formation_verify.claims import Check
 

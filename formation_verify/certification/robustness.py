@@ -19,8 +19,8 @@ from typing import Sequence
 import numpy as np
 import sympy as sp
 
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import family
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import family
 from formation_verify.defaults import ROBUSTNESS_SLACK
 from formation_verify.symbolic.pair import frame_rotation
 from formation_verify.symbolic.symbols import PAIR

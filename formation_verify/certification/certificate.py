@@ -120,7 +120,7 @@ class LyapunovCertificate(_Keyed):
     ----------
     model, subsystem, equation, route : str
         e.g. ``"kinematic"``, ``"nominal"``, ``"(20)"``, ``"constant"`` (a name of the route
-        registry :data:`formation_verify.certify.routes.REGISTRY`).
+        registry :data:`formation_verify.certification.routes.REGISTRY`).
     gains : FrozenMap of str to str
         The exact gains the matrices were generated with.
     A0, A1 : tuple of tuple of str
@@ -139,7 +139,7 @@ class LyapunovCertificate(_Keyed):
         Enclosures of ``w_0`` on the N periodic segments.
     pe_bound : FrozenMap or None
         Route ``"pe-bound"`` (d) only: the constants ``mu, T, bw, bd, delta, a, fraction`` of
-        :func:`formation_verify.certify.routes.pe_bound.decay_bound` (rational text; ``T``
+        :func:`formation_verify.certification.routes.pe_bound.decay_bound` (rational text; ``T``
         sympy text), the transition bound ``lambda, k`` and ``conservative: true``.  ``nodes``
         is empty: the Lyapunov matrix is the converse one of that proof, known only through
         its bounds.

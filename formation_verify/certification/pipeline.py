@@ -1,21 +1,21 @@
 """Certify a gain set: hypotheses, subsystem certificates, cascade envelope, robustness.
 
 :func:`certify` checks, in order (the first failure is the ``reason``; every step is a
-:class:`~formation_verify.certify.certificate.Hypothesis` with a stable id):
+:class:`~formation_verify.certification.certificate.Hypothesis` with a stable id):
 
 1. ``gains-positive``: every gain positive (Propositions 3.1/3.2 assume ``c_ki > 0``), ``m_i, j_i > 0``;
 2. ``heading-offsets-zero``: with ``dth != 0`` the derived ``g(t, x)`` does not vanish at
    ``x2 = 0`` (A2 (38) of Theorem 6.1 fails);
 3. ``bounds-19-*``: the bounds (19) of ``v_0, w_0, w_0'``;
-4. ``pe-11``: PE (11) of ``w_0`` (:mod:`formation_verify.certify.reference`);
+4. ``pe-11``: PE (11) of ``w_0`` (:mod:`formation_verify.certification.reference`);
 5. ``interconnection``: the interconnection structure used by the envelope, checked on the
-   derivation (:func:`~formation_verify.certify.envelope.interconnection_structure`);
+   derivation (:func:`~formation_verify.certification.envelope.interconnection_structure`);
 6. ``nominal-lyapunov`` / ``heading-lyapunov``: exact Lyapunov certificates of the nominal
    subsystem (20)/(32) and of the heading subsystem (17b)/(30) for every distinct gain set
-   (:func:`~formation_verify.certify.subsystem.select_certificate`: the routes propose,
-   :func:`~formation_verify.certify.routes.check_lyapunov` decides);
-7. ``cascade-envelope``: :func:`~formation_verify.certify.envelope.compose_envelopes`;
-   robustness (:mod:`formation_verify.certify.robustness`); ``target-rate`` when a target is set.
+   (:func:`~formation_verify.certification.subsystem.select_certificate`: the routes propose,
+   :func:`~formation_verify.certification.routes.check_lyapunov` decides);
+7. ``cascade-envelope``: :func:`~formation_verify.certification.envelope.compose_envelopes`;
+   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set.
 
 Route for the dynamic model: the paper's V (33) and Theorem 2.1 are not used (the proofs
 show (33) fails unless C3 = I and no P with PB = C gives A^T P + P A < 0); the nominal
@@ -31,14 +31,14 @@ import flint
 import sympy as sp
 
 from formation_verify.arith import q_str, rational_upper
-from formation_verify.certify.certificate import Certificate, Hypothesis, LyapunovCertificate, RobotEnvelope
-from formation_verify.certify.envelope import compose_envelopes, interconnection_structure
-from formation_verify.certify.falsify import necessity_demo
-from formation_verify.certify.family import family
-from formation_verify.certify.reference import mu_curve, pe_constants, sup_bound
-from formation_verify.certify.robustness import disturbance_gains, ultimate_bound
-from formation_verify.certify.routes import route_named
-from formation_verify.certify.subsystem import Outcome, select_certificate
+from formation_verify.certification.certificate import Certificate, Hypothesis, LyapunovCertificate, RobotEnvelope
+from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
+from formation_verify.certification.falsify import necessity_demo
+from formation_verify.certification.family import family
+from formation_verify.certification.reference import mu_curve, pe_constants, sup_bound
+from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
+from formation_verify.certification.routes import route_named
+from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
@@ -110,7 +110,7 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
             pe_curve: bool = False) -> Certificate:
     """Certify the closed loop of ``spec`` (see the module docstring); never raises for a failed hypothesis.
 
-    ``necessity``: attach :func:`~formation_verify.certify.falsify.necessity_demo` (True: always;
+    ``necessity``: attach :func:`~formation_verify.certification.falsify.necessity_demo` (True: always;
     None: only when refusing because the reference is not PE; False: never).  ``pe_curve``:
     attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
     """
@@ -128,7 +128,7 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
 def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | None, str]:
     """The mu(T) curve for the JSON and ``--pe-curve``: ``([{"T", "mu", "exact"}], note)``.
 
-    Periodic / constant ``w0``: :func:`formation_verify.certify.reference.mu_curve` (exact at
+    Periodic / constant ``w0``: :func:`formation_verify.certification.reference.mu_curve` (exact at
     multiples of the period, validated lower bounds elsewhere); a trigonometric polynomial: the
     torus lower bound.  A reference refuted as not PE has ``mu(T) = 0`` for every T (that is what
     each refutation proves), reported exactly.  Otherwise ``(None, why)``.

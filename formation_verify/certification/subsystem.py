@@ -1,9 +1,9 @@
 """Route selection for one subsystem (20)/(32) or (17b)/(30): an exactly re-checked certificate, or why not.
 
-The routes of :data:`formation_verify.certify.routes.REGISTRY` are consulted in preference
+The routes of :data:`formation_verify.certification.routes.REGISTRY` are consulted in preference
 order.  Every preferred route that accepts ``(family, w0)`` proposes (a route may withdraw by
 returning no proposal); each proposal is rounded exactly and decided by
-:func:`~formation_verify.certify.routes.check_lyapunov`; the best re-checked rate is kept.
+:func:`~formation_verify.certification.routes.check_lyapunov`; the best re-checked rate is kept.
 Fallback routes (route (d)) are consulted only when no preferred route produced a proposal.
 The answer is a typed :class:`Selection`.
 """
@@ -15,10 +15,10 @@ from typing import Any, Mapping
 
 import sympy as sp
 
-import formation_verify.certify.routes as routes
-from formation_verify.certify.certificate import LyapunovCertificate
-from formation_verify.certify.family import family
-from formation_verify.certify.routes import check_lyapunov
+import formation_verify.certification.routes as routes
+from formation_verify.certification.certificate import LyapunovCertificate
+from formation_verify.certification.family import family
+from formation_verify.certification.routes import check_lyapunov
 
 __all__ = ["Outcome", "Selection", "select_certificate"]
 
