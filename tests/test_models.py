@@ -103,3 +103,62 @@ def test_toy_model_prove_rejects_a_destabilizing_gain(toy):
     bad = {**TOY_CONFIG, "gains": {"k_x": 4, "k_y": 5, "k_th": 2}}   # w0 (w0 - k_y) < 0: f1 not Hurwitz
     ids = {c.id: c for c in prove(spec_from_dict(bad))}
     assert ids["CAS.toy_cross.sigma1"].verdict != "verified"
+
+
+@pytest.mark.slow
+def test_toy_model_prove_simulate_certify_end_to_end(toy):
+    """prove, simulate and certify on the toy model, through the documented entry points only."""
+    import numpy as np
+
+    import formation_verify as fv
+    from formation_verify.certification import recheck
+
+    spec = spec_from_dict({**TOY_CONFIG, "simulation": {"duration": 12.0}})
+    claims = fv.prove(spec)
+    assert all(c.decided for c in claims)
+
+    traj = fv.simulate(fv.scenarios.scenario_from_spec(spec))
+    assert traj.errors.shape[1:] == (3, 3)
+    start, end = np.abs(traj.errors[0]).max(), np.abs(traj.errors[-1]).max()
+    assert start > 0.1 and end < 1e-3 * start          # the toy loop converges in simulation
+
+    cert = fv.certify(spec, necessity=False)
+    assert cert.certified, cert.reason
+    assert recheck(cert).ok
+    # the certified rate is not above the true decay rate of the linearized nominal subsystem
+    A = np.array([[-4.0, 3.0 - 1.0], [-3.0, 0.0]])      # [[-k_x, w0 - k_y], [-w0, 0]]
+    assert 0 < cert.nominal_rate <= -np.linalg.eigvals(A).real.max() + 1e-12
+
+
+def test_an_installed_plugin_model_is_found_by_name(monkeypatch):
+    """A package's entry point in the group formation_verify.models registers its model on first use."""
+    from formation_verify.models import registry
+
+    class _Entry:
+        name, value = "toy_cross", "tests.test_models:TOY"
+
+        def load(self):
+            return TOY
+
+    monkeypatch.setattr(registry, "_PLUGINS_LOADED", False)
+    monkeypatch.setattr(registry.metadata, "entry_points", lambda group: [_Entry()] if group == registry.ENTRY_POINT_GROUP else [])
+    try:
+        spec = spec_from_dict(TOY_CONFIG)           # the name was unknown until the plug-in loaded
+        assert spec.model == "toy_cross" and get_model("toy_cross") is TOY
+    finally:
+        unregister_model(TOY.name)
+
+
+def test_a_broken_plugin_is_a_keyed_error_not_a_silent_miss(monkeypatch):
+    from formation_verify.models import registry
+
+    class _Entry:
+        name, value = "car", "nowhere:CAR"
+
+        def load(self):
+            raise ImportError("No module named 'nowhere'")
+
+    monkeypatch.setattr(registry, "_PLUGINS_LOADED", False)
+    monkeypatch.setattr(registry.metadata, "entry_points", lambda group: [_Entry()])
+    with pytest.raises(SpecError, match="plug-in car"):
+        get_model("car")
