@@ -4,18 +4,47 @@ Two kinds of shared library are built here: CasADi-generated C of a Function
 (:func:`compile_function`, loaded as a :class:`CompiledFunction`) and the adaptive
 integrator, the generated right-hand side linked with the hand-written driver
 ``numeric/c/adaptive_driver.c`` (:func:`~formation_verify.numeric.adaptive.compile_adaptive`).
-Both go through :func:`shared_library`: the library is cached under
-``$FORMATION_VERIFY_CACHE`` (default: a ``formation-verify-<uid>`` folder in the temp
-dir), keyed by a hash of the sources, the flags and the defines, so unchanged code is
-compiled once; a library is written under a private name and renamed into place.
+Both go through :func:`shared_library`, which caches the library keyed by a hash of the
+sources, the flags and the defines, so unchanged code is compiled once.
+
+The cache holds native code that this process loads, so it must not be plantable:
+
+* Location (:func:`cache_dir`): ``$FORMATION_VERIFY_CACHE`` if set, else the user's cache
+  folder (``platformdirs``: ``$XDG_CACHE_HOME`` or ``~/.cache`` on Linux,
+  ``~/Library/Caches`` on macOS, ``%LOCALAPPDATA%`` on Windows) ``/formation-verify/<ABI key>``
+  (:func:`abi_key`).  Folders it creates get mode 0700.
+* Refusal (:func:`cache_problem`): a cache folder that is a symbolic link, is not owned by the
+  current user or is group/other-writable, or one of whose parent folders (the resolved
+  path up to ``/``) is owned by someone other than the user or root or is group/other-writable
+  without the sticky bit (whoever can write a parent can rename the cache folder away and
+  put their own in its place), is not used: one note on stderr, and the process compiles
+  into a fresh private folder (``mkdtemp``, deleted at exit).  Where ``os.getuid`` does not
+  exist (Windows) owners and modes are not checked (the folder's ACL under
+  ``%LOCALAPPDATA%`` is private to the user); the symbolic-link check still applies.
+* Integrity: every library's SHA-256 and size are written at compile time into a manifest
+  next to it (``<library>.manifest.json``); before a cached library is returned for loading
+  its bytes are hashed and compared.  A replaced, truncated or symlinked library, or a
+  missing or altered manifest, means the library is rebuilt, never loaded.  This guards
+  against corruption and against a library replaced without its manifest; someone who can
+  rewrite both in a private folder already runs as the user.
+* Atomic writes: a library is compiled in a private temporary folder, then written into the
+  cache under a unique temporary name and renamed into place (``os.replace``), first the
+  library, then its manifest; concurrent processes on an empty cache each build, and each
+  loads a complete, verified library.
 """
 from __future__ import annotations
 
+import atexit
+import contextlib
 import ctypes
 import hashlib
+import json
 import os
+import platform
 import shutil
+import stat
 import subprocess
+import sys
 import tempfile
 from importlib import resources
 from pathlib import Path
@@ -23,22 +52,158 @@ from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
+import platformdirs
 
-from formation_verify.errors import FormationVerifyError
+from formation_verify import __version__
+from formation_verify.errors import FormationVerifyError, SpecError
 
-__all__ = ["cache_dir", "default_flags", "c_source", "generate_c", "shared_library", "CompiledFunction",
-           "compile_function"]
+__all__ = ["cache_dir", "cache_problem", "abi_key", "library_suffix", "verify_library", "default_flags", "c_source",
+           "generate_c", "shared_library", "CompiledFunction", "compile_function"]
 
 #: Options of CasADi's C code generator for every compiled artefact.
 _CODEGEN_OPTIONS = {"casadi_real": "double", "casadi_int": "long long int"}
 
+#: Format tag of a library's manifest.
+MANIFEST_FORMAT = "formation-verify-library/1"
+
+#: refused cache folder -> the private temporary folder used instead by this process
+_FALLBACK: dict[Path, Path] = {}
+
+
+def abi_key() -> str:
+    """The cache's sub-folder: package version, platform and machine (e.g. ``0.1.0-linux-x86_64``)."""
+    return f"{__version__}-{sys.platform}-{platform.machine().lower() or 'unknown'}"
+
+
+def library_suffix() -> str:
+    """``.dll`` on Windows, ``.dylib`` on macOS, ``.so`` elsewhere."""
+    return {"win32": ".dll", "cygwin": ".dll", "darwin": ".dylib"}.get(sys.platform, ".so")
+
+
+def _uid() -> int | None:
+    """The current user id, or ``None`` where the platform has none (Windows)."""
+    getuid = getattr(os, "getuid", None)
+    return getuid() if getuid is not None else None
+
+
+def _default_root() -> Path:
+    return Path(platformdirs.user_cache_dir("formation-verify", appauthor=False)) / abi_key()
+
+
+def _make_private_dirs(path: Path) -> None:
+    """Create ``path`` and its missing parents, each with mode 0700 (existing ones untouched)."""
+    missing = []
+    p = path
+    while not os.path.lexists(p) and p.parent != p:
+        missing.append(p)
+        p = p.parent
+    for p in reversed(missing):
+        try:
+            os.mkdir(p, 0o700)
+        except FileExistsError:  # a concurrent process made it; cache_problem judges it
+            continue
+        os.chmod(p, 0o700)  # the umask may have removed bits; never adds any
+
+
+def cache_problem(path: str | Path) -> str | None:
+    """Why the folder ``path`` must not hold compiled code (a phrase), or ``None`` when it may.
+
+    Refused: a symbolic link, not a folder, (POSIX) not owned by the current user,
+    group/other-writable, or a parent folder of its resolved location that is owned by
+    someone other than the user or root, or group/other-writable without the sticky bit.
+    """
+    path = Path(path)
+    try:
+        st = os.lstat(path)
+    except OSError as err:
+        return f"cannot read it ({err.strerror or err})"
+    if stat.S_ISLNK(st.st_mode):
+        return "it is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return "it is not a folder"
+    uid = _uid()
+    if uid is None:
+        return None
+    if st.st_uid != uid:
+        return f"it is owned by uid {st.st_uid}, not by the current user (uid {uid})"
+    if st.st_mode & 0o022:
+        return f"it is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+    parent = Path(os.path.realpath(path.parent))
+    for folder in (parent, *parent.parents):
+        try:
+            pst = os.stat(folder)
+        except OSError as err:
+            return f"cannot read its parent folder {folder} ({err.strerror or err})"
+        if pst.st_uid not in (uid, 0):
+            return f"its parent folder {folder} is owned by uid {pst.st_uid} (neither the current user nor root)"
+        if pst.st_mode & 0o022 and not pst.st_mode & stat.S_ISVTX:
+            return f"its parent folder {folder} is writable by group or others without the sticky bit"
+    return None
+
+
+def _private_folder(refused: Path, reason: str) -> Path:
+    """The private temporary folder of this process that replaces the refused cache ``refused``."""
+    if refused not in _FALLBACK:
+        tmp = Path(tempfile.mkdtemp(prefix="formation-verify-cache-"))
+        atexit.register(shutil.rmtree, tmp, True)
+        _FALLBACK[refused] = tmp
+        print(f"formation-verify: note: not using the compiled-code cache {refused}: {reason}; "
+              f"compiling into the private folder {tmp} for this run", file=sys.stderr)
+    return _FALLBACK[refused]
+
 
 def cache_dir() -> Path:
-    """The folder of cached shared libraries (created if missing)."""
+    """The folder of cached shared libraries (created with mode 0700 if missing, checked).
+
+    ``$FORMATION_VERIFY_CACHE`` if set, else ``<user cache folder>/formation-verify/<abi_key()>``.
+    A folder refused by :func:`cache_problem` (or that cannot be created) is replaced, for
+    this process, by a fresh private temporary folder, with one note on stderr.
+    """
     root = os.environ.get("FORMATION_VERIFY_CACHE")
-    path = Path(root) if root else Path(tempfile.gettempdir()) / f"formation-verify-{os.getuid()}"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    path = Path(os.path.abspath(Path(root).expanduser() if root else _default_root()))
+    if path in _FALLBACK:
+        return _FALLBACK[path]
+    try:
+        _make_private_dirs(path)
+    except OSError as err:
+        return _private_folder(path, f"cannot create it ({err.strerror or err})")
+    problem = cache_problem(path)
+    return path if problem is None else _private_folder(path, problem)
+
+
+def _manifest_path(library: Path) -> Path:
+    return library.with_name(library.name + ".manifest.json")
+
+
+def verify_library(library: str | Path) -> bool:
+    """Whether ``library`` is a regular file whose size and SHA-256 match its manifest."""
+    library = Path(library)
+    try:
+        if not stat.S_ISREG(os.lstat(library).st_mode):
+            return False
+        manifest = json.loads(_manifest_path(library).read_text())
+        data = library.read_bytes()
+        return (isinstance(manifest, dict) and manifest.get("format") == MANIFEST_FORMAT
+                and manifest.get("library") == library.name and manifest.get("size") == len(data)
+                and manifest.get("sha256") == hashlib.sha256(data).hexdigest())
+    except (OSError, ValueError):
+        return False
+
+
+def _write_atomic(path: Path, data: bytes, mode: int) -> None:
+    """Write ``data`` to ``path`` under a unique temporary name in its folder, then rename."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, mode)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def default_flags() -> tuple[str, ...]:
@@ -72,37 +237,55 @@ def generate_c(function: ca.Function, filename: str) -> str:
 
 def shared_library(stem: str, sources: Sequence[tuple[str, str]], flags: Sequence[str],
                    defines: Sequence[str] = ()) -> tuple[Path, str]:
-    """Compile C ``sources`` (``(file name, text)`` pairs) into one cached shared library.
+    """Compile C ``sources`` (``(file name, text)`` pairs) into one cached, verified shared library.
 
     Returns ``(path, key)``: ``key`` hashes the texts, the flags and the defines; the
-    library is ``<cache>/<stem>_<key>.so`` and is compiled only when missing.
+    library is ``<cache>/<stem>_<key><suffix>`` (:func:`cache_dir`, :func:`library_suffix`).
+    A cached library is returned only when :func:`verify_library` accepts it; otherwise
+    it is compiled, written atomically with its manifest, and returned.  If the cache
+    cannot be written, the library stays in a private temporary folder of this process.
 
     Raises
     ------
+    SpecError
+        When no C compiler is found (key ``CC``).
     FormationVerifyError
-        When no C compiler is found (set ``CC``) or compilation fails.
+        When compilation fails.
     """
     key = hashlib.sha256(("".join(text for _, text in sources) + " ".join(flags) + "".join(defines))
                          .encode()).hexdigest()[:24]
     cache = cache_dir()
-    library = cache / f"{stem}_{key}.so"
-    if library.exists():
+    library = cache / f"{stem}_{key}{library_suffix()}"
+    if verify_library(library):
         return library, key
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
-        raise FormationVerifyError("no C compiler (gcc/cc) found; set CC")
-    with tempfile.TemporaryDirectory() as tmp:
-        files = []
+        raise SpecError("CC", "no C compiler (gcc/cc) found; install gcc or set CC to a C compiler")
+    tmp = Path(tempfile.mkdtemp(prefix="formation-verify-build-"))
+    keep = False
+    try:
         for name, text in sources:
-            Path(tmp, name).write_text(text)
-            files.append(str(Path(tmp, name)))
-        partial = cache / f".{stem}_{key}.{os.getpid()}.so"
-        proc = subprocess.run([cc, *flags, *defines, "-shared", "-fPIC", "-o", str(partial), *files, "-lm"],
-                              capture_output=True, text=True)
+            (tmp / name).write_text(text)
+        built = tmp / library.name
+        # relative names, run inside the private folder: nothing of its path ends up in the library
+        proc = subprocess.run([cc, *flags, *defines, "-shared", "-fPIC", "-o", built.name,
+                               *(name for name, _ in sources), "-lm"], capture_output=True, text=True, cwd=tmp)
         if proc.returncode:
-            raise FormationVerifyError(f"compiling {stem} failed: {proc.stderr.strip()[:500]}")
-        os.replace(partial, library)
-    return library, key
+            raise FormationVerifyError(f"compiling {stem} failed: {' '.join(proc.stderr.split())[:500]}")
+        data = built.read_bytes()
+        manifest = {"format": MANIFEST_FORMAT, "library": library.name, "size": len(data),
+                    "sha256": hashlib.sha256(data).hexdigest(), "key": key}
+        try:
+            _write_atomic(library, data, 0o700)
+            _write_atomic(_manifest_path(library), (json.dumps(manifest, indent=1) + "\n").encode(), 0o600)
+        except OSError:  # read-only cache, or (Windows) the old library is loaded: use the private copy
+            keep = True
+            atexit.register(shutil.rmtree, tmp, True)
+            return built, key
+        return library, key
+    finally:
+        if not keep:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 class CompiledFunction:
