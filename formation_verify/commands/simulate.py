@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import math
 import os
 import shutil
+import stat
 import sys
 import tempfile
 from pathlib import Path
@@ -29,18 +31,30 @@ HELP = ("Simulate the closed loop (default: the paper's Section 4 set-up) and wr
 def atomic_output_dir(out: str | Path, force: bool) -> Iterator[Path]:
     """Yield a fresh temporary folder that replaces ``out`` when the block succeeds.
 
+    The folder is ``.<name>.tmp-<random>`` next to ``out`` (hidden, never mistaken for
+    output).  On any exception, KeyboardInterrupt included, it is deleted and ``out`` is
+    left as it was.  On success it gets the mode a new folder would get (or the replaced
+    folder's) and is renamed to ``out``; an existing ``out`` (``force``) is swapped with it
+    in one atomic exchange where the system has one (Linux ``renameat2``), else renamed
+    away to ``.<name>.old-<random>/`` first and deleted only after the new folder is in
+    place.  So a run killed at any point (SIGKILL included) leaves ``out`` as it was or
+    complete; what a SIGKILL can leave behind is a hidden ``.<name>.tmp-*`` or
+    ``.<name>.old-*`` folder, safe to delete.  A symbolic link ``out`` is followed (its
+    target is replaced).
+
     Raises
     ------
     SpecError
         ``--out`` is a file, is a non-empty folder and ``force`` is false, or its
         parent cannot be written.
     """
-    out = Path(out)
+    shown = Path(out)
+    out = Path(os.path.realpath(shown))
     if out.exists() and not out.is_dir():
-        raise SpecError("--out", f"{out} exists and is not a folder")
+        raise SpecError("--out", f"{shown} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
-        raise SpecError("--out", f"folder {out} exists and is not empty; use --force to replace it")
-    parent = out.resolve().parent
+        raise SpecError("--out", f"folder {shown} exists and is not empty; use --force to replace it")
+    parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
@@ -48,9 +62,13 @@ def atomic_output_dir(out: str | Path, force: bool) -> Iterator[Path]:
         raise SpecError("--out", f"cannot write into {parent}: {err.strerror or err}") from None
     try:
         yield tmp
+        os.chmod(tmp, stat.S_IMODE(os.stat(out).st_mode) if out.is_dir() else 0o777 & ~_umask())
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if out.exists() and _exchange(tmp, out):
+        shutil.rmtree(tmp, ignore_errors=True)  # now the old content
+        return
     old = None
     try:
         if out.exists():
@@ -61,9 +79,35 @@ def atomic_output_dir(out: str | Path, force: bool) -> Iterator[Path]:
         if old is not None and not out.exists():
             os.replace(old / out.name, out)
         shutil.rmtree(tmp, ignore_errors=True)
-        raise SpecError("--out", f"cannot replace {out}: {err.strerror or err}") from None
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        raise SpecError("--out", f"cannot replace {shown}: {err.strerror or err}") from None
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and restoring it)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap the folders ``a`` and ``b`` atomically (Linux ``renameat2(RENAME_EXCHANGE)``).
+
+    Returns False, changing nothing, where that call does not exist or the file system does
+    not support it; the caller then renames in two steps."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    renameat2.restype = ctypes.c_int
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
