@@ -1,7 +1,9 @@
 """Command-line interface: argument parsing only; each subcommand lives in ``commands/``.
 
 Exit status: 0 done/certified, 1 refuted/inconclusive/not certified (with the reason),
-2 bad input (one line on stderr, never a traceback).
+2 bad input (one line on stderr, never a traceback), 3 internal error (any other exception
+escaping a command: one line naming it; the global ``--debug`` flag prints the traceback),
+130 interrupted.
 """
 from __future__ import annotations
 
@@ -9,12 +11,13 @@ import argparse
 import importlib
 import importlib.util
 import sys
+import traceback
 from typing import Sequence
 
 from formation_verify import __version__
 from formation_verify.errors import SpecError
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "COMMANDS", "EXIT_INTERNAL", "internal_error_line"]
 
 # Subcommand modules under formation_verify/commands/, in the order --help lists them.
 # Each has HELP, add_arguments(parser) and run(args) -> int; a name whose module is not
@@ -51,23 +54,42 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
                      description="Machine-check and certify leader-follower formation control of unicycles "
                                  "(Dasdemir & Loria, IJC 2014).")
     parser.add_argument("--version", action="version", version=f"formation-verify {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an internal error (exit 3), print the full traceback")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
         if importlib.util.find_spec(f"formation_verify.commands.{name}") is None:
             continue
         module = importlib.import_module(f"formation_verify.commands.{name}")
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        # also accepted after the command; SUPPRESS keeps a --debug given before it
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
         if argv is None or name == selected:
             module.add_arguments(p)
         p.set_defaults(_run=module.run)
     return parser
 
 
+#: Exit status of an internal error (an exception that is neither bad input nor an interruption).
+EXIT_INTERNAL = 3
+
+
+def internal_error_line(err: BaseException) -> str:
+    """The one line printed for an internal error ``err``."""
+    message = " ".join(str(err).split())
+    if len(message) > 300:
+        message = message[:297] + "..."
+    return (f"formation-verify: internal error: {type(err).__name__}: {message} "
+            f"(run with --debug for the traceback; please report it)")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv
     try:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
+        debug = bool(getattr(args, "debug", debug))
         if not getattr(args, "command", None):
             parser.print_help()
             return 2
@@ -81,6 +103,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # pragma: no cover
         print("formation-verify: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # anything else is a bug: one line, or the traceback with --debug
+        if debug:
+            traceback.print_exc()
+        print(internal_error_line(err), file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":  # pragma: no cover
