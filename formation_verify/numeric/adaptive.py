@@ -143,7 +143,8 @@ def compile_adaptive(rhs: ca.Function, *, method: str = "dop853-adaptive", table
     ``error_weights`` and ``dense_coefficients`` override the method's coefficients
     (tests; they are data of the driver, not part of the library); ``dense = False``
     steps to every output time instead of interpolating.  The library is cached on disk by
-    a hash of the sources and flags (:func:`~formation_verify.numeric.build.shared_library`).
+    a hash of the sources and flags and loaded only after its SHA-256 matched the one recorded
+    when it was compiled (:func:`~formation_verify.numeric.build.shared_library`).
     """
     flags = tuple(flags) if flags is not None else default_flags()
     ns, ne, nf, coef = method_coefficients(method, tableau=tableau, error_weights=error_weights,
