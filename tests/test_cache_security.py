@@ -27,8 +27,8 @@ from formation_verify.numeric import build
 ROOT = Path(__file__).resolve().parents[1]
 CC = shutil.which("gcc") or shutil.which("cc")
 needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler (gcc/cc) on this machine")
-POSIX = hasattr(os, "getuid")
-posix_only = pytest.mark.skipif(not POSIX, reason="owner and mode checks exist only where os.getuid exists")
+POSIX = hasattr(os, "geteuid")
+posix_only = pytest.mark.skipif(not POSIX, reason="owner and mode checks exist only where os.geteuid exists")
 
 #: a tiny library: double fv_twice(double)
 TWICE = [("twice.c", "double fv_twice(double x) { return 2.0 * x; }\n")]
@@ -251,7 +251,7 @@ def test_symlinked_folder_is_refused(tmp_path, capsys, monkeypatch):
 
 @posix_only
 def test_folder_owned_by_someone_else_is_refused(tmp_path, capsys, monkeypatch):
-    if os.getuid() != 0:
+    if os.geteuid() != 0:
         pytest.skip("creating a folder owned by another user needs root")
     other = tmp_path / "other"
     other.mkdir(mode=0o700)
@@ -272,14 +272,14 @@ def test_parent_folders_are_checked(tmp_path):
     os.chmod(parent, 0o777 | stat.S_ISVTX)  # like /tmp: others cannot rename our entries
     assert build.cache_problem(cache) is None
     os.chmod(parent, 0o700)
-    if os.getuid() == 0:
+    if os.geteuid() == 0:
         os.chown(parent, 65534, 65534)
         assert "owned by uid 65534" in build.cache_problem(cache)
 
 
 def test_without_getuid_only_the_symlink_check_applies(tmp_path, monkeypatch):
-    """The Windows path: no os.getuid, so no owner or mode check (the ACL of %LOCALAPPDATA% is private)."""
-    monkeypatch.delattr(os, "getuid", raising=False)
+    """The Windows path: no os.geteuid, so no owner or mode check (the ACL of %LOCALAPPDATA% is private)."""
+    monkeypatch.delattr(os, "geteuid", raising=False)
     folder = tmp_path / "open"
     folder.mkdir()
     os.chmod(folder, 0o777)

@@ -18,7 +18,7 @@ The cache holds native code that this process loads, so it must not be plantable
   path up to ``/``) is owned by someone other than the user or root or is group/other-writable
   without the sticky bit (whoever can write a parent can rename the cache folder away and
   put their own in its place), is not used: one note on stderr, and the process compiles
-  into a fresh private folder (``mkdtemp``, deleted at exit).  Where ``os.getuid`` does not
+  into a fresh private folder (``mkdtemp``, deleted at exit).  Where ``os.geteuid`` does not
   exist (Windows) owners and modes are not checked (the folder's ACL under
   ``%LOCALAPPDATA%`` is private to the user); the symbolic-link check still applies.
 * Integrity: every library's SHA-256 and size are written at compile time into a manifest
@@ -81,9 +81,10 @@ def library_suffix() -> str:
 
 
 def _uid() -> int | None:
-    """The current user id, or ``None`` where the platform has none (Windows)."""
-    getuid = getattr(os, "getuid", None)
-    return getuid() if getuid is not None else None
+    """The effective user id (the owner of the files this process creates), or ``None`` where the
+    platform has none (Windows)."""
+    geteuid = getattr(os, "geteuid", None)
+    return geteuid() if geteuid is not None else None
 
 
 def _default_root() -> Path:
