@@ -21,7 +21,7 @@ import sympy as sp
 
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 
-__all__ = ["S", "R", "B_MU", "majorize", "growth_bound", "superlinear_witness", "trig_lemmas",
+__all__ = ["S", "R", "B_MU", "majorize", "growth_bound", "theta_check", "superlinear_witness", "trig_lemmas",
            "monotone_nonnegative", "enclosure"]
 
 S = sp.Symbol("s", nonnegative=True)      # |x2|
@@ -107,7 +107,14 @@ def growth_bound(rows: Sequence[sp.Expr], atoms: Mapping[sp.Symbol, sp.Expr]) ->
         if m is None:
             return Check(INCONCLUSIVE, f"row {k} of g has a factor outside the bound table: {sp.sstr(row)}"), None, None
         majorants.append(m)
-    poly = sp.Poly(sp.Add(*majorants), R)  # one Add: summing in a loop re-flattens, O(n^2)
+    return theta_check(sp.Add(*majorants))  # one Add: summing in a loop re-flattens, O(n^2)
+
+
+def theta_check(majorant: sp.Expr) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
+    """(38) from the summed majorant of the rows of g (a polynomial in |x1| = r, |x2| = s, b_mu):
+    theta1 = its part of degree 0 in r, theta2 = its coefficient of r; degree > 1 in r or
+    theta1(0) != 0 means no such bound."""
+    poly = sp.Poly(majorant, R)
     if poly.degree() > 1:
         return Check(INCONCLUSIVE, f"the majorant has degree {poly.degree()} in |x1|"), None, None
     theta1 = sp.expand(poly.coeff_monomial(1))

@@ -9,7 +9,7 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify import blocks
-from formation_verify.symbolic.cascade import f1_rows, g_rows, pair_f1
+from formation_verify.symbolic.cascade import pair_f1, pair_f1_rows
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, identical, positive_definite
 from formation_verify.lyapunov import derivative_along, quadratic_constants, quadratic_diagonal
 from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
@@ -83,30 +83,28 @@ def claims(ctx, earlier=None) -> list:
                                     "(j = 1..i only for the chain)",
                          correction_check=ind))
 
-    c17 = rows_identical(stack, lambda i: blocks.printed_rows("(17)", stack, i),
-                         lambda i: [stack.closed_loop(i)[s] for s in stack.x1(i)], label="(17a)+(18)",
-                         free_of=lambda i: stack.state(i) + (robot(stack.leader(i)).v, robot(stack.leader(i)).w))
+    # Every rows_identical below compares PAIR expressions; robot i's rows are their renaming
+    # (decided once per substitution class, see formation_verify.proof.rows_identical).
+    cl_pair = stack.pair_closed_loop()
+    x1_pair = [cl_pair[s] for s in KINEMATIC.x1]
+    c17 = rows_identical(stack, blocks.printed_rows("(17)"), x1_pair, label="(17a)+(18)",
+                         free=tuple(KINEMATIC.error_state) + (P.vL, P.wL))
     out.append(claim("P31.eq17-18", ["(16)", "(17)", "(18)"], f"{BLOCKS['(17)']['text']}; {BLOCKS['(18)']['text']}",
                      c17, correction="(17)-(18) with cos(e_ith + dth) - 1 and sin(e_ith + dth) in Psi",
                      correction_check=fix16))
 
-    c17b = rows_identical(stack, lambda i: blocks.printed_rows("(17b)", stack, i),
-                          lambda i: [stack.closed_loop(i)[robot(i).e_th]], label="(17b)")
+    c17b = rows_identical(stack, blocks.printed_rows("(17b)"), [cl_pair[P.e_th]], label="(17b)")
     out.append(claim("P31.eq17b", ["(17b)"], BLOCKS["(17b)"]["text"], c17b))
 
-    zero_th = {robot(i).e_th: 0 for i in stack.robots}
-    psi0 = all_hold([identical(sp.Matrix(blocks.psi_rows("(18)", stack, i)).xreplace(zero_th), sp.zeros(2, 1),
-                               label=f"Psi rows of robot {i} at e_th = 0") for i in stack.robots],
-                    label="Psi(t, e_x, e_y, 0)")
+    psi0 = sh.psi_vanishes(stack, blocks.psi_rows("(18)"), name="Psi", label="Psi(t, e_x, e_y, 0)")
     out.append(claim("P31.psi-vanishes", ["(18)"], "Note that Psi(t, e_x, e_y, 0) == 0", psi0))
 
-    c20 = rows_identical(stack, lambda i: [a + b for a, b in zip(blocks.printed_rows("(20)", stack, i),
-                                                                blocks.printed_rows("(20)g", stack, i))],
-                         lambda i: [stack.closed_loop(i)[s] for s in stack.x1(i)], label="f1 (20) + g (20)")
+    c20 = rows_identical(stack, [a + b for a, b in zip(blocks.printed_rows("(20)"), blocks.printed_rows("(20)g"))],
+                         x1_pair, label="f1 (20) + g (20)")
     out.append(claim("P31.eq20", ["(20)"], f"{BLOCKS['(20)']['text']}; {BLOCKS['(20)g']['text']}", c20,
                      correction="(20) with Psi corrected for dth as in (16)",
                      correction_check=fix16))
-    f1_printed = rows_identical(stack, lambda i: blocks.printed_rows("(20)", stack, i), lambda i: f1_rows(stack, i),
+    f1_printed = rows_identical(stack, blocks.printed_rows("(20)"), pair_f1_rows(KINEMATIC),
                                 label="f1 (20) vs derived x1 rows at x2 = 0")
     out.append(claim("P31.W0", ["(20)"], "W(t, 0) = w_0(t) I, so f1 is (20)", f1_printed))
 
@@ -123,7 +121,7 @@ def claims(ctx, earlier=None) -> list:
                      identical(-P.c2 * P.e_x**2, dV, free=[P.e_x, P.e_y, P.w0], label="printed V' - derived V'"),
                      expressions={"dV": dV}))
     out.append(claim("P31.eq36-37", ["(21)", "(36)", "(37)"], "A1 holds with (21), c1 = 2 and c2 = eta = 1",
-                     quadratic_constants(quadratic_diagonal(V, [P.e_x, P.e_y]) * spec.robots, 2, 1, 1)))
+                     quadratic_constants(quadratic_diagonal(V, [P.e_x, P.e_y]), 2, 1, 1)))
 
     gains = ctx.gain_values()
     out.append(claim("P31.A2-vanish", ["(20)", "(38)"], "A2: x2 = 0 implies g = 0", sh.g_vanishes(stack)))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify import blocks
-from formation_verify.symbolic.cascade import f1_rows, g_rows, pair_f1
+from formation_verify.symbolic.cascade import pair_f1, pair_f1_rows, pair_g_rows
 from formation_verify.claims import Check, REFUTED, VERIFIED, claim, hurwitz, identical, positive_definite
 from formation_verify.lyapunov import derivative_along, quadratic_constants, quadratic_diagonal
 from formation_verify.paper import BLOCKS, PRINTED, printed, read, read_vector, texts
@@ -73,34 +73,32 @@ def claims(ctx, earlier=None) -> list:
                          correction=f"{kind}_i = {kind}_0 + the sum of e_j{kind} over the path from R1 to Ri",
                          correction_check=ind))
 
-    derived_x1 = lambda i: [stack.closed_loop(i)[s] for s in stack.x1(i)]  # noqa: E731
-    own_w = lambda i: {robot(i).w: stack.velocity_definition(i)[robot(i).w]}  # noqa: E731
-    free_of = lambda i: stack.state(i) + (robot(stack.leader(i)).v, robot(stack.leader(i)).w)  # noqa: E731
-    c28 = rows_identical(stack, lambda i: [r.xreplace(own_w(i)) for r in blocks.printed_rows("(28)", stack, i)],
-                         derived_x1, label="(28)+(29) as printed", free_of=free_of)
-    c28_fix = rows_identical(stack, lambda i: [r.xreplace(own_w(i)) for r in
-                                               blocks.printed_rows("(28)", stack, i, psi_order=SWAPPED_29)],
+    # Every rows_identical below compares PAIR expressions; robot i's rows are their renaming
+    # (decided once per substitution class, see formation_verify.proof.rows_identical).
+    cl_pair = stack.pair_closed_loop()
+    derived_x1 = [cl_pair[s] for s in DYNAMIC.x1]
+    own_w = {P.w: stack.pair_velocity_recursion()[P.w]}  # W(t, e_w): the robot's own w_i = e_iw + w_(i-1)
+    free = tuple(DYNAMIC.error_state) + (P.vL, P.wL)
+    c28 = rows_identical(stack, [r.xreplace(own_w) for r in blocks.printed_rows("(28)")],
+                         derived_x1, label="(28)+(29) as printed", free=free)
+    c28_fix = rows_identical(stack, [r.xreplace(own_w) for r in blocks.printed_rows("(28)", psi_order=SWAPPED_29)],
                              derived_x1, label="(28) with Psi2 = [(Cos e_th - I) v; 0; Sin e_th v]")
     out.append(claim("P32.eq28-29", ["(27)", "(28)", "(29)"], f"{BLOCKS['(28)']['text']}; {BLOCKS['(29)']['text']}",
                      c28, correction="Psi2 = [(Cos e_th - I) v; 0_(n x 1); Sin e_th v] in the state order "
                                      "[e_x; e_v; e_y] of (28)",
                      correction_check=c28_fix))
-    zero_th = lambda i: {robot(i).e_th: 0}  # noqa: E731
-    psi0 = all_hold([identical(sp.Matrix(blocks.psi_rows("(29)", stack, i)).xreplace(zero_th(i)), sp.zeros(3, 1),
-                               label=f"Psi2 rows of robot {i} at e_th = 0") for i in stack.robots],
-                    label="Psi2(t, e_v, 0)")
+    psi0 = sh.psi_vanishes(stack, blocks.psi_rows("(29)"), name="Psi2", label="Psi2(t, e_v, 0)")
     out.append(claim("P32.psi2-vanishes", ["(29)"], "We also remark that Psi2(t, e_v, 0) == 0", psi0))
 
-    x2_rows = lambda i: [stack.closed_loop(i)[s] for s in stack.x2(i)]  # noqa: E731
+    x2_rows = [cl_pair[s] for s in DYNAMIC.x2]
     out.append(claim("P32.eq30", ["(30)"], BLOCKS["(30)"]["text"],
-                     rows_identical(stack, lambda i: blocks.printed_rows("(30)", stack, i), x2_rows, label="(30)")))
+                     rows_identical(stack, blocks.printed_rows("(30)"), x2_rows, label="(30)")))
     out.append(claim("P32.eq31", ["(31)"], BLOCKS["(31)"]["text"] + ", UGES for c5i, c6i > 0",
-                     all_hold([rows_identical(stack, lambda i: blocks.printed_rows("(31)", stack, i), x2_rows,
-                                              label="(31)"),
+                     all_hold([rows_identical(stack, blocks.printed_rows("(31)"), x2_rows, label="(31)"),
                                hurwitz(sp.Matrix([[0, -1], [P.c5, -P.c6]]), label="[[0, -1], [c5, -c6]]")],
                               label="f2")))
     out.append(claim("P32.eq32", ["(32)"], BLOCKS["(32)"]["text"],
-                     rows_identical(stack, lambda i: blocks.printed_rows("(32)", stack, i), lambda i: f1_rows(stack, i),
+                     rows_identical(stack, blocks.printed_rows("(32)"), pair_f1_rows(DYNAMIC),
                                     label="f1 (32) vs derived x1 rows at x2 = 0")))
     Bm = sp.Matrix([[P.w0], [0]])
     out.append(claim("P32.BtB", ["(32)"], "B(t, 0) = [I; 0] w_0(t), hence B(t, 0)^T B(t, 0) = w_0(t)^2 I",
@@ -114,8 +112,8 @@ def claims(ctx, earlier=None) -> list:
     shape_check = (Check(REFUTED, f"lower-left block -B(t, e_w) + B(t, 0) has shape {printed_bottom.shape}, "
                                   f"the state needs (1, 2) (n = 1); the block matrix is ill-formed")
                    if printed_bottom.shape != (1, 2) else Check(VERIFIED, "shapes consistent"))
-    corrected_g = lambda i: [r.xreplace(own_w(i)) for r in _corrected_g_rows(stack, i)]  # noqa: E731
-    g_fix = rows_identical(stack, corrected_g, lambda i: g_rows(stack, i),
+    corrected_g = [r.xreplace(own_w) for r in _corrected_g_rows()]
+    g_fix = rows_identical(stack, corrected_g, pair_g_rows(DYNAMIC),
                            label="g with -(B(t, e_w) - B(t, 0))^T, Psi2 corrected")
     out.append(claim("P32.g", ["(32)"], BLOCKS["(32)g"]["text"], shape_check,
                      correction="g(t, x) = [[0, B(t, e_w) - B(t, 0)], [-(B(t, e_w) - B(t, 0))^T, 0]] x1 + Psi2, "
@@ -142,11 +140,12 @@ def claims(ctx, earlier=None) -> list:
                                 "for every C3 > 0 (the printed V does only when C3 = I; the paper's C3 = diag{12, 17, ...})",
                      correction_check=identical(-P.c4 * P.e_v**2, dVfix, label="V' of the corrected V"),
                      expressions={"dV": dV, "dV_corrected": dVfix}))
-    c3s = [spec.gains.of("c3", i) for i in range(1, spec.robots + 1)]
+    # the constants depend on the set of c3i only: one entry per distinct value (in robot order)
+    c3s = list(dict.fromkeys(spec.gains.of("c3", i) for i in range(1, spec.robots + 1)))
     M = sp.Max(*c3s, 1)   # the printed constants: c2 = max{c3i, 1}, c1 = 2 c2 / min{c3i, 1}
     mm = sp.Min(*c3s, 1)
 
-    def stacked_diagonal(V):  # V's Hessian diagonal for every robot, with this set-up's c3i
+    def stacked_diagonal(V):  # V's Hessian diagonal for each distinct c3i of this set-up
         return [d.subs(P.c3, c3) for c3 in c3s for d in quadratic_diagonal(V, x1)]
     out.append(claim("P32.eq36-37", ["(33)", "(36)", "(37)"],
                      "(36), (37) hold with c2 = max{c3i, 1}, eta = 1, c1 = 2 c2 / min{c3i, 1}",
@@ -171,9 +170,8 @@ def claims(ctx, earlier=None) -> list:
     return out
 
 
-def _corrected_g_rows(stack, i):
-    """g of (32) with the transpose restored and Psi2 in the corrected order, robot i."""
-    r = robot(i)
-    dW = r.w - P.w0  # B(t, e_w) - B(t, 0) = [W(t, e_w) - w_0 I; 0]
-    psi = blocks.psi_rows("(29)", stack, i, order=SWAPPED_29)
-    return [dW * r.e_y + psi[0], psi[1], -dW * r.e_x + psi[2]]
+def _corrected_g_rows() -> list[sp.Expr]:
+    """The pair's rows of g of (32) with the transpose restored and Psi2 in the corrected order."""
+    dW = P.w - P.w0  # B(t, e_w) - B(t, 0) = [W(t, e_w) - w_0 I; 0]
+    psi = blocks.psi_rows("(29)", order=SWAPPED_29)
+    return [dW * P.e_y + psi[0], psi[1], -dW * P.e_x + psi[2]]

@@ -18,7 +18,7 @@ from formation_verify.models import RobotModel, get_model
 from formation_verify.symbolic import pair as _pair
 from formation_verify.symbolic.symbols import PAIR, declared_gain_names, gain_symbol
 
-__all__ = ["RobotSymbols", "robot", "Stack"]
+__all__ = ["RobotSymbols", "robot", "Stack", "SubstitutionClass"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,43 @@ def robot(i: int) -> RobotSymbols:
     real = lambda name: sp.Symbol(name, real=True)  # noqa: E731
     return RobotSymbols(i, real(f"e_{i}x"), real(f"e_{i}y"), real(f"e_{i}th"), real(f"e_{i}v"),
                         real(f"e_{i}w"), real(f"v_{i}"), real(f"w_{i}"))
+
+
+@dataclass(frozen=True)
+class SubstitutionClass:
+    """Robots whose rows are the pair's under the same non-injective part of the renaming.
+
+    Robot i's renaming rho_i (:meth:`Stack.renaming`) factors as ``rho_i = sigma_i o tau``:
+    ``tau`` (this class's :attr:`substitution`) substitutes the heading offset dth by the
+    robots' common exact value of (13c) (``dth = None``: dth stays a symbol, renamed
+    ``dth_i``) and, for followers of R0 (``root_leader``), the leader's velocities
+    v_L, w_L by the reference's v_0, w_0; ``sigma_i`` (:meth:`Stack.robot_renaming`) renames
+    the remaining pair symbols to robot i's (and its leader's) symbols, one-to-one, onto
+    symbols with the same assumptions (real / positive) that occur in no pair expression.
+    """
+
+    dth: sp.Expr | None
+    root_leader: bool
+    robots: tuple[int, ...]
+
+    @property
+    def representative(self) -> int:
+        """The smallest robot of the class (classes are ordered by it)."""
+        return self.robots[0]
+
+    @property
+    def substitution(self) -> dict[sp.Symbol, sp.Expr]:
+        """tau: pair symbol -> the value shared by every robot of the class."""
+        out: dict[sp.Symbol, sp.Expr] = {}
+        if self.dth is not None:
+            out[PAIR.dth] = self.dth
+        if self.root_leader:
+            out[PAIR.vL], out[PAIR.wL] = PAIR.v0, PAIR.w0
+        return out
+
+    def pair(self, expr: sp.Expr) -> sp.Expr:
+        """tau(expr): a pair expression with this class's shared values substituted."""
+        return sp.sympify(expr).xreplace(self.substitution)
 
 
 class Stack:
@@ -124,6 +161,43 @@ class Stack:
         m[PAIR.dy] = sp.Symbol(f"dy_{i}", real=True)
         return m
 
+    def class_key(self, i: int) -> tuple[sp.Expr | None, bool]:
+        """(exact dth of robot i or None when it is kept symbolic, whether its leader is R0)."""
+        return (self._dth[i] if i in self._dth else None, self.leader(i) == 0)
+
+    def classes(self) -> tuple[SubstitutionClass, ...]:
+        """The robots grouped by :meth:`class_key`, ordered by their smallest robot (one pass, O(n))."""
+        def build():
+            groups: dict[tuple, list[int]] = {}
+            for i in self.robots:
+                groups.setdefault(self.class_key(i), []).append(i)
+            return tuple(SubstitutionClass(k[0], k[1], tuple(v)) for k, v in groups.items())
+        return self.memo("classes", build)
+
+    def class_of(self, i: int) -> SubstitutionClass:
+        """The substitution class of robot i."""
+        index = self.memo("class_index", lambda: {r: c for c in self.classes() for r in c.robots})
+        return index[i]
+
+    def robot_renaming(self, i: int) -> dict[sp.Symbol, sp.Expr]:
+        """sigma_i: robot i's renaming without its class's substitution (symbol -> symbol, one-to-one)."""
+        def build():
+            tau = self.class_of(i).substitution
+            return {k: v for k, v in self.renaming(i).items() if k not in tau}
+        return self.memo(("robot_renaming", i), build)
+
+    def rename(self, expr: sp.Expr, i: int) -> sp.Expr:
+        """sigma_i(expr) for an expression of robot i's class (``class.pair(e)``): equals ``instantiate(e, i)``."""
+        return sp.sympify(expr).xreplace(self.robot_renaming(i))
+
+    def pair_closed_loop(self) -> dict[sp.Symbol, sp.Expr]:
+        """The pair's closed loop (16)/(27): error symbol -> right-hand side, in pair symbols."""
+        return _pair.closed_loop(self.robot_model).rhs
+
+    def pair_velocity_recursion(self) -> dict[sp.Symbol, sp.Expr]:
+        """The pair's one-step recursion (15)/(24): {PAIR.v: .., PAIR.w: ..} in the leader's v_L, w_L."""
+        return self.robot_model.velocity_recursion()
+
     def instantiate(self, expr: sp.Expr, i: int) -> sp.Expr:
         """A pair expression, rewritten for robot i of this tree."""
         return sp.sympify(expr).xreplace(self.renaming(i))
@@ -131,15 +205,14 @@ class Stack:
     def closed_loop(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         """Derived closed-loop rows of robot i: (16) or (27), instantiated."""
         if i not in self._closed:
-            ed = _pair.closed_loop(self.robot_model)
             ren = self.renaming(i)
-            self._closed[i] = {ren[s]: e.xreplace(ren) for s, e in ed.rhs.items()}
+            self._closed[i] = {ren[s]: e.xreplace(ren) for s, e in self.pair_closed_loop().items()}
         return self._closed[i]
 
     def velocity_definition(self, i: int) -> dict[sp.Symbol, sp.Expr]:
         """Robot i's own velocities in terms of its leader's: the model's recursion, (15) or (24)."""
         r = robot(i)
-        rec = self.robot_model.velocity_recursion()
+        rec = self.pair_velocity_recursion()
         return {r.w: self.instantiate(rec[PAIR.w], i), r.v: self.instantiate(rec[PAIR.v], i)}
 
     def x2_zero(self, i: int) -> dict[sp.Symbol, sp.Expr]:
