@@ -52,6 +52,11 @@ class ProofContext:
         g = self.spec.gains
         return {robot(i).gains[name]: g.of(name, i) for name in g.names for i in range(1, self.spec.robots + 1)}
 
+    def gains_of(self, i: int) -> dict[str, sp.Expr]:
+        """Robot i's exact gain values by name (``c1`` -> ...)."""
+        g = self.spec.gains
+        return {name: g.of(name, i) for name in g.names}
+
     @property
     def v0(self) -> sp.Expr:
         return self.spec.reference.v0_expr

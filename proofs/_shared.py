@@ -171,8 +171,10 @@ def psi_vanishes(stack, psi: list, *, name: str, label: str) -> Check:
     return Check(VERIFIED, f"{label}: all {stack.n} checks verified{class_note(stack)}")
 
 
-def growth_check(stack, gains) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
+def growth_check(stack, gains_of) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
     """(38) with explicit theta1, theta2 for this tree and these gains, plus the lemmas used.
+
+    ``gains_of(i)``: robot i's gain values by name (:meth:`formation_verify.proof.ProofContext.gains_of`).
 
     The majorant of |g|_1 is accumulated along the tree in one pass
     (:func:`~formation_verify.symbolic.cascade.growth_majorant`, one majorization per
@@ -182,10 +184,13 @@ def growth_check(stack, gains) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
     lem = all_hold(lemmas, label="lemmas |sin x| <= |x|, |cos x - 1| <= |x|")
     if lem.verdict != VERIFIED:
         return lem, None, None
-    gm = growth_majorant(stack, gains)
+    gm = growth_majorant(stack, gains_of)
+
+    def gains(robots):
+        return {robot(i).gain(name): v for i in robots for name, v in gains_of(i).items()}
     if gm.failed is not None:
         i, j = gm.failed
-        row = sp.expand(deviation_rows(stack, i)[j].xreplace(gains))
+        row = sp.expand(deviation_rows(stack, i)[j].xreplace(gains([i])))
         k = (i - 1) * len(stack.x1(i)) + j  # the row's index among all robots' rows, robot by robot
         out, th1, th2 = (Check(INCONCLUSIVE, f"row {k} of g has a factor outside the bound table: {sp.sstr(row)}"),
                          None, None)
@@ -194,7 +199,8 @@ def growth_check(stack, gains) -> tuple[Check, sp.Expr | None, sp.Expr | None]:
     if out.verdict == INCONCLUSIVE and "degree" in out.evidence:
         x1 = [s for i in stack.robots for s in stack.x1(i)]
         x2 = [s for i in stack.robots for s in stack.x2(i)]
-        raw = [g.xreplace(gains) for i in stack.robots for g in g_rows(stack, i)]
+        values = gains(stack.robots)
+        raw = [g.xreplace(values) for i in stack.robots for g in g_rows(stack, i)]
         return superlinear_witness(raw, x1, x2), None, None
     return out, th1, th2
 

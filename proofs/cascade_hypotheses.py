@@ -25,6 +25,7 @@ from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, clai
 from formation_verify.proof import all_hold
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.cascade import f1_rows, f2_rows
+from formation_verify.symbolic.stacked import robot
 from formation_verify.symbolic.symbols import PAIR
 
 from formation_verify.proofs import _shared as sh
@@ -49,7 +50,6 @@ def claims(ctx, earlier=None) -> list:
     model, spec, stack = ctx.robot_model, ctx.spec, ctx.stack
     eq = model.equations
     tag = f"CAS.{model.name}"
-    gains = ctx.gain_values()
     out = []
     ed = pair.open_loop(model)
     out.append(claim(f"{tag}.errors-autonomous", [eq.get("open_loop", "?")],
@@ -59,17 +59,28 @@ def claims(ctx, earlier=None) -> list:
     out.append(claim(f"{tag}.cascade", [eq.get("heading", "?"), "(4)"], "f2 does not depend on x1",
                      sh.cascade_check(stack)))
     out.append(claim(f"{tag}.A2-vanish", ["(38)"], "A2: x2 = 0 implies g = 0", sh.g_vanishes(stack)))
-    f1_checks, f2_checks = [], []
+    # Robots with the same substitution class and gain values have f1, f2 rows that are one pair
+    # expression under a one-to-one renaming (argument: formation_verify.proof.rows_identical), so
+    # each such group is checked once, on its smallest robot, and stands for all of its robots.
+    groups: dict = {}
     for i in stack.robots:
+        groups.setdefault((stack.class_key(i), tuple(sorted(ctx.gains_of(i).items(), key=str))), []).append(i)
+    decided: dict[int, tuple] = {}
+    for members in groups.values():
+        i = members[0]
+        gains = {robot(i).gain(name): v for name, v in ctx.gains_of(i).items()}
         rows = [r.xreplace(gains) for r in f1_rows(stack, i)]
         lin, J = _linear_matrix(rows, stack.x1(i), label=f"f1 of robot {i}")
         if J is not None and (J.diff(PAIR.w0).has(PAIR.w0) or J.free_symbols - {PAIR.w0}):
             lin = Check(REFUTED, f"f1 of robot {i} is not affine in w_0 with constant coefficients: {sp.sstr(J)}")
-        f1_checks.append((lin, J))
         lin2, J2 = _linear_matrix([r.xreplace(gains) for r in f2_rows(stack, i)], stack.x2(i),
                                   label=f"f2 of robot {i}")
-        f2_checks.append(lin2 if J2 is None else all_hold([lin2, hurwitz(J2, label=f"f2 of robot {i}")],
-                                                          label=f"Sigma2 of robot {i}"))
+        f2 = lin2 if J2 is None else all_hold([lin2, hurwitz(J2, label=f"f2 of robot {i}")],
+                                              label=f"Sigma2 of robot {i}")
+        for k in members:
+            decided[k] = ((lin, J), f2)
+    f1_checks = [decided[i][0] for i in stack.robots]
+    f2_checks = [decided[i][1] for i in stack.robots]
     out.append(claim(f"{tag}.f1-form", [eq.get("nominal", "?")],
                      "f1 = (A0 + w_0 A1) x1: linear in x1, affine in w_0",
                      all_hold([c for c, _ in f1_checks], label="f1 rows")))
@@ -85,7 +96,7 @@ def claims(ctx, earlier=None) -> list:
                           label=f"Sigma1 with constant w_0 = {w0} is Hurwitz (LTI, so UGES)") if mats else \
             Check(REFUTED, "f1 is not of the form (A0 + w_0 A1) x1")
     out.append(claim(f"{tag}.sigma1", [eq.get("nominal", "?")], "Sigma1: x1' = f1(t, x1) is UGES", sigma1))
-    growth, th1, th2 = sh.growth_check(stack, gains)
+    growth, th1, th2 = sh.growth_check(stack, ctx.gains_of)
     out.append(claim(f"{tag}.A2-growth", ["(38)"], "A2: |g| <= theta1(|x2|) + theta2(|x2|) |x1|", growth,
                      expressions={"theta1": th1, "theta2": th2}))
     out.append(claim(f"{tag}.gains", [eq.get("controller", "?")], "gains and parameters positive",

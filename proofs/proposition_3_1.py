@@ -123,9 +123,8 @@ def claims(ctx, earlier=None) -> list:
     out.append(claim("P31.eq36-37", ["(21)", "(36)", "(37)"], "A1 holds with (21), c1 = 2 and c2 = eta = 1",
                      quadratic_constants(quadratic_diagonal(V, [P.e_x, P.e_y]), 2, 1, 1)))
 
-    gains = ctx.gain_values()
     out.append(claim("P31.A2-vanish", ["(20)", "(38)"], "A2: x2 = 0 implies g = 0", sh.g_vanishes(stack)))
-    growth, th1, th2 = sh.growth_check(stack, gains)
+    growth, th1, th2 = sh.growth_check(stack, ctx.gains_of)
     out.append(claim("P31.A2-growth", ["(38)"],
                      "A2: Psi and W(t, e_th) - W(t, 0) are linear in [e_x, e_y], so |g| <= theta1(|x2|) + "
                      "theta2(|x2|)|x1|", growth, expressions={"theta1": th1, "theta2": th2}))

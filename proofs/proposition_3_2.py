@@ -154,8 +154,7 @@ def claims(ctx, earlier=None) -> list:
                      "the corrected V = 1/2 [e_x^T C3 e_x + e_y^T C3 e_y + |e_v|^2] satisfies (36), (37) with the same constants",
                      quadratic_constants(stacked_diagonal(Vfix), 2 * M / mm, M, 1, label="corrected V")))
 
-    gains = ctx.gain_values()
-    growth, th1, th2 = sh.growth_check(stack, gains)
+    growth, th1, th2 = sh.growth_check(stack, ctx.gains_of)
     out.append(claim("P32.A2-growth", ["(38)"], "A2: Psi2 is linear in [e_x, e_v, e_y] and bounded in t, "
                      "so |g| <= theta1(|x2|) + theta2(|x2|)|x1|", growth,
                      expressions={"theta1": th1, "theta2": th2}))

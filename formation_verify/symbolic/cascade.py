@@ -12,10 +12,10 @@ needs for (38), with the tree's accumulated gains.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from fractions import Fraction
 from functools import lru_cache
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
+import flint
 import sympy as sp
 
 from formation_verify.bounds import B_MU, R, S, majorize
@@ -200,7 +200,8 @@ _Poly = dict
 
 
 def _number(c: sp.Expr):
-    return Fraction(int(c.p), int(c.q)) if c.is_Rational else c
+    """Exact coefficient: a flint rational when rational (fast), else the sympy number itself."""
+    return flint.fmpq(int(c.p), int(c.q)) if c.is_Rational else c
 
 
 def _padd(acc: _Poly, p: _Poly, scale=1) -> None:
@@ -240,7 +241,7 @@ def _compose(terms, entries: Sequence[_Poly | None]) -> _Poly | None:
 
 def _to_expr(p: _Poly) -> sp.Expr:
     def num(c):
-        return sp.Rational(c.numerator, c.denominator) if isinstance(c, Fraction) else sp.sympify(c)
+        return sp.Rational(int(c.p), int(c.q)) if isinstance(c, flint.fmpq) else sp.sympify(c)
     return sp.expand(sp.Add(*(num(c) * R**a * S**b * B_MU**e for (a, b, e), c in p.items() if c != 0)))
 
 
@@ -253,7 +254,7 @@ class GrowthMajorant:
     failed: tuple[int, int] | None
 
 
-def growth_majorant(stack: Stack, gains: Mapping[sp.Symbol, sp.Expr]) -> GrowthMajorant:
+def growth_majorant(stack: Stack, gains_of: Callable[[int], Mapping[str, sp.Expr]]) -> GrowthMajorant:
     """The majorant of |g|_1 over the whole tree: what :func:`bound_table` + ``majorize`` of every
     robot's :func:`deviation_rows` + their sum give, in one pass in O(n).
 
@@ -265,7 +266,7 @@ def growth_majorant(stack: Stack, gains: Mapping[sp.Symbol, sp.Expr]) -> GrowthM
     the leader (|w_L - w_0|, |v_L - v_0|) and of the robot itself as placeholders. Down the
     tree only the entries are propagated: polynomials in (|x1|, |x2|, b_mu) with exact
     numeric coefficients, of a size that does not grow with n; the row majorants are
-    accumulated into one such polynomial.
+    accumulated into one such polynomial. ``gains_of(i)``: robot i's gain values by name.
     """
     model = stack.robot_model
     atoms = deviation_atoms(model)
@@ -274,7 +275,8 @@ def growth_majorant(stack: Stack, gains: Mapping[sp.Symbol, sp.Expr]) -> GrowthM
     groups: dict = {}
 
     def group(i: int):
-        gk = tuple(gains.get(robot(i).gain(n)) for n in names)
+        values = gains_of(i)
+        gk = tuple(values.get(n) for n in names)
         key = (stack.class_key(i), gk)
         if key not in groups:
             cls = stack.class_of(i)
