@@ -128,7 +128,10 @@ def deviation_form(expr: sp.Expr, stack: Stack, i: int) -> sp.Expr:
 
 
 def bound_table(stack: Stack, gains: dict) -> dict[sp.Symbol, sp.Expr]:
-    """Majorants of every atom of the deviation form, accumulated down the tree.
+    """Majorants of every atom of the deviation form, accumulated down the tree, robot by robot.
+
+    The definition that :func:`growth_majorant` computes in one pass (the proofs use that one;
+    this symbolic table is kept as its reference and for inspecting a small tree).
 
     |w_k - w_0| <= SW_k |x2| and |v_k - v_0| <= SV_k |x1| follow from the one-step
     recursions (15)/(24) by majorizing them in topological order.

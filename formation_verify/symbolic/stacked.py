@@ -3,8 +3,13 @@
 Robot i's rows of the stacked systems (17)-(18), (28)-(30) are the pair's closed loop
 (16)/(27) with the pair's symbols renamed to robot i's and its leader's; the leader's
 velocities v_L(i), w_L(i) stay symbols ``v_k, w_k`` tied by the one-step recursions
-(15)/(24) (``velocity_definitions``). Nothing grows with the depth of the tree, so
-building and checking 1000 robots costs 1000 small expressions.
+(15)/(24) (``velocity_definitions``). Nothing grows with the depth of the tree.
+
+Checks that hold robot by robot are decided once per :class:`SubstitutionClass`: robot i's
+renaming is the class's substitution (the exact heading offset, R0 as leader) followed by
+a one-to-one renaming of symbols, so a statement about pair expressions decided for the
+class is decided for each of its robots (:func:`formation_verify.proof.rows_identical`).
+A chain with equal offsets has two classes, whatever its length.
 """
 from __future__ import annotations
 
