@@ -6,10 +6,10 @@ Every measurement is a fresh process (cold caches, nothing shared between runs),
 figures are what a user sees. For each command and size it prints the wall-clock time, the
 peak resident memory of the process tree (``wait4``'s ``ru_maxrss``, which covers the
 forked workers that ``prove --model all`` uses), and the growth exponent
-``log(t2 / t1) / log(n2 / n1)`` between successive sizes and between the smallest and the
+``log(t2 / t1) / log(n2 / n1)`` of CPU time between successive sizes and between the smallest and the
 largest (1 = linear; a fixed start-up cost makes it smaller). ``prove`` is also measured
 per model through the library (``formation_verify.proofs.prove`` on a chain), with peak
-traced Python memory (``tracemalloc``).
+peak resident memory (and, with ``--tracemalloc``, the peak of traced Python allocations).
 
 The acceptance target of issue 14: at 10 000 robots each command under 60 s and 4 GB on the
 project's 2-core machine, growth from 1000 to 10 000 at most n log n.
@@ -48,14 +48,15 @@ LIBRARY: dict[str, str] = {
 
 _CHILD = r"""
 import json, resource, sys, time, tracemalloc
-n, model, code = int(sys.argv[1]), sys.argv[2], sys.argv[3]
-tracemalloc.start()
-t0 = time.perf_counter()
+n, model, code, traced = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4] == "1"
+if traced:
+    tracemalloc.start()
+t0, c0 = time.perf_counter(), time.process_time()
 scope = {"n": n, "model": model}
 exec(code, scope)
-dt = time.perf_counter() - t0
-_, peak = tracemalloc.get_traced_memory()
-print(json.dumps({"seconds": dt, "traced_peak_mb": peak / 2**20,
+dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+peak = tracemalloc.get_traced_memory()[1] / 2**20 if traced else None
+print(json.dumps({"seconds": dt, "cpu_seconds": cpu, "traced_peak_mb": peak,
                   "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
@@ -66,20 +67,22 @@ def _env() -> dict[str, str]:
     return env
 
 
-def run_cli(argv: list[str]) -> tuple[float, float, int]:
-    """(seconds, peak RSS of the process tree in MB, exit status) of one CLI run."""
+def run_cli(argv: list[str]) -> tuple[float, float, float, int]:
+    """(wall seconds, CPU seconds and peak RSS in MB of the process tree, exit status) of one CLI run."""
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "formation_verify", *argv], cwd=ROOT, env=_env(),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
     dt = time.perf_counter() - t0
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return dt, usage.ru_maxrss / 1024, proc.returncode
+    return dt, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024, proc.returncode
 
 
-def run_library(code: str, n: int, model: str) -> dict:
-    """Time (excluding interpreter start and imports) and peak memory of one library call."""
-    res = subprocess.run([sys.executable, "-c", _CHILD, str(n), model, code], cwd=ROOT, env=_env(),
+def run_library(code: str, n: int, model: str, traced: bool = False) -> dict:
+    """Time (excluding interpreter start) and peak memory of one library call; ``traced``:
+    also the peak of traced Python allocations (tracemalloc, which slows sympy several-fold)."""
+    res = subprocess.run([sys.executable, "-c", _CHILD, str(n), model, code, "1" if traced else "0"],
+                         cwd=ROOT, env=_env(),
                          capture_output=True, text=True, check=True)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
@@ -100,31 +103,50 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 3000, 10000])
     ap.add_argument("--only", default=None, help="run only the entries whose name starts with this")
+    ap.add_argument("--baseline", type=int, default=10,
+                    help="library runs: also time this small size; the growth of t(n) - t(baseline), the "
+                         "part that depends on n, is printed too (0: off)")
+    ap.add_argument("--repeat", type=int, default=1, help="library runs: keep the fastest of this many runs")
+    ap.add_argument("--tracemalloc", action="store_true",
+                    help="library runs also report tracemalloc's peak (their times are then not comparable)")
     args = ap.parse_args(argv)
     sizes = sorted(args.sizes)
-    print(f"{'measurement':<34s} {'robots':>7s} {'seconds':>9s} {'peak MB':>9s}")
+    print(f"{'measurement':<34s} {'robots':>7s} {'seconds':>9s} {'CPU s':>9s} {'peak MB':>9s}")
+    print("(growth exponents are of CPU time, which a loaded machine disturbs less than wall time)")
     for name, make in CLI.items():
         if args.only and not name.startswith(args.only):
             continue
         times = []
         for n in sizes:
-            dt, mb, rc = run_cli(make(n))
-            times.append(dt)
-            print(f"{'CLI ' + name:<34s} {n:>7d} {dt:>9.2f} {mb:>9.0f}   exit {rc}")
+            dt, cpu, mb, rc = run_cli(make(n))
+            times.append(cpu)
+            print(f"{'CLI ' + name:<34s} {n:>7d} {dt:>9.2f} {cpu:>9.2f} {mb:>9.0f}   exit {rc}")
         if len(sizes) > 1:
             print(f"  growth exponent {_growth(sizes, times)}")
     for name, code in LIBRARY.items():
         if args.only and not name.startswith(args.only):
             continue
         for model in MODELS:
+            def best(n):
+                runs = [run_library(code, n, model, args.tracemalloc) for _ in range(max(1, args.repeat))]
+                return min(runs, key=lambda r: r["cpu_seconds"])
+            b = best(args.baseline) if args.baseline else None
+            base = b["cpu_seconds"] if b else None
+            if b:
+                print(f"{name + ' (' + model + ')':<34s} {args.baseline:>7d} {b['seconds']:>9.2f} {base:>9.2f}"
+                      f" {b['maxrss_mb']:>9.0f}   (baseline)")
             times = []
             for n in sizes:
-                r = run_library(code, n, model)
-                times.append(r["seconds"])
-                print(f"{name + ' (' + model + ')':<34s} {n:>7d} {r['seconds']:>9.2f} {r['maxrss_mb']:>9.0f}"
-                      f"   traced peak {r['traced_peak_mb']:.0f} MB")
+                r = best(n)
+                times.append(r["cpu_seconds"])
+                traced = "" if r["traced_peak_mb"] is None else f"   traced peak {r['traced_peak_mb']:.0f} MB"
+                print(f"{name + ' (' + model + ')':<34s} {n:>7d} {r['seconds']:>9.2f} {r['cpu_seconds']:>9.2f}"
+                      f" {r['maxrss_mb']:>9.0f}{traced}")
             if len(sizes) > 1:
                 print(f"  growth exponent {_growth(sizes, times)}")
+                marginal = [t - base for t in times] if base is not None else []
+                if marginal and min(marginal) > 0:
+                    print(f"  growth exponent of t(n) - t({args.baseline}) {_growth(sizes, marginal)}")
 
 
 if __name__ == "__main__":

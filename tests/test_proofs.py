@@ -299,3 +299,17 @@ def test_necessity_check_rejects_a_system_that_decays_without_excitation(monkeyp
     damped = {P.e_x: -P.c2 * P.e_x + P.w0 * P.e_y, P.e_y: -P.w0 * P.e_x - P.e_y}  # e_y damped: no PE needed
     monkeypatch.setattr(sh, "pair_f1", lambda model: damped)  # the f1 the checker reads
     assert sh.necessity_check("kinematic").verdict == "refuted"
+
+
+def test_psi_that_does_not_vanish_at_zero_heading_is_rejected(monkeypatch):
+    broken = copy.deepcopy(paper.BLOCKS)
+    broken["(18)"]["blocks"] = ("c1*e_th*e_y + v_L*cos(e_th)", "-c1*e_th*e_x + v_L*sin(e_th)")  # "- 1" dropped
+    monkeypatch.setattr(paper, "BLOCKS", broken)
+    from formation_verify import blocks
+    monkeypatch.setattr(blocks, "BLOCKS", broken)
+    from formation_verify.proofs import _shared as sh
+    from formation_verify.symbolic.stacked import Stack
+
+    stack = Stack([0, 1, 2], "kinematic", {1: 0, 2: 0, 3: 0})
+    c = sh.psi_vanishes(stack, blocks.psi_rows("(18)"), name="Psi", label="Psi(t, e_x, e_y, 0)")
+    assert c.verdict != "verified" and "robot 1" in c.evidence
