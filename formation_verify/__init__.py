@@ -1,12 +1,18 @@
 """formation-verify: machine-checked derivations and stability certificates for
 leader-follower formation control of unicycles (Dasdemir & Loria, IJC 87(9), 2014).
 
-The package attributes below load lazily, so the command line starts fast:
+The package attributes below load lazily, so the command line starts fast (``dir()``
+lists them, for tab completion):
 
 >>> import formation_verify as fv
+>>> spec = fv.load("formation.toml")                          # doctest: +SKIP
 >>> traj = fv.simulate(fv.scenarios.paper("kinematic"))      # doctest: +SKIP
 >>> claims = fv.prove(fv.paper_spec("dynamic"))              # doctest: +SKIP
->>> cert = fv.certify(fv.paper_spec("kinematic"))            # doctest: +SKIP
+>>> cert = fv.certify("formation.toml")                      # doctest: +SKIP
+>>> fig = fv.plots.plot_paths(traj)                          # doctest: +SKIP
+
+``simulate``, ``certify`` and ``prove`` take a config path, a Spec or a Scenario
+(:mod:`formation_verify.api`).
 """
 from __future__ import annotations
 
@@ -21,15 +27,18 @@ __version__ = "0.1.0"
 
 # attribute -> (module, name in it); name None means the module itself
 _LAZY = {
-    "simulate": ("formation_verify.simulation", "simulate"),
+    "load": ("formation_verify.api", "load"),
+    "simulate": ("formation_verify.api", "simulate"),
+    "certify": ("formation_verify.api", "certify"),
+    "prove": ("formation_verify.api", "prove"),
     "monte_carlo": ("formation_verify.simulation", "monte_carlo"),
     "scenarios": ("formation_verify.scenarios", None),
-    "prove": ("formation_verify.proofs", "prove"),
-    "certify": ("formation_verify.certification", "certify"),
+    "plots": ("formation_verify.report.plots", None),
     "paper_spec": ("formation_verify.spec", "paper_spec"),
     "chain_spec": ("formation_verify.spec", "chain_spec"),
     "load_spec": ("formation_verify.spec", "load_spec"),
     "spec_from_dict": ("formation_verify.spec", "spec_from_dict"),
+    "init_printing": ("formation_verify.symbolic.latex", "init_printing"),
 }
 
 __all__ = ["__version__", *_LAZY]
@@ -77,3 +86,8 @@ def __getattr__(name: str) -> Any:
     value = mod if attr is None else getattr(mod, attr)
     globals()[name] = value
     return value
+
+
+def __dir__() -> list[str]:
+    """The public API (lazy names included, for tab completion) and the module's dunders."""
+    return sorted(set(__all__) | {n for n in globals() if n.startswith("__")})

@@ -8,6 +8,7 @@ residual or counterexample, and ``inconclusive`` whenever sympy cannot decide.
 """
 from __future__ import annotations
 
+import html
 import random
 from dataclasses import dataclass, field, replace
 from enum import Enum
@@ -15,6 +16,8 @@ from itertools import combinations
 from typing import Any, Iterable, Mapping, Sequence
 
 import sympy as sp
+
+from formation_verify.symbolic.latex import latex
 
 __all__ = [
     "Verdict", "VERIFIED", "REFUTED", "CONDITIONAL", "INCONCLUSIVE", "VERDICTS",
@@ -171,6 +174,36 @@ class Claim:
             return True
         return self.verdict in (REFUTED, CONDITIONAL) and bool(self.correction_verified)
 
+    def _fields(self) -> list[tuple[str, str]]:
+        rows = [("statement", self.statement), ("evidence", self.evidence)]
+        for name in ("residual", "condition", "correction"):
+            if getattr(self, name) is not None:
+                rows.append((name, getattr(self, name)))
+        if self.correction is not None:
+            rows.append(("correction verified", "yes" if self.correction_verified else "no"))
+        if self.assumptions:
+            rows.append(("assumptions", ", ".join(self.assumptions)))
+        return rows
+
+    def _repr_html_(self) -> str:
+        """A notebook view: verdict, statement, full evidence, and the sympy expressions as LaTeX."""
+        head = (f"<b>{html.escape(self.id)}</b> {html.escape(' '.join(self.equations))}: "
+                f"<b>{html.escape(self.verdict.value)}</b>")
+        rows = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th><td style='text-align:left'>"
+                       f"{html.escape(str(v))}</td></tr>" for k, v in self._fields())
+        rows += "".join(f"<tr><th style='text-align:left'>{html.escape(str(k))}</th><td style='text-align:left'>"
+                        f"$${latex(v)}$$</td></tr>" for k, v in self.expressions.items())
+        return f"<div>{head}<table>{rows}</table></div>"
+
+    def _repr_latex_(self) -> str:
+        """The claim in LaTeX: a header line, then each sympy expression behind the verdict."""
+        def text(value: str) -> str:
+            return r"\text{" + "".join(_LATEX_ESCAPES.get(ch, ch) for ch in value) + "}"
+
+        lines = [text(f"{self.id} {' '.join(self.equations)}: {self.verdict.value}")]
+        lines += [text(f"{k}: ") + latex(v) for k, v in self.expressions.items()]
+        return "$\\displaystyle \\begin{array}{l}" + r" \\ ".join(lines) + r"\end{array}$"
+
     def as_json(self) -> dict[str, Any]:
         return {
             "id": self.id,
@@ -184,6 +217,11 @@ class Claim:
             "correction_verified": self.correction_verified,
             "assumptions": list(self.assumptions),
         }
+
+
+#: Characters that \\text{} needs escaped in :meth:`Claim._repr_latex_`.
+_LATEX_ESCAPES = {"_": r"\_", "%": r"\%", "&": r"\&", "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}",
+                  "^": r"\^{}", "~": r"\~{}", "\\": r"\textbackslash{}"}
 
 
 def claim(id: str, equations: Sequence[str], statement: str, check: Check, *,

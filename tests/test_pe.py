@@ -99,5 +99,5 @@ def test_mu_exact_at_period_multiples(tmp_path):
     assert exact and mu == pytest.approx(18 * np.pi)
     curve = mu_curve(w("3*sin(t)"), t, [1, 2 * sp.pi], grid=50)
     assert curve[1]["exact"] and not curve[0]["exact"]
-    png = plot_mu_curve(curve, tmp_path / "mu.png")
-    assert png.read_bytes()[:4] == b"\x89PNG"
+    fig = plot_mu_curve(curve, tmp_path / "mu.png")
+    assert fig.axes and (tmp_path / "mu.png").read_bytes()[:4] == b"\x89PNG"

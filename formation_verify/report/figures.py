@@ -1,7 +1,7 @@
 """Reproduction of the paper's Section 4: Figures 3-13, the PE and chain figures, and a comparison.
 
 :func:`reproduce` simulates the four runs of Section 4 (kinematic / dynamic, with and
-without the disturbance), writes the figures as PNGs and compares every outcome the
+without the disturbance), writes the figures as PNGs (Figures from :mod:`formation_verify.report.plots`) and compares every outcome the
 paper reports with numbers computed from the simulation (:func:`compare`).  Nothing
 is tuned to match the paper: the settings are the documented defaults of
 :mod:`formation_verify.scenarios`.
@@ -155,8 +155,8 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
     runs = paper_runs(progress)
     files: list[Path] = []
     first = KINEMATIC.name
-    files.append(plots.plot_paths(runs[first], out / "fig03_paths.png", windows=[(0.0, 10.0), (70.0, 80.0)],
-                                  title=f"Fig. 3 ({first})"))
+    files.append(plots.save(plots.plot_paths(runs[first], windows=[(0.0, 10.0), (70.0, 80.0)],
+                                         title=f"Fig. 3: {plots.setup_title(runs[first])}"), out / "fig03_paths.png"))
     spec = []
     number = 4
     for model in PAPER_MODELS:  # Figs 4-8 (first model), 9-13 (second): e_x, e_y, e_th; e_x, e_y disturbed
@@ -167,23 +167,24 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
     for name, traj, comp in spec:
         disturbed = bool(traj.scenario.disturbances)
         number = int(name[3:5])
-        title = f"Fig. {number}: {traj.scenario.model}, e_{comp}" + (" under disturbance" if disturbed else "")
+        title = f"Fig. {number}: e_{comp}, {plots.setup_title(traj)}"
         if disturbed:
             lim = 1.2 * float(np.max(np.abs(traj.errors[(traj.t >= 60) & (traj.t < 70), :, :2])))
-            files.append(plots.plot_errors(traj, comp, out / f"{name}.png", title=title + " (inset: 60-70 s)",
-                                           inset=(60.0, 70.0), inset_ylim=(-lim, lim)))
+            files.append(plots.save(plots.plot_errors(traj, comp, title=title + " (inset: 60-70 s)",
+                                                  inset=(60.0, 70.0), inset_ylim=(-lim, lim)), out / f"{name}.png"))
         else:
-            files.append(plots.plot_errors(traj, comp, out / f"{name}.png", title=title + " (inset: 0-10 s)",
-                                           inset=(0.0, 10.0)))
+            files.append(plots.save(plots.plot_errors(traj, comp, title=title + " (inset: 0-10 s)", inset=(0.0, 10.0)),
+                                out / f"{name}.png"))
     pe_duration = 40.0 if quick else 120.0
     pe = {w: simulate(_pe_scenario(w, pe_duration), progress=progress) for w in ("3", "0")}
-    files.append(plots.plot_pe([("w0 = 3 rad/s (PE)", pe["3"]), ("w0 = 0 (not PE)", pe["0"])],
-                               out / "pe_necessity.png", title=f"Necessity of persistent excitation ({_DEMO_MODEL})"))
+    files.append(plots.save(plots.plot_pe([("w0 = 3 rad/s (PE)", pe["3"]), ("w0 = 0 (not PE)", pe["0"])],
+                                      title=f"Necessity of persistent excitation ({_DEMO_MODEL} model, 5 robots, "
+                                            f"v0 = 15 m/s, {pe_duration:g} s)"), out / "pe_necessity.png"))
     sizes, duration = ((5, 20, 50), 10.0) if quick else ((5, 50, 500), 30.0)
     chains = {n: simulate(chain(n, _DEMO_MODEL, duration=duration).with_options(step=0.01, output_step=0.05), progress=progress)
               for n in sizes}
-    files.append(plots.plot_chain(chains, out / "chain.png",
-                                  title=f"Chains R0 -> R1 -> ... -> Rn ({_DEMO_MODEL}, {duration:g} s, seeded initial poses)"))
+    files.append(plots.save(plots.plot_chain(chains, title=f"Chains R0 -> R1 -> ... -> Rn ({_DEMO_MODEL} model, "
+                                                       f"{duration:g} s, seeded initial poses)"), out / "chain.png"))
     sensitivity = None
     if not quick:
         sensitivity = {}

@@ -1,14 +1,23 @@
-"""Every PNG plot of the toolkit (matplotlib, Agg backend).
+"""Every plot of the toolkit: computed results in, a matplotlib Figure out.
 
-Each function takes computed results and a path, writes one PNG and returns the path;
-nothing here computes: trajectories come from :mod:`formation_verify.simulation`, the
-mu(T) curve from :func:`formation_verify.certification.reference.mu_curve`, the gain grid from
-:func:`formation_verify.certification.sweep.sweep`.
+Nothing here computes: trajectories come from :mod:`formation_verify.simulation`, the
+mu(T) curve from :func:`formation_verify.certification.reference.mu_curve`, the gain grid
+from :func:`formation_verify.certification.sweep.sweep`.
 
-- simulated trajectories (:class:`~formation_verify.simulation.Trajectory`):
-  :func:`plot_errors`, :func:`plot_paths`, :func:`plot_overview`, :func:`plot_chain`, :func:`plot_pe`;
-- the PE constant mu(T) of (11): :func:`plot_mu_curve`;
-- a certified-rate sweep over two gains: :func:`plot_sweep`.
+Conventions (every function):
+
+- ``ax=`` draws into the caller's Axes (a sequence of Axes for a multi-panel plot);
+  without it the function makes its own :class:`matplotlib.figure.Figure`, **without
+  pyplot**, so no global backend is selected or changed: in a notebook, inline figures
+  keep working and the returned Figure displays itself.
+- The Figure is returned; it is written only when ``path`` is given, in the format of
+  the path's suffix (``.png``, ``.pdf``, ``.svg``; see :func:`save`).
+- Axes carry units, legends name what is drawn, titles name the set-up (:func:`setup_title`).
+
+Plots: simulated trajectories (:class:`~formation_verify.simulation.Trajectory`):
+:func:`plot_errors`, :func:`plot_error_norms`, :func:`plot_paths`, :func:`plot_overview`,
+:func:`plot_chain`, :func:`plot_pe`; the PE constant mu(T) of (11): :func:`plot_mu_curve`;
+a certified-rate sweep over two gains: :func:`plot_sweep`.
 """
 from __future__ import annotations
 
@@ -16,51 +25,123 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
-__all__ = ["COMPONENTS", "plot_errors", "plot_paths", "plot_overview", "plot_chain", "plot_pe", "plot_mu_curve",
-           "plot_sweep"]
+__all__ = ["COMPONENTS", "FORMATS", "save", "setup_title", "plot_errors", "plot_error_norms", "plot_paths",
+           "plot_overview", "plot_chain", "plot_pe", "plot_mu_curve", "plot_sweep"]
 
 #: Error components of :attr:`Trajectory.errors`, with axis labels.
 COMPONENTS = {"x": (0, "$e_x$ [m]"), "y": (1, "$e_y$ [m]"), "th": (2, r"$e_\theta$ [rad]")}
+#: File suffix -> matplotlib format of :func:`save`.
+FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+#: Resolution of raster output [dots per inch].
+DPI = 150
+#: Length of the default transient / tail windows of the trajectory plots [s].
+WINDOW = 10.0
+#: Floor of log-scale error plots (an error of exactly 0 has no logarithm).
+LOG_FLOOR = 1e-16
 
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-    return plt
+# --------------------------------------------------------------------------- helpers
+def save(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` in the format its suffix names (.png, .pdf or .svg).
 
-
-def _save(fig, path: str | Path) -> Path:
+    Raises
+    ------
+    ValueError
+        Another suffix (the message names the path and the accepted suffixes).
+    """
     path = Path(path)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    _pyplot().close(fig)
+    fmt = FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise ValueError(f"{path}: unknown figure format {path.suffix or '(no suffix)'!r}; "
+                         f"use one of {', '.join(FORMATS)}")
+    # savefig on a pyplot-free Figure picks the canvas for the format, leaving the backend alone
+    fig.savefig(path, format=fmt, dpi=DPI, bbox_inches="tight")
     return path
 
 
-def plot_errors(traj, component: str, path: str | Path, *, title: str = "",
-                inset: tuple[float, float] | None = None, inset_ylim: tuple[float, float] | None = None) -> Path:
+def _done(fig: Figure, path: str | Path | None) -> Figure:
+    if path is not None:
+        save(fig, path)
+    return fig
+
+
+def _axes(ax: Axes | Sequence[Axes] | None, count: int, figsize: tuple[float, float], *,
+          ncols: int | None = None, **kw: Any) -> tuple[Figure, list[Axes]]:
+    """``count`` Axes: the caller's (``ax``), or a new pyplot-free Figure's."""
+    if ax is None:
+        fig = Figure(figsize=figsize, layout="constrained")
+        cols = count if ncols is None else ncols
+        grid = fig.subplots((count + cols - 1) // cols, cols, squeeze=False, **kw)
+        return fig, list(grid.ravel()[:count])
+    axes = [ax] if isinstance(ax, Axes) else list(ax)
+    if len(axes) != count or not all(isinstance(a, Axes) for a in axes):
+        raise ValueError(f"ax: this plot draws {count} panel(s); pass {'an Axes' if count == 1 else f'{count} Axes'}, "
+                         f"got {len(axes)}")
+    return axes[0].figure, axes
+
+
+def setup_title(traj: Any) -> str:
+    """Name the set-up of a trajectory: scenario, model, robots, reference, disturbance."""
+    sc = traj.scenario
+    ref = sc.spec.reference
+    text = f"{sc.name}: {sc.model} model, {sc.n} robots, v0 = {ref.v0} m/s, w0 = {ref.w0} rad/s"
+    if sc.disturbances:
+        text += ", disturbed"
+    return text
+
+
+def _labels(n: int) -> list[str | None]:
+    return [f"R{i + 1}" if n <= 10 else None for i in range(n)]
+
+
+def _legend(ax: Axes, n: int, **kw: Any) -> None:
+    if n <= 10:
+        ax.legend(ncol=min(n, 5), fontsize=7, **kw)
+
+
+def _mark_switches(ax: Axes, traj: Any) -> None:
+    for k, s in enumerate(traj.scenario.switches):
+        ax.axvline(s.time, color="0.5", ls=":", lw=0.8, label="offset switch" if k == 0 else None)
+
+
+def _window_mask(t: np.ndarray, window: tuple[float, float]) -> np.ndarray:
+    return (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
+
+
+# --------------------------------------------------------------------------- trajectories
+def plot_errors(traj: Any, component: str, path: str | Path | None = None, *, ax: Axes | None = None,
+                title: str | None = None, inset: tuple[float, float] | None = None,
+                inset_ylim: tuple[float, float] | None = None, window: tuple[float, float] | None = None) -> Figure:
     """One error component of every robot against time, with an optional zoom inset.
 
     Parameters
     ----------
     component : {"x", "y", "th"}
+    window : (t0, t1), optional
+        Time range of the axes (default: the whole run).
     inset : (t0, t1), optional
         Time window of the zoom inset (y range: the data in the window, or ``inset_ylim``).
     """
-    plt = _pyplot()
+    if component not in COMPONENTS:
+        raise ValueError(f"component: expected one of {', '.join(COMPONENTS)}, got {component!r}")
     k, label = COMPONENTS[component]
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
-    for i in range(traj.n):
-        ax.plot(traj.t, traj.errors[:, i, k], lw=0.9, label=f"R{i + 1}")
+    fig, (ax,) = _axes(ax, 1, (7.5, 3.6))
+    for i, name in enumerate(_labels(traj.n)):
+        ax.plot(traj.t, traj.errors[:, i, k], lw=0.9, label=name)
+    _mark_switches(ax, traj)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(label)
-    ax.set_title(title)
+    ax.set_title(setup_title(traj) if title is None else title, fontsize=9)
+    if window is not None:
+        ax.set_xlim(*window)
     ax.grid(alpha=0.3)
-    ax.legend(ncol=min(traj.n, 5), fontsize=7, loc="upper right")
+    _legend(ax, traj.n, loc="upper right")
     if inset is not None:
         sub = ax.inset_axes([0.42, 0.12, 0.33, 0.42])
-        mask = (traj.t >= inset[0]) & (traj.t <= inset[1])
+        mask = _window_mask(traj.t, inset)
         for i in range(traj.n):
             sub.plot(traj.t[mask], traj.errors[mask, i, k], lw=0.8)
         if inset_ylim is not None:
@@ -69,105 +150,194 @@ def plot_errors(traj, component: str, path: str | Path, *, title: str = "",
         sub.tick_params(labelsize=6)
         sub.grid(alpha=0.3)
         ax.indicate_inset_zoom(sub, edgecolor="0.4")
-    return _save(fig, path)
+    return _done(fig, path)
 
 
-def plot_paths(traj, path: str | Path, *, split: float | None = None, title: str = "",
-               windows: Sequence[tuple[float, float]] | None = None) -> Path:
-    """Paths of R0..Rn in the plane, one panel per time window, the formation drawn at each window's end.
+def plot_error_norms(traj: Any, path: str | Path | None = None, *, ax: Axes | None = None,
+                     title: str | None = None) -> Figure:
+    """|e_i(t)| = sqrt(e_x^2 + e_y^2 + e_th^2) of every robot on a log scale (m and rad mixed).
 
-    Default windows: the whole run, or with ``split`` the times before and after it.
+    Exponential convergence shows as a straight line; the formation tolerance of the
+    scenario is drawn for reference.
     """
-    plt = _pyplot()
-    if windows is None:
-        windows = [(0.0, traj.t[-1])] if split is None else [(0.0, split), (split, traj.t[-1])]
-    fig, axes = plt.subplots(1, len(windows), figsize=(5.2 * len(windows), 4.8), squeeze=False)
-    for ax, (t0, t1) in zip(axes[0], windows):
-        mask = (traj.t >= t0) & (traj.t <= t1)
+    fig, (ax,) = _axes(ax, 1, (7.5, 3.6))
+    norms = np.sqrt(np.sum(traj.errors ** 2, axis=-1))
+    for i, name in enumerate(_labels(traj.n)):
+        ax.semilogy(traj.t, np.maximum(norms[:, i], LOG_FLOOR), lw=0.9, label=name)
+    ax.axhline(traj.scenario.formation_tolerance, color="k", ls="--", lw=0.7,
+               label=f"formation tolerance {traj.scenario.formation_tolerance:g}")
+    _mark_switches(ax, traj)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$|e_i|$ [m, rad]")
+    ax.set_title(setup_title(traj) if title is None else title, fontsize=9)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(ncol=4, fontsize=7, loc="upper right")
+    return _done(fig, path)
+
+
+def _default_windows(traj: Any, split: float | None) -> list[tuple[float, float]]:
+    """One panel per phase of the schedule: its first :data:`WINDOW` seconds (the transient)."""
+    end = float(traj.t[-1])
+    starts = [0.0] + ([float(split)] if split is not None else [s.time for s in traj.scenario.switches])
+    starts = [s for s in starts if s < end]
+    ends = starts[1:] + [end]
+    return [(s, min(e, s + WINDOW)) for s, e in zip(starts, ends)]
+
+
+def plot_paths(traj: Any, path: str | Path | None = None, *, ax: Axes | Sequence[Axes] | None = None,
+               split: float | None = None, windows: Sequence[tuple[float, float]] | None = None,
+               snapshots: Sequence[float] | None = None, tail: float | None = None,
+               title: str | None = None) -> Figure:
+    """Paths of R0..Rn in the plane, one panel per time window, with formation snapshots.
+
+    Parameters
+    ----------
+    windows : sequence of (t0, t1), optional
+        One panel each. Default: the first :data:`WINDOW` s of each phase of the schedule
+        (phases split at ``split``, else at the scenario's switches), where the formation forms.
+    snapshots : sequence of float, optional
+        Times [s] at which the formation is drawn: each robot's pose (a marker pointing
+        along its heading) and the links of the formation tree (leader - follower, R0
+        included). Each panel draws the snapshots inside its window. Default: four
+        times evenly spaced over each window, both ends included.
+    tail : float, optional
+        Draw each path only over the last ``tail`` seconds of its window (a long run of a
+        turning reference otherwise draws a tangle of circles); snapshots are kept.
+    """
+    windows = list(windows) if windows is not None else _default_windows(traj, split)
+    own = ax is None
+    fig, axes = _axes(ax, len(windows), (5.4 * len(windows), 5.6))
+    leaders = traj.scenario.spec.formation.leaders
+    colors = ["k"] + [f"C{i % 10}" for i in range(traj.n)]
+    for ax_, (t0, t1) in zip(axes, windows):
+        lo = t0 if tail is None else max(t0, t1 - tail)
+        mask = _window_mask(traj.t, (lo, t1))
         for i in range(traj.n + 1):
             xy = traj.states[mask, i, :2]
-            ax.plot(xy[:, 0], xy[:, 1], lw=0.6 if i else 1.2, ls="--" if i == 0 else "-",
-                    label="R0" if i == 0 else f"R{i}")
-            ax.plot(*xy[-1], "o", ms=4, color=ax.lines[-1].get_color())
-        end = traj.states[mask][-1]
-        ax.plot(end[1:, 0], end[1:, 1], "k-", lw=0.8, alpha=0.6)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_title(f"{title} t in [{t0:g}, {t1:g}] s".strip())
-        ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
-    return _save(fig, path)
+            ax_.plot(xy[:, 0], xy[:, 1], lw=0.9 if i == 0 else 0.6, ls="--" if i == 0 else "-",
+                     color=colors[i], alpha=0.7 if i == 0 else 0.45, zorder=3 if i == 0 else 2,
+                     label="R0 (reference)" if i == 0 else (f"R{i}" if traj.n <= 10 else None))
+        times = ([float(s) for s in snapshots if t0 - 1e-9 <= s <= t1 + 1e-9] if snapshots is not None
+                 else list(np.linspace(t0, t1, 4)))
+        for k, ts in enumerate(times):
+            j = int(np.argmin(np.abs(traj.t - ts)))
+            pose = traj.states[j, :, :3]
+            for i, lead in enumerate(leaders, start=1):
+                ax_.plot([pose[lead, 0], pose[i, 0]], [pose[lead, 1], pose[i, 1]], "k-", lw=1.3, zorder=4,
+                         label="formation links (leader - follower)" if k == 0 and i == 1 else None)
+            for i in range(traj.n + 1):
+                ax_.plot(pose[i, 0], pose[i, 1], marker=(3, 0, np.degrees(pose[i, 2]) - 90), ms=9 if i else 11,
+                         color=colors[i], mec="k", mew=0.5, ls="none", zorder=5,
+                         label="poses at the snapshot times (pointing along the heading)" if k == 0 and i == 0 else None)
+            ax_.annotate(f"t = {traj.t[j]:.3g} s", (pose[0, 0], pose[0, 1]), textcoords="offset points",
+                         xytext=(7, 7), fontsize=7, zorder=6,
+                         bbox={"boxstyle": "round,pad=0.15", "fc": "w", "ec": "none", "alpha": 0.8})
+        ax_.set_aspect("equal", adjustable="datalim")
+        ax_.set_xlabel("x [m]")
+        ax_.set_ylabel("y [m]")
+        span = f"t in [{lo:g}, {t1:g}] s"
+        ax_.set_title(span, fontsize=9)
+        ax_.grid(alpha=0.3)
+    if own:
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncol=4, fontsize=7)
+    else:
+        axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"paths and formation snapshots - {setup_title(traj)}" if title is None else title, fontsize=10)
+    return _done(fig, path)
 
 
-def plot_overview(traj, path: str | Path, *, title: str = "") -> Path:
-    """Errors e_x, e_y, e_th and commanded velocities v, w of every robot (the CLI's plot)."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(5, 1, figsize=(8, 10), sharex=True)
-    for ax, (name, (k, label)) in zip(axes[:3], COMPONENTS.items()):
+def plot_overview(traj: Any, path: str | Path | None = None, *, ax: Sequence[Axes] | None = None,
+                  title: str | None = None, window: float = WINDOW) -> Figure:
+    """The CLI's error plot: log-scale error norms over the run, a transient and a tail window, velocities.
+
+    Panels (``ax``: 9 Axes in this order): |e_i| on a log scale, whole run; e_x, e_y, e_th
+    over the first ``window`` seconds (transient, left) and the last ``window`` seconds
+    (tail, right: the steady state); v and w over the whole run.
+    """
+    if ax is None:
+        fig = Figure(figsize=(10, 11.5), layout="constrained")
+        grid = fig.add_gridspec(6, 2)
+        axes = [fig.add_subplot(grid[0, :])]
+        for r in range(3):
+            axes += [fig.add_subplot(grid[r + 1, 0]), fig.add_subplot(grid[r + 1, 1])]
+        axes += [fig.add_subplot(grid[4, :]), fig.add_subplot(grid[5, :])]
+    else:
+        fig, axes = _axes(ax, 9, (1, 1))
+    plot_error_norms(traj, ax=axes[0], title="error norms, whole run (log scale)")
+    end = float(traj.t[-1])
+    head, tail = (0.0, min(end, window)), (max(0.0, end - window), end)
+    for r, (name, (k, label)) in enumerate(COMPONENTS.items()):
+        for side, (w, what) in enumerate(((head, "transient"), (tail, "tail"))):
+            a = axes[1 + 2 * r + side]
+            m = _window_mask(traj.t, w)
+            for i, lab in enumerate(_labels(traj.n)):
+                a.plot(traj.t[m], traj.errors[m, i, k], lw=0.8, label=lab)
+            a.set_xlim(*w)
+            a.set_ylabel(label)
+            a.grid(alpha=0.3)
+            if r == 0:
+                a.set_title(f"{what}: t in [{w[0]:g}, {w[1]:g}] s", fontsize=9)
+            if r == 2:
+                a.set_xlabel("t [s]")
+    for a, k, label in ((axes[7], 0, "v [m/s]"), (axes[8], 1, "w [rad/s]")):
         for i in range(traj.n):
-            ax.plot(traj.t, traj.errors[:, i, k], lw=0.8, label=f"R{i + 1}" if traj.n <= 10 else None)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    for ax, k, label in ((axes[3], 0, "v [m/s]"), (axes[4], 1, "w [rad/s]")):
-        for i in range(traj.n):
-            ax.plot(traj.t, traj.velocities[:, i, k], lw=0.8)
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    if traj.n <= 10:
-        axes[0].legend(ncol=5, fontsize=7)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t [s]")
-    return _save(fig, path)
+            a.plot(traj.t, traj.velocities[:, i, k], lw=0.8)
+        _mark_switches(a, traj)
+        a.set_ylabel(label)
+        a.grid(alpha=0.3)
+    axes[7].set_title("velocities of R1..Rn, whole run", fontsize=9)
+    axes[8].set_xlabel("t [s]")
+    fig.suptitle(setup_title(traj) if title is None else title, fontsize=10)
+    return _done(fig, path)
 
 
-def plot_chain(trajs: Mapping[int, object], path: str | Path, *, title: str = "") -> Path:
+def plot_chain(trajs: Mapping[int, Any], path: str | Path | None = None, *, ax: Sequence[Axes] | None = None,
+               title: str = "") -> Figure:
     """Peak errors and peak commanded velocities against the position in the chain, per chain length."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, axes = _axes(ax, 3, (13, 3.8))
     for n, traj in trajs.items():
         idx = np.arange(1, traj.n + 1)
         pos = np.max(np.hypot(traj.errors[..., 0], traj.errors[..., 1]), axis=0)
-        axes[0].semilogy(idx, np.maximum(pos, 1e-16), lw=1, label=f"n = {n}")
+        axes[0].semilogy(idx, np.maximum(pos, LOG_FLOOR), lw=1, label=f"n = {n}")
         axes[1].plot(idx, np.max(np.abs(traj.velocities[..., 0]), axis=0), lw=1, label=f"n = {n}")
         axes[2].plot(idx, np.max(np.abs(traj.velocities[..., 1]), axis=0), lw=1, label=f"n = {n}")
     axes[0].set_ylabel(r"peak $\sqrt{e_x^2+e_y^2}$ [m]")
     axes[1].set_ylabel("peak |v| [m/s]")
     axes[2].set_ylabel("peak |w| [rad/s]")
-    for ax in axes:
-        ax.set_xscale("log")
-        ax.set_xlabel("robot index i in the chain")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle(title)
-    return _save(fig, path)
+    for a in axes:
+        a.set_xscale("log")
+        a.set_xlabel("robot index i in the chain")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    return _done(fig, path)
 
 
-def plot_pe(trajs: Sequence[tuple[str, object]], path: str | Path, *, title: str = "") -> Path:
+def plot_pe(trajs: Sequence[tuple[str, Any]], path: str | Path | None = None, *,
+            ax: Sequence[Axes] | None = None, title: str = "") -> Figure:
     """|e_y| of every robot (log scale) for several references, e.g. w0 = 3 and w0 = 0."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(1, len(trajs), figsize=(6 * len(trajs), 3.8), squeeze=False, sharey=True)
-    for ax, (label, traj) in zip(axes[0], trajs):
-        for i in range(traj.n):
-            ax.semilogy(traj.t, np.maximum(np.abs(traj.errors[:, i, 1]), 1e-16), lw=0.8, label=f"R{i + 1}")
-        ax.set_title(label)
-        ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("$|e_y|$ [m]")
-    axes[0][0].legend(fontsize=7, ncol=5)
-    fig.suptitle(title)
-    return _save(fig, path)
+    fig, axes = _axes(ax, len(trajs), (6 * len(trajs), 3.8), sharey=True)
+    for a, (label, traj) in zip(axes, trajs):
+        for i, name in enumerate(_labels(traj.n)):
+            a.semilogy(traj.t, np.maximum(np.abs(traj.errors[:, i, 1]), LOG_FLOOR), lw=0.8, label=name)
+        a.set_title(label, fontsize=9)
+        a.set_xlabel("t [s]")
+        a.grid(alpha=0.3)
+    axes[0].set_ylabel("$|e_y|$ [m]")
+    axes[0].legend(fontsize=7, ncol=5)
+    fig.suptitle(title, fontsize=10)
+    return _done(fig, path)
 
 
-def plot_mu_curve(curve: Sequence[Mapping[str, Any]], path: str | Path, *, title: str = "PE constant mu(T)") -> Path:
+# --------------------------------------------------------------------------- certificates
+def plot_mu_curve(curve: Sequence[Mapping[str, Any]], path: str | Path | None = None, *, ax: Axes | None = None,
+                  title: str = "PE constant mu(T) of (11)") -> Figure:
     """The PE constant mu(T) = inf_t int_t^{t+T} w0^2 of (11) against the window T.
 
     ``curve`` is :func:`formation_verify.certification.reference.mu_curve`'s list of ``{"T", "mu", "exact"}``;
     exact points are drawn filled, validated lower bounds hollow.
     """
-    plt = _pyplot()
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    fig, (ax,) = _axes(ax, 1, (5.5, 3.4))
     Ts = [c["T"] for c in curve]
     ax.plot(Ts, [c["mu"] for c in curve], "-", color="0.6")
     ex = [c for c in curve if c["exact"]]
@@ -175,35 +345,58 @@ def plot_mu_curve(curve: Sequence[Mapping[str, Any]], path: str | Path, *, title
     ax.plot([c["T"] for c in ex], [c["mu"] for c in ex], "o", label="exact")
     ax.plot([c["T"] for c in lb], [c["mu"] for c in lb], "o", mfc="none", label="validated lower bound")
     ax.set_xlabel("window T [s]")
-    ax.set_ylabel("mu(T) = inf_t int w0^2")
-    ax.set_title(title)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    ax.set_ylabel(r"$\mu(T) = \inf_t \int_t^{t+T} w_0^2$ [rad$^2$/s]")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _done(fig, path)
 
 
-def plot_sweep(result: Any, path: str | Path) -> Path:
-    """Heatmap of the certified closed-loop rate over a grid of two gains (target contour when set).
+def _cell_edges(centres: np.ndarray) -> np.ndarray:
+    c = np.asarray(centres, float)
+    if c.size == 1:
+        return np.array([c[0] - 0.5, c[0] + 0.5])
+    mid = (c[1:] + c[:-1]) / 2
+    return np.concatenate([[c[0] - (mid[0] - c[0])], mid, [c[-1] + (c[-1] - mid[-1])]])
+
+
+def plot_sweep(result: Any, path: str | Path | None = None, *, ax: Axes | None = None,
+               title: str | None = None) -> Figure:
+    """Heatmap of the certified closed-loop rate over a grid of two gains, the target region outlined.
 
     ``result`` is a :class:`formation_verify.certification.sweep.SweepResult` (``xs``, ``ys``, ``rates``,
-    ``target``, ``best``, ``xname``, ``yname``, ``model``).
+    ``target``, ``best``, ``xname``, ``yname``, ``model``). Each grid point is one cell (no
+    interpolation between grid points): the outline of the target region follows cell
+    edges, so it encloses exactly the certified grid points at or above the target.
     """
-    plt = _pyplot()
-    path = Path(path)
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
+    fig, (ax,) = _axes(ax, 1, (6.2, 4.6))
     mesh = ax.pcolormesh(result.xs, result.ys, result.rates, shading="nearest", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label="certified closed-loop rate [1/s]")
-    if result.target > 0 and result.rates.max() >= result.target > result.rates.min():
-        ax.contour(result.xs, result.ys, result.rates, levels=[result.target], colors="w")
+    xe, ye = _cell_edges(result.xs), _cell_edges(result.ys)
+    if result.target > 0:
+        ok = np.asarray(result.rates) >= result.target
+        segs = []
+        ny, nx = ok.shape
+        pad = np.zeros((ny + 2, nx + 2), bool)
+        pad[1:-1, 1:-1] = ok
+        for iy in range(ny + 1):      # horizontal edges between rows iy-1 and iy
+            for ix in range(nx):
+                if pad[iy, ix + 1] != pad[iy + 1, ix + 1]:
+                    segs.append(((xe[ix], ye[iy]), (xe[ix + 1], ye[iy])))
+        for ix in range(nx + 1):      # vertical edges between columns ix-1 and ix
+            for iy in range(ny):
+                if pad[iy + 1, ix] != pad[iy + 1, ix + 1]:
+                    segs.append(((xe[ix], ye[iy]), (xe[ix], ye[iy + 1])))
+        label = f"rate >= target {result.target:g} 1/s ({int(ok.sum())} of {ok.size} grid points)"
+        for k, (a, b) in enumerate(segs):
+            ax.plot([a[0], b[0]], [a[1], b[1]], color="w", lw=1.8, label=label if k == 0 else None)
+        if not segs:
+            ax.plot([], [], color="w", lw=1.8, label=label)
     bx, by, br = result.best
-    ax.plot([bx], [by], "r*", ms=12, label=f"max {br:.3g}")
-    ax.set_xlabel(result.xname)
-    ax.set_ylabel(result.yname)
-    ax.set_title(f"{result.model}: certified rate")
-    ax.legend(loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    ax.plot([bx], [by], "r*", ms=12, ls="none", label=f"best: {br:.4g} 1/s at {result.xname} = {bx:.3g}, "
+                                                       f"{result.yname} = {by:.3g}")
+    ax.set_xlabel(f"gain {result.xname}")
+    ax.set_ylabel(f"gain {result.yname}")
+    ax.set_title(f"certified closed-loop rate, {result.model} model" if title is None else title, fontsize=9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, framealpha=0.9)
+    return _done(fig, path)

@@ -1,12 +1,14 @@
 """Simulated trajectories: :class:`Trajectory`, formation times and the per-robot summary."""
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
 
 from formation_verify.defaults import GRID_TOL
+from formation_verify.numeric.compose import disturbance_channels
 from formation_verify.numeric.model_view import numeric_model
 from formation_verify.scenarios import Scenario
 
@@ -58,6 +60,68 @@ class Trajectory:
     def n(self) -> int:
         """Number of robots."""
         return self.errors.shape[1]
+
+    def __repr__(self) -> str:
+        sc = self.scenario
+        return (f"Trajectory({sc.name!r}: {sc.model} model, {self.n} robots, t in [{self.t[0]:g}, {self.t[-1]:g}] s, "
+                f"{self.t.size} samples)")
+
+    def _repr_html_(self) -> str:
+        """A notebook summary: the set-up, the integrator, per robot the peak and final errors."""
+        sc = self.scenario
+        ref = sc.spec.reference
+        integ = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
+                          for k, v in self.integrator.items() if k in ("method", "step", "rtol", "atol", "steps"))
+        rows = "".join(
+            f"<tr><td>R{i + 1}</td>" + "".join(f"<td>{v:.3g}</td>" for v in np.max(np.abs(self.errors[:, i]), axis=0))
+            + "".join(f"<td>{v:.3g}</td>" for v in np.abs(self.errors[-1, i])) + "</tr>"
+            for i in range(min(self.n, 20)))
+        more = f"<p>... and {self.n - 20} more robots</p>" if self.n > 20 else ""
+        head = "".join(f"<th>{h}</th>" for h in ("robot", "peak |e_x| [m]", "peak |e_y| [m]", "peak |e_&theta;| [rad]",
+                                                 "final |e_x| [m]", "final |e_y| [m]", "final |e_&theta;| [rad]"))
+        return (f"<div><b>Trajectory</b> {html.escape(sc.name)}: {html.escape(sc.model)} model, {self.n} robots, "
+                f"v0 = {html.escape(str(ref.v0))} m/s, w0 = {html.escape(str(ref.w0))} rad/s, "
+                f"t in [{self.t[0]:g}, {self.t[-1]:g}] s ({self.t.size} samples; {html.escape(integ)})"
+                f"<table><tr>{head}</tr>{rows}</table>{more}</div>")
+
+    def to_pandas(self) -> Any:
+        """The run as a :class:`pandas.DataFrame`, one row per sample time (pandas is optional).
+
+        Index ``t`` [s]; columns ``<state>_<i>`` for R0..Rn (e.g. ``x_0``, ``th_3``), the
+        errors ``e_x_<i>``, ``e_y_<i>``, ``e_th_<i>``, the velocities ``v_<i>``, ``w_<i>`` (state
+        columns already, for a model with velocity states, whose commands are then given
+        as ``<input>_cmd_<i>``), the offsets ``dx_<i>``, ``dy_<i>``, ``dth_<i>`` and the disturbance
+        ``d_<channel>_<i>`` (only the channels that are ever non-zero), for robots i = 1..n.
+
+        Raises
+        ------
+        ImportError
+            pandas is not installed (``pip install pandas``).
+        """
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Trajectory.to_pandas needs pandas: pip install pandas") from None
+        model = numeric_model(self.scenario.model)
+        cols: dict[str, np.ndarray] = {}
+        for i in range(self.n + 1):
+            for k, name in enumerate(model.plant_state):
+                cols[f"{name}_{i}"] = self.states[:, i, k]
+        per_robot = [(("e_x", "e_y", "e_th"), self.errors)]
+        if model.velocity_states:  # v, w are states (columns above); the commands are forces
+            per_robot.append((tuple(f"{u}_cmd" for u in model.input_names), self.commands))
+        else:
+            per_robot.append((("v", "w"), self.velocities))
+        per_robot.append((("dx", "dy", "dth"), self.offsets))
+        for names, arr in per_robot:
+            for i in range(self.n):
+                for k, name in enumerate(names):
+                    cols[f"{name}_{i + 1}"] = arr[:, i, k]
+        for k, ch in enumerate(disturbance_channels(self.scenario.model)):
+            for i in range(self.n):
+                if np.any(self.disturbance[:, i, k]):
+                    cols[f"d_{ch}_{i + 1}"] = self.disturbance[:, i, k]
+        return pd.DataFrame(cols, index=pd.Index(self.t, name="t"))
 
 
 def split_observations(scenario: Scenario, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
