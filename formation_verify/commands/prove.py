@@ -17,7 +17,11 @@ HELP = ("Check the paper's equations and proof steps (Sections 2-3, appendix) ag
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser)
-    parser.add_argument("--json", action="store_true", help="print the claims as JSON instead of a table")
+    out = parser.add_mutually_exclusive_group()
+    out.add_argument("--json", action="store_true", help="print the claims as JSON instead of a table")
+    out.add_argument("--verbose", "-v", action="store_true",
+                     help="print every claim in full (statement, evidence, residual, condition, correction), "
+                          "nothing cut")
 
 
 _FORKED_SPECS: list = []
@@ -53,5 +57,5 @@ def run(args: argparse.Namespace) -> int:
         json.dump(claims_json(claims, specs), sys.stdout, indent=2)
         sys.stdout.write("\n")
     else:
-        sys.stdout.write(claims_table(claims, specs))
+        sys.stdout.write(claims_table(claims, specs, verbose=args.verbose))
     return 0 if all(c.decided for c in claims) else 1

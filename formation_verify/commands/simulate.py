@@ -132,11 +132,11 @@ def run(args: argparse.Namespace) -> int:
             plots.plot_overview(traj, tmp / "errors.png", title=scenario.name)
             split = scenario.switches[0].time if scenario.switches else None
             plots.plot_paths(traj, tmp / "paths.png", split=split)
-    _print_summary(summary, args.out)
+    _print_summary(summary, args.out, plots=not args.no_plots)
     return 0
 
 
-def _print_summary(summary: dict, out: str) -> None:
+def _print_summary(summary: dict, out: str, *, plots: bool = True) -> None:
     integ = summary["integrator"]
     lines = [f"simulated {summary['scenario']['name']}: {summary['scenario']['robots']} robots, "
              f"{summary['scenario']['model']} model, {summary['scenario']['duration']:g} s "
@@ -156,5 +156,5 @@ def _print_summary(summary: dict, out: str) -> None:
             ss = r["steady_state_error"][-1]
             lines.append(f"  R{r['robot']:<5d} {ss['x']:.3e}  {ss['y']:.3e}  {ss['th']:.3e}  "
                          f"{r['peak_velocity']['v']:8.3f}   {r['peak_velocity']['w']:8.3f}")
-    lines.append(f"  wrote {out}/trajectory.npz, summary.json, summary.csv and plots")
+    lines.append(f"  wrote {out}/trajectory.npz, summary.json, summary.csv" + (", errors.png and paths.png" if plots else ""))
     sys.stdout.write("\n".join(lines) + "\n")
