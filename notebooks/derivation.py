@@ -27,6 +27,11 @@ from formation_verify.symbolic import pair
 from formation_verify.models import unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t
 from formation_verify.paper import printed
+from formation_verify.symbolic.latex import init_printing, latex
+
+# display th, w, dth as theta, omega, Delta-theta (the sympy names stay e_th, w_L, dth)
+init_printing()
+assert latex(P.e_th + P.dth) == r"\Delta\theta + e_{\theta}" and latex(P.wL) == r"\omega_{L}"
 
 # %% [markdown]
 # ## 1. Errors (13) in the follower frame (2), differentiated along the model (1)
@@ -50,8 +55,8 @@ assert ed.residual_global == ()
 ed.vector()
 
 # %% [markdown]
-# With a heading offset dth the derived (14a) carries cos(e_th + dth); the printed
-# (14a) has cos(e_th). They agree exactly when dth = 0:
+# With a heading offset $\Delta\theta$ the derived (14a) carries $\cos(e_\theta + \Delta\theta)$; the
+# printed (14a) has $\cos e_\theta$. They agree exactly when $\Delta\theta = 0$:
 
 # %%
 residual = sp.simplify(printed("(14a)") - ed.rhs[P.e_x])
@@ -79,8 +84,8 @@ cl27.vector()
 
 # %% [markdown]
 # ## 4. The Lyapunov function (33) of Proposition 3.2
-# Along the nominal system f1 of (32) the printed V has a cross term unless C3 = I;
-# the paper's own gains are C3 = diag{12, 17, ...}.
+# Along the nominal system $f_1$ of (32) the printed $V$ has a cross term unless $C_3 = I$;
+# the paper's own gains are $C_3 = \mathrm{diag}\{12, 17, \dots\}$.
 
 # %%
 from formation_verify.lyapunov import derivative_along
@@ -108,4 +113,13 @@ from formation_verify.spec import paper_spec
 findings = [c for m in ("kinematic", "dynamic") for c in prove(paper_spec(m)) if c.verdict != "verified"]
 assert findings and all(c.correction_verified for c in findings)
 for c in findings:
-    print(f"{c.id:22} {c.verdict:12} {c.correction[:100]}")
+    print(f"{c.id:22} {c.verdict:12} {c.correction}")
+
+# %% [markdown]
+# A claim displays itself: verdict, full evidence, and the sympy expressions behind it in LaTeX.
+
+# %%
+from html import escape
+claim = next(c for c in findings if c.id == "P31.eq14")
+assert r"\Delta\theta" in claim._repr_latex_() and escape(claim.evidence) in claim._repr_html_()
+claim

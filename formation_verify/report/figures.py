@@ -140,8 +140,9 @@ def format_outcomes(outcomes: list[Outcome], runs: dict[str, Trajectory]) -> str
     return "\n".join(lines) + "\n"
 
 
-def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None = False) -> tuple[str, list[Path]]:
-    """Write Figures 3-13, ``pe_necessity.png``, ``chain.png``, ``comparison.txt``/``.json`` into ``out_dir``.
+def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None = False,
+              fmt: str = "png") -> tuple[str, list[Path]]:
+    """Write Figures 3-13, ``pe_necessity``, ``chain`` (as ``fmt``: png, pdf or svg), ``comparison.txt``/``.json`` into ``out_dir``.
 
     ``quick`` shortens the PE run and uses chains of 5, 20 and 50 robots over 10 s
     (instead of 5, 50, 500 over 30 s) and skips the sample-time sensitivity run.
@@ -151,12 +152,14 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
     (str, list of Path)
         The comparison text and the files written.
     """
+    if "." + fmt not in plots.FORMATS:
+        raise ValueError(f"fmt: expected one of {', '.join(f[1:] for f in plots.FORMATS)}, got {fmt!r}")
     out = Path(out_dir)
     runs = paper_runs(progress)
     files: list[Path] = []
     first = KINEMATIC.name
     files.append(plots.save(plots.plot_paths(runs[first], windows=[(0.0, 10.0), (70.0, 80.0)],
-                                         title=f"Fig. 3: {plots.setup_title(runs[first])}"), out / "fig03_paths.png"))
+                                         title=f"Fig. 3: {plots.setup_title(runs[first])}"), out / f"fig03_paths.{fmt}"))
     spec = []
     number = 4
     for model in PAPER_MODELS:  # Figs 4-8 (first model), 9-13 (second): e_x, e_y, e_th; e_x, e_y disturbed
@@ -171,20 +174,20 @@ def reproduce(out_dir: str | Path, *, quick: bool = False, progress: bool | None
         if disturbed:
             lim = 1.2 * float(np.max(np.abs(traj.errors[(traj.t >= 60) & (traj.t < 70), :, :2])))
             files.append(plots.save(plots.plot_errors(traj, comp, title=title + " (inset: 60-70 s)",
-                                                  inset=(60.0, 70.0), inset_ylim=(-lim, lim)), out / f"{name}.png"))
+                                                  inset=(60.0, 70.0), inset_ylim=(-lim, lim)), out / f"{name}.{fmt}"))
         else:
             files.append(plots.save(plots.plot_errors(traj, comp, title=title + " (inset: 0-10 s)", inset=(0.0, 10.0)),
-                                out / f"{name}.png"))
+                                out / f"{name}.{fmt}"))
     pe_duration = 40.0 if quick else 120.0
     pe = {w: simulate(_pe_scenario(w, pe_duration), progress=progress) for w in ("3", "0")}
     files.append(plots.save(plots.plot_pe([("w0 = 3 rad/s (PE)", pe["3"]), ("w0 = 0 (not PE)", pe["0"])],
                                       title=f"Necessity of persistent excitation ({_DEMO_MODEL} model, 5 robots, "
-                                            f"v0 = 15 m/s, {pe_duration:g} s)"), out / "pe_necessity.png"))
+                                            f"v0 = 15 m/s, {pe_duration:g} s)"), out / f"pe_necessity.{fmt}"))
     sizes, duration = ((5, 20, 50), 10.0) if quick else ((5, 50, 500), 30.0)
     chains = {n: simulate(chain(n, _DEMO_MODEL, duration=duration).with_options(step=0.01, output_step=0.05), progress=progress)
               for n in sizes}
     files.append(plots.save(plots.plot_chain(chains, title=f"Chains R0 -> R1 -> ... -> Rn ({_DEMO_MODEL} model, "
-                                                       f"{duration:g} s, seeded initial poses)"), out / "chain.png"))
+                                                       f"{duration:g} s, seeded initial poses)"), out / f"chain.{fmt}"))
     sensitivity = None
     if not quick:
         sensitivity = {}

@@ -148,6 +148,7 @@ def plot_errors(traj: Any, component: str, path: str | Path | None = None, *, ax
             sub.set_ylim(*inset_ylim)
         sub.set_xlim(*inset)
         sub.tick_params(labelsize=6)
+        sub.set_xlabel("t [s]", fontsize=6, labelpad=1)
         sub.grid(alpha=0.3)
         ax.indicate_inset_zoom(sub, edgecolor="0.4")
     return _done(fig, path)
@@ -390,7 +391,11 @@ def plot_sweep(result: Any, path: str | Path | None = None, *, ax: Axes | None =
         label = f"rate >= target {result.target:g} 1/s ({int(ok.sum())} of {ok.size} grid points)"
         for k, (a, b) in enumerate(segs):
             ax.plot([a[0], b[0]], [a[1], b[1]], color="w", lw=1.8, label=label if k == 0 else None)
-        if not segs:
+        if segs:  # label the outline on its top edge
+            (xa, ya), (xb, _) = max(segs, key=lambda sg: (sg[0][1] == sg[1][1], sg[0][1]))
+            ax.annotate(f"rate >= {result.target:g} 1/s", ((xa + xb) / 2, ya), textcoords="offset points",
+                        xytext=(0, 3), ha="center", va="bottom", fontsize=7, color="w")
+        else:
             ax.plot([], [], color="w", lw=1.8, label=label)
     bx, by, br = result.best
     ax.plot([bx], [by], "r*", ms=12, ls="none", label=f"best: {br:.4g} 1/s at {result.xname} = {bx:.3g}, "
