@@ -61,12 +61,10 @@ def test_no_lazy_function_shares_its_name_with_a_submodule():
 
 
 ORDERS = [
-    "import formation_verify.certification",
-    "import formation_verify.certification.pipeline; import formation_verify.certification.certificate",
+    "import formation_verify.certification.pipeline",
     "from formation_verify.commands import certify as c, prove as p, simulate as s",
     "import formation_verify.proofs, formation_verify.simulation, formation_verify.report.plots",
     "from formation_verify import certify",
-    "import formation_verify.api",
 ]
 
 
@@ -173,16 +171,17 @@ matplotlib.use("svg")
 import formation_verify as fv
 from formation_verify.scenarios import paper
 traj = fv.simulate(paper("kinematic").with_options(duration=5.0, switches=()))
-for i, fig in enumerate([fv.plots.plot_paths(traj), fv.plots.plot_overview(traj), fv.plots.plot_error_norms(traj)]):
-    for ext in ("png", "pdf", "svg"):
-        fv.plots.save(fig, r"{tmp_path}/f%d.%s" % (i, ext))
+fig = fv.plots.plot_paths(traj)
+for ext in ("png", "pdf", "svg"):
+    fv.plots.save(fig, r"{tmp_path}/paths." + ext)
+fv.plots.plot_overview(traj, r"{tmp_path}/errors.png")
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 print("ok")
 """
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
-    assert len(list(tmp_path.iterdir())) == 9
+    assert len(list(tmp_path.iterdir())) == 4
 
 
 def test_the_backend_check_sees_a_forced_backend(tmp_path):

@@ -50,7 +50,9 @@ def claims_table(claims: Sequence[Claim], specs: Sequence = (), *, verbose: bool
     With ``verbose`` every claim is printed in full instead (statement, evidence, residual,
     condition, correction, assumptions), nothing cut.
     """
-    width = None if verbose else 1
+    def cut(width: int) -> int | None:  # no cut in verbose mode
+        return None if verbose else width
+
     lines = [f"set-up: {describe_spec(s)}" for s in specs]
     lines.append("")
     if verbose:
@@ -66,10 +68,10 @@ def claims_table(claims: Sequence[Claim], specs: Sequence = (), *, verbose: bool
     if findings:
         lines += ["", "findings (* = the tool verified the correction):"]
         for c in findings:
-            lines.append(f"- {c.id} {' '.join(c.equations)}: {_cut(c.statement, width and 140)}")
+            lines.append(f"- {c.id} {' '.join(c.equations)}: {_cut(c.statement, cut(140))}")
             if c.condition:
-                lines.append(f"    holds iff: {_cut(c.condition, width and 140)}")
-            lines.append(f"    correction: {_cut(_correction(c), width and 300)}")
+                lines.append(f"    holds iff: {_cut(c.condition, cut(140))}")
+            lines.append(f"    correction: {_cut(_correction(c), cut(300))}")
     counts = {v: sum(c.verdict == v for c in claims) for v in VERDICTS}
     undecided = [c.id for c in claims if not c.decided]
     lines += ["", f"{len(claims)} claims: " + ", ".join(f"{n} {v}" for v, n in counts.items())
