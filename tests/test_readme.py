@@ -17,11 +17,20 @@ def _python_blocks(section: str) -> list[str]:
 
 
 @pytest.mark.slow
-def test_python_api_example_runs():
+def test_python_api_example_runs(tmp_path, monkeypatch):
+    """Run as a user would: in a folder where `formation-verify init` wrote formation.toml."""
+    from matplotlib.figure import Figure
+
+    from formation_verify.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["init"]) == 0 and (tmp_path / "formation.toml").is_file()
     blocks = _python_blocks("Python API")
-    assert blocks
+    assert len(blocks) >= 2
     for code in blocks:
-        exec(compile(code, "README.md (Python API)", "exec"), {})
+        ns = {"my_axes": Figure().add_subplot()}
+        exec(compile(code, "README.md (Python API)", "exec"), ns)
+    assert (tmp_path / "errors.pdf").is_file()
 
 
 @pytest.mark.slow
