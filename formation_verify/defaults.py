@@ -92,3 +92,10 @@ NECESSITY_DT = 0.1
 NECESSITY_CONVERGED = 1e-3
 #: Absolute and relative tolerances of the CVODES error simulation used by falsification.
 FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
+
+# -- certify: honest verdicts (issue 8) --
+#: Largest transient constant K reported as a certified transient bound [1] (|e_i(t)| <= K e^{-lambda t}
+#: |e_i(t0)|). A larger K (or one that overflows a float) says nothing a reviewer can use -- on a
+#: ball of 1 m it bounds the error by more than 1000 km -- and is reported as "no useful transient
+#: bound": the rate stays certified, no K is stated (never inf, never null).
+TRANSIENT_K_MAX = 1e6

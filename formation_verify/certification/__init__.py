@@ -19,7 +19,8 @@ Modules (imports run downward):
 from __future__ import annotations
 
 from formation_verify.certification.certificate import (Certificate, Hypothesis, LyapunovCertificate, RobotEnvelope,
-                                                  load_certificate, save_certificate)
+                                                        load_certificate, load_certificates, save_certificate,
+                                                        save_certificates)
 from formation_verify.certification.falsify import necessity_demo, simulate_errors
 from formation_verify.certification.pipeline import CERTIFY_KEYS, CertifyOptions, certify, options_from_spec, pe_curve_data
 from formation_verify.certification.recheck import Recheck, recheck
@@ -28,6 +29,6 @@ from formation_verify.certification.subsystem import Outcome, Selection, select_
 from formation_verify.certification.text import render
 
 __all__ = ["Certificate", "Hypothesis", "LyapunovCertificate", "RobotEnvelope", "load_certificate",
-           "save_certificate", "necessity_demo", "simulate_errors", "CERTIFY_KEYS", "CertifyOptions", "certify",
+           "load_certificates", "save_certificate", "save_certificates", "necessity_demo", "simulate_errors", "CERTIFY_KEYS", "CertifyOptions", "certify",
            "options_from_spec", "pe_curve_data", "Recheck", "recheck", "REGISTRY", "check_lyapunov", "Outcome",
            "Selection", "select_certificate", "render"]

@@ -16,19 +16,40 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import tempfile
 from dataclasses import dataclass, field, fields, replace
+from functools import lru_cache
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+from formation_verify.defaults import TRANSIENT_K_MAX
 from formation_verify.errors import SpecError
 
-__all__ = ["FORMAT", "FrozenMap", "freeze", "thaw", "LyapunovCertificate", "Hypothesis", "HYPOTHESIS_IDS",
-           "RobotEnvelope", "Certificate", "save_certificate", "load_certificate"]
+__all__ = ["FORMAT", "SET_FORMAT", "NO_USEFUL_TRANSIENT", "MalformedCertificate", "Field", "SCHEMA", "field_of",
+           "useful_transient", "verdict_statements", "save_certificates", "load_certificates",
+           "certificates_from_json", "FrozenMap", "freeze", "thaw", "LyapunovCertificate", "Hypothesis",
+           "HYPOTHESIS_IDS", "RobotEnvelope", "Certificate", "save_certificate", "load_certificate"]
 
-#: Format tag written into every certificate file.
-FORMAT = "formation-verify-certificate/1"
+#: Format tag written into every certificate file (/2: no nulls, "no useful transient bound", verdict).
+FORMAT = "formation-verify-certificate/2"
+#: Format tag of a file holding several certificates (``certify --json`` with more than one model).
+SET_FORMAT = "formation-verify-certificate-set/1"
+#: What a certificate states instead of a transient constant K above :data:`~formation_verify.defaults.TRANSIENT_K_MAX`.
+NO_USEFUL_TRANSIENT = "no useful transient bound"
+
+
+class MalformedCertificate(SpecError):
+    """A certificate file that reads as JSON of the right format but whose content is not a certificate.
+
+    ``check`` reports it as REJECTED (exit 1, one line): a duplicated, missing, relabelled or
+    mistyped entry is a rejected certificate, not unreadable input.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__("certificate", message)
 
 
 class FrozenMap(Mapping):
@@ -102,14 +123,34 @@ class _Keyed:
 
 def _from_keys(cls: type, data: Any, what: str, required: tuple[str, ...]) -> Any:
     if not isinstance(data, Mapping):
-        raise SpecError("certificate", f"{what}: expected a table, got {type(data).__name__}")
+        raise MalformedCertificate(f"{what}: expected a table, got {type(data).__name__}")
     unknown = set(data) - set(cls.__dataclass_fields__)
     if unknown:
-        raise SpecError("certificate", f"unknown {what} keys {sorted(unknown)}")
+        raise MalformedCertificate(f"unknown {what} keys {sorted(unknown)}")
     missing = [n for n in required if n not in data]
     if missing:
-        raise SpecError("certificate", f"{what} misses {missing}")
+        raise MalformedCertificate(f"{what} misses {missing}")
     return cls(**{k: data[k] for k in data})
+
+
+def _typed(value: Any, types: tuple, what: str) -> Any:
+    """``value`` if it is one of ``types`` (bool is never a number here), else :class:`MalformedCertificate`."""
+    if isinstance(value, bool) and bool not in types or not isinstance(value, types):
+        raise MalformedCertificate(f"{what}: expected {' or '.join(t.__name__ for t in types)}, "
+                                   f"got {type(value).__name__} {value!r:.40}")
+    return value
+
+
+def _drop_none(obj: Any) -> Any:
+    """The JSON of a certificate has no null: keys whose value is None (or a non-finite float) are left out."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        out = {k: _drop_none(v) for k, v in obj.items()}
+        return {k: v for k, v in out.items() if v is not None}
+    if isinstance(obj, (list, tuple)):
+        return [_drop_none(v) for v in obj]
+    return obj
 
 
 @dataclass(frozen=True)
@@ -183,8 +224,11 @@ class LyapunovCertificate(_Keyed):
             return _from_keys(cls, data, "Lyapunov certificate",
                               ("model", "subsystem", "equation", "route", "gains", "A0", "A1", "rate",
                                "pmin", "pmax", "nodes", "w0"))
-        except TypeError as err:
-            raise SpecError("certificate", f"malformed Lyapunov certificate: {err}") from None
+        except (TypeError, ValueError) as err:
+            raise MalformedCertificate(f"malformed Lyapunov certificate: {err}") from None
+
+    def to_json(self) -> dict:
+        return _drop_none(super().to_json())
 
 
 #: Stable hypothesis ids (what logic uses) -> the display name pattern written to files.
@@ -226,12 +270,15 @@ class Hypothesis:
             raise ValueError(f"unknown hypothesis id {self.id!r}")
 
     def to_json(self) -> dict:
-        return {"name": self.name, "equations": self.equations, "verdict": self.verdict, "evidence": self.evidence}
+        return {"name": self.name, "equations": self.equations, "verdict": str(getattr(self.verdict, "value", self.verdict)),
+                "evidence": self.evidence}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> "Hypothesis":
         if not isinstance(data, Mapping) or set(data) != {"name", "equations", "verdict", "evidence"}:
-            raise SpecError("certificate", "a hypothesis has the keys name, equations, verdict, evidence")
+            raise MalformedCertificate("a hypothesis has the keys name, equations, verdict, evidence")
+        for k in data:
+            _typed(data[k], (str,), f"hypothesis {k}")
         return cls(_hypothesis_id(str(data["name"])), data["name"], data["equations"], data["verdict"],
                    data["evidence"])
 
@@ -242,6 +289,8 @@ class RobotEnvelope(_Keyed):
 
     ``nominal``/``heading`` are the ids of the Lyapunov certificates used; ``x1_sup`` the
     bound ``M_i`` of ``sup_t |x1_i|``; ``ultimate_bound`` the robustness bound of ``|x1_i|``.
+    ``overshoot`` (K), ``log10_overshoot`` and ``x1_sup`` are None when K is not a useful
+    transient bound (:func:`useful_transient`); the file then states :data:`NO_USEFUL_TRANSIENT`.
     """
 
     robot: int
@@ -255,8 +304,30 @@ class RobotEnvelope(_Keyed):
     x1_sup: float | None
     ultimate_bound: float | None = None
 
+    def to_json(self) -> dict:
+        out = super().to_json()
+        if self.overshoot is None:
+            out["overshoot"] = NO_USEFUL_TRANSIENT
+        return _drop_none(out)
+
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> "RobotEnvelope":
+        if not isinstance(data, Mapping):
+            raise MalformedCertificate(f"per-robot envelope: expected a table, got {type(data).__name__}")
+        data = dict(data)
+        what = f"per_robot entry {data.get('robot')!r:.20}"
+        _typed(data.get("robot"), (int,), f"{what}: robot")
+        for k in ("nominal", "heading"):
+            _typed(data.get(k), (str,), f"{what}: {k}")
+        for k in ("nominal_rate", "heading_rate", "closed_loop_rate", "log10_overshoot", "x1_sup", "ultimate_bound"):
+            if k in data:
+                _typed(data[k], (int, float), f"{what}: {k}")
+        if data.get("overshoot") == NO_USEFUL_TRANSIENT:
+            if "log10_overshoot" in data or "x1_sup" in data:
+                raise MalformedCertificate(f"{what}: states {NO_USEFUL_TRANSIENT!r} and a transient constant")
+            data.update(overshoot=None, log10_overshoot=None, x1_sup=None)
+        elif "overshoot" in data:
+            _typed(data["overshoot"], (int, float), f"{what}: overshoot")
         return _from_keys(cls, data, "per-robot envelope",
                           tuple(f.name for f in fields(cls) if f.name != "ultimate_bound"))
 
@@ -305,52 +376,247 @@ class Certificate:
         """A copy with some fields replaced (the record itself is frozen)."""
         return replace(self, **changes)
 
+    def verdict(self) -> dict[str, str]:
+        """The two statements of a certified file: the rate, and the transient bound (or its absence)."""
+        return verdict_statements(self.closed_loop_rate, self.overshoot, self.ball_radius) if self.certified else {}
+
     def to_json(self) -> dict:
-        return _finite({f.name: thaw(getattr(self, f.name)) for f in fields(self)})
+        out = {f.name: thaw(getattr(self, f.name)) for f in fields(self)}
+        if self.certified:
+            out["verdict"] = self.verdict()
+            if self.overshoot is None:
+                out["overshoot"] = NO_USEFUL_TRANSIENT
+        return _drop_none(out)
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> "Certificate":
         if not isinstance(data, Mapping) or data.get("format") != FORMAT:
             raise SpecError("certificate", f"not a {FORMAT} file")
-        names = set(cls.__dataclass_fields__)
+        names = set(cls.__dataclass_fields__) | {"verdict"}
         unknown = set(data) - names
         if unknown:
-            raise SpecError("certificate", f"unknown keys {sorted(unknown)}")
-        kwargs = dict(data)
+            raise MalformedCertificate(f"unknown keys {sorted(unknown)}")
+        kwargs = {k: v for k, v in data.items() if k != "verdict"}
+        kwargs.setdefault("reason", None)  # a certified file has none (no null in a file)
         try:
+            _typed(data.get("certified"), (bool,), "certified")
+            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains"):
+                if k in data:
+                    _typed(data[k], (dict,), k)
+            for k in ("hypotheses", "per_robot"):
+                if k in data:
+                    _typed(data[k], (list,), k)
+            for k in ("nominal_rate", "heading_rate", "closed_loop_rate", "log10_overshoot"):
+                if k in data:
+                    _typed(data[k], (int, float), k)
+            if data.get("overshoot") == NO_USEFUL_TRANSIENT:
+                if "log10_overshoot" in data:
+                    raise MalformedCertificate(f"states {NO_USEFUL_TRANSIENT!r} and a transient constant")
+                kwargs["overshoot"] = None
+            elif "overshoot" in data:
+                _typed(data["overshoot"], (int, float), "overshoot")
             kwargs["lyapunov"] = {k: LyapunovCertificate.from_json(v) for k, v in data.get("lyapunov", {}).items()}
             kwargs["hypotheses"] = tuple(Hypothesis.from_json(h) for h in data.get("hypotheses", ()))
             kwargs["per_robot"] = tuple(RobotEnvelope.from_json(r) for r in data.get("per_robot", ()))
-            return cls(**kwargs)
-        except (TypeError, AttributeError) as err:
-            raise SpecError("certificate", f"malformed: {err}") from None
+            cert = cls(**kwargs)
+        except (TypeError, AttributeError, ValueError) as err:
+            if isinstance(err, SpecError):
+                raise
+            raise MalformedCertificate(f"malformed: {err}") from None
+        if "verdict" in data or cert.certified:
+            try:
+                stated = cert.verdict()
+            except (TypeError, ValueError) as err:
+                raise MalformedCertificate(f"malformed rates: {err}") from None
+            if data.get("verdict") != stated:
+                raise MalformedCertificate(f"verdict {data.get('verdict')!r:.80} does not match the stated values "
+                                           f"({stated})")
+        return cert
 
 
-def _finite(obj: Any) -> Any:
-    """JSON has no inf/nan: map them to None."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
+def useful_transient(overshoot: float, log10_overshoot: float, x1_sup: float) -> bool:
+    """Whether a computed K (with its log10 and ``sup |x1|``) is stated as a transient bound.
+
+    False when one of them overflowed (not finite) or K exceeds
+    :data:`~formation_verify.defaults.TRANSIENT_K_MAX`: the file then says :data:`NO_USEFUL_TRANSIENT`.
+    """
+    vals = (overshoot, log10_overshoot, x1_sup)
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals) and overshoot <= TRANSIENT_K_MAX
+
+
+def verdict_statements(rate: Any, overshoot: Any, ball_radius: Any) -> dict[str, str]:
+    """``{"stability": ..., "transient": ...}``: what a certified file states, one sentence each.
+
+    The rate and the transient constant are separate statements: a certificate may certify
+    exponential stability with rate lambda and still have :data:`NO_USEFUL_TRANSIENT`.
+    """
+    if not isinstance(rate, (int, float)) or isinstance(rate, bool):
+        raise TypeError(f"closed_loop_rate: expected a number, got {rate!r:.40}")
+    out = {"stability": f"exponentially stable on the ball max_j |e_j(t0)| <= {ball_radius} with rate lambda = "
+                        f"{rate:.6g} (certified)"}
+    if overshoot is None:
+        out["transient"] = NO_USEFUL_TRANSIENT
+    else:
+        if not isinstance(overshoot, (int, float)) or isinstance(overshoot, bool):
+            raise TypeError(f"overshoot: expected a number, got {overshoot!r:.40}")
+        out["transient"] = (f"transient bound |e_i(t)| <= K e^(-lambda (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= "
+                            f"{ball_radius}, K = {overshoot:.4g} (certified)")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The schema: what `check` does with every field of a certificate file.
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Field:
+    """How ``check`` treats a field: ``kind`` and, for numbers, which direction is *stronger*.
+
+    kind
+        ``"input"``: the set-up the certificate is about (model, reference, gains, tree, ball
+        radius, disturbance, target); validated, and everything else is recomputed from it.
+        ``"checked"``: the exact data of a Lyapunov certificate, decided by
+        :func:`~formation_verify.certification.routes.check_lyapunov`, and shown to belong to
+        its robot, subsystem, gains, model and reference.  ``"recomputed"``: recomputed from
+        the inputs and the checked data by the same functions ``certify`` uses.
+        ``"structural"``: keys, ids, labels, counts, order: must equal the recomputed exactly.
+        ``"informational"``: not checked (evidence text, notes, the necessity simulation).
+    sense
+        ``"="``: must equal the recomputed value; ``"<="``: a lower bound (a rate: the stated
+        value may not exceed the recomputed one; larger is stronger); ``">="``: an upper bound
+        (K, a sup, an ultimate bound: it may not fall below; smaller is stronger).
+    """
+
+    kind: str
+    sense: str = "="
+
+
+_IN, _IN_LO = Field("input"), Field("input", "<=")
+_CHK = Field("checked")
+_RE, _RE_LO, _RE_UP = Field("recomputed"), Field("recomputed", "<="), Field("recomputed", ">=")
+_ST, _INFO = Field("structural"), Field("informational")
+
+#: Field path (dot-separated; ``*`` matches any one key or list index) -> :class:`Field`.  Every
+#: leaf of a certificate file has exactly one entry (tests/test_forgery.py walks real files);
+#: a new field is declared here, and `check` recomputes it or it is informational.
+SCHEMA: dict[str, Field] = {
+    "format": _ST, "certified": _RE, "model": _IN, "robots": _ST, "reason": _RE,
+    "reference.v0": _IN, "reference.w0": _IN,
+    "verdict.stability": _ST, "verdict.transient": _ST,
+    "hypotheses.*.name": _ST, "hypotheses.*.equations": _ST, "hypotheses.*.verdict": _RE,
+    "hypotheses.*.evidence": _INFO,
+    "pe.mu": _RE_LO, "pe.T": _RE, "pe.mu_float": _RE_LO, "pe.T_float": _RE, "pe.exact": _RE, "pe.method": _RE,
+    "pe.curve.*.T": _RE, "pe.curve.*.mu": _RE_LO, "pe.curve.*.exact": _RE, "pe.curve_note": _INFO,
+    "bounds.*": _RE_UP,
+    "nominal_rate": _RE_LO, "heading_rate": _RE_LO, "closed_loop_rate": _RE_LO,
+    "overshoot": _RE_UP, "log10_overshoot": _RE_UP, "ball_radius": _IN_LO, "route": _RE,
+    "per_robot.*.robot": _ST, "per_robot.*.nominal": _ST, "per_robot.*.heading": _ST,
+    "per_robot.*.nominal_rate": _RE_LO, "per_robot.*.heading_rate": _RE_LO, "per_robot.*.closed_loop_rate": _RE_LO,
+    "per_robot.*.overshoot": _RE_UP, "per_robot.*.log10_overshoot": _RE_UP, "per_robot.*.x1_sup": _RE_UP,
+    "per_robot.*.ultimate_bound": _RE_UP,
+    "lyapunov.*.model": _CHK, "lyapunov.*.subsystem": _CHK, "lyapunov.*.equation": _CHK, "lyapunov.*.route": _CHK,
+    "lyapunov.*.gains.*": _CHK, "lyapunov.*.A0.*.*": _CHK, "lyapunov.*.A1.*.*": _CHK,
+    "lyapunov.*.rate": Field("checked", "<="), "lyapunov.*.pmin": Field("checked", "<="),
+    "lyapunov.*.pmax": Field("checked", ">="), "lyapunov.*.nodes.*.*.*": _CHK, "lyapunov.*.w0": _CHK,
+    "lyapunov.*.interval.*": _CHK, "lyapunov.*.period": _CHK, "lyapunov.*.segments.*.*": _CHK,
+    # route (d): the constants its check recomputes rate, p_min, p_max from ...
+    **{f"lyapunov.*.pe_bound.{k}": _CHK for k in ("mu", "T", "bw", "bd", "delta", "a", "fraction", "conservative")},
+    # ... and what that check does not read: the proof's intermediate transition bound (lambda, k), labels
+    **{f"lyapunov.*.pe_bound.{k}": _INFO for k in ("lambda", "k", "pe_method", "theorem")},
+    "robustness.robot": _IN, "robustness.bound": _IN_LO, "robustness.ultimate_bounds.*": _RE_UP,
+    "robustness.note": _INFO,
+    "margins.target_rate": _IN_LO, "margins.rate_margin": _RE_LO,
+    "composition.bv0": _RE_UP, "composition.om.*": _RE_UP, "composition.nu.*": _RE_UP,
+    "composition.leaders.*": _IN,
+    "gains.*.*": _IN, "conservative": _RE,
+    "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+}
+
+
+def field_of(path: tuple) -> Field | None:
+    """The :class:`Field` of a leaf path (a tuple of keys and list indices), or None if undeclared.
+
+    The most specific pattern wins (fewest ``*``); a pattern whose field is informational
+    also covers everything below it.
+    """
+    return _field_of(tuple(str(p) for p in path))
+
+
+@lru_cache(maxsize=1 << 16)
+def _field_of(parts: tuple[str, ...]) -> Field | None:
+    best: tuple[int, Field] | None = None
+    for pattern, fld in SCHEMA.items():
+        pat = pattern.split(".")
+        if len(pat) > len(parts) or (len(pat) < len(parts) and fld.kind != "informational"):
+            continue
+        if all(a == "*" or a == b for a, b in zip(pat, parts)):
+            score = (len(pat) == len(parts), -pat.count("*"))
+            if best is None or score > best[0]:
+                best = (score, fld)
+    return None if best is None else best[1]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder (never a partial file)."""
+    fd, tmp = tempfile.mkstemp(dir=str(path.parent), prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def save_certificate(cert: Certificate, path: str | Path) -> Path:
-    """Write ``cert`` as JSON."""
+    """Write ``cert`` as JSON (atomically)."""
     path = Path(path)
-    path.write_text(json.dumps(cert.to_json(), indent=1) + "\n")
+    _write_atomic(path, json.dumps(cert.to_json(), indent=1) + "\n")
     return path
 
 
-def load_certificate(path: str | Path) -> Certificate:
-    """Read a certificate file; malformed input raises :class:`SpecError`."""
+def save_certificates(certs: "tuple[Certificate, ...] | list[Certificate]", path: str | Path) -> Path:
+    """Write one certificate as itself, several as one :data:`SET_FORMAT` file ``{"format", "certificates"}``."""
+    certs = tuple(certs)
+    if len(certs) == 1:
+        return save_certificate(certs[0], path)
+    path = Path(path)
+    data = {"format": SET_FORMAT, "certificates": [c.to_json() for c in certs]}
+    _write_atomic(path, json.dumps(data, indent=1) + "\n")
+    return path
+
+
+def _read_json(path: str | Path) -> Any:
     p = Path(path)
     if not p.is_file():
         raise SpecError(str(path), "no such certificate file")
     try:
-        data = json.loads(p.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        return json.loads(p.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as err:
         raise SpecError(str(path), f"invalid JSON: {err}") from None
-    return Certificate.from_json(data)
+
+
+def certificates_from_json(data: Any) -> tuple[Certificate, ...]:
+    """The certificates of a file's JSON: one certificate, or a :data:`SET_FORMAT` set of them."""
+    if isinstance(data, Mapping) and data.get("format") == SET_FORMAT:
+        if set(data) != {"format", "certificates"} or not isinstance(data["certificates"], list) \
+                or not data["certificates"]:
+            raise MalformedCertificate(f"a {SET_FORMAT} file has the keys format and certificates (a non-empty list)")
+        return tuple(Certificate.from_json(c) for c in data["certificates"])
+    return (Certificate.from_json(data),)
+
+
+def load_certificates(path: str | Path) -> tuple[Certificate, ...]:
+    """Read a certificate file (one certificate or a set); unreadable input raises :class:`SpecError`,
+    a malformed certificate :class:`MalformedCertificate`."""
+    return certificates_from_json(_read_json(path))
+
+
+def load_certificate(path: str | Path) -> Certificate:
+    """Read a file holding one certificate; malformed input raises :class:`SpecError`."""
+    certs = load_certificates(path)
+    if len(certs) != 1:
+        raise SpecError(str(path), f"holds {len(certs)} certificates; read it with load_certificates")
+    return certs[0]

@@ -23,15 +23,18 @@ subsystem (32) is certified directly by a decay-rate LMI on the derived matrix.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from fractions import Fraction
+from functools import lru_cache
 from typing import Any
 
 import flint
 import sympy as sp
 
 from formation_verify.arith import q_str, rational_upper
-from formation_verify.certification.certificate import Certificate, Hypothesis, LyapunovCertificate, RobotEnvelope
+from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
+                                                        LyapunovCertificate, RobotEnvelope, useful_transient)
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
 from formation_verify.certification.falsify import necessity_demo
 from formation_verify.certification.family import family
@@ -40,13 +43,15 @@ from formation_verify.certification.robustness import disturbance_gains, ultimat
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
+from formation_verify.defaults import TRANSIENT_K_MAX
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.models import get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data"]
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data", "assemble",
+           "lyapunov_hypothesis", "robustness_bounds"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
 CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound")
@@ -145,21 +150,53 @@ def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | N
     return curve, "mu(T) = inf_t int_t^(t+T) w0^2: exact points, elsewhere validated lower bounds"
 
 
-def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
-    opts = options or options_from_spec(spec)
+@lru_cache(maxsize=32)
+def _pe_constants(w0: sp.Expr):
+    """pe_constants on the reference, memoized (deterministic in w0; ``check`` re-reads files of one reference)."""
+    return pe_constants(w0, t)
+
+
+@dataclass(frozen=True)
+class _Premises:
+    """What steps 1-5 establish (or the not-certified certificate of the first failure)."""
+
+    hyps: tuple
+    bounds: dict
+    pe: dict
+    om: dict
+    nu: dict
+    bv0: Any
+    failure: Certificate | None = None
+
+
+def _premises(spec: Spec) -> _Premises:
+    """Steps 1-5 of the module docstring: gains, heading offsets, (19), PE (11), interconnection."""
     model, n, g = spec.model, spec.robots, spec.gains
     declared = get_model(model)
     prop = declared.paper_result or "the cascade hypotheses"
     hyps: list[Hypothesis] = []
-    # 1. gains (and physical parameters such as m, j)
+
+    def fail(reason: str, **kw: Any) -> _Premises:
+        return _Premises(tuple(hyps), kw.get("bounds", {}), kw.get("pe", {}), {}, {}, None,
+                         _not_certified(spec, hyps, reason, **kw))
+
+    # 1. gains (and physical parameters such as m, j): exact rationals, positive
     names = tuple(declared.gains) + tuple(declared.parameters)
+    irrational = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
+                  if not sp.sympify(g.of(name, i)).is_Rational]
+    if irrational:
+        name, i, v = irrational[0]
+        chk = Check(INCONCLUSIVE, f"gain {name} of robot {i} is {v}, not an exact rational (certificates hold "
+                                  "exact rational data)")
+        hyps.append(_hyp("gains-positive", "gains positive", prop, chk))
+        return fail(f"gain not an exact rational: gains.{name}[{i - 1}] = {v}")
     bad = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
-           if not (sp.sympify(g.of(name, i)).is_positive or float(g.of(name, i)) > 0)]
+           if not sp.sympify(g.of(name, i)).is_positive]
     if bad:
         name, i, v = bad[0]
         chk = Check(REFUTED, f"gain {name} of robot {i} is {v} <= 0 ({prop} needs positive gains)")
         hyps.append(_hyp("gains-positive", "gains positive", prop, chk))
-        return _not_certified(spec, hyps, f"non-positive gain: gains.{name}[{i - 1}] = {v}")
+        return fail(f"non-positive gain: gains.{name}[{i - 1}] = {v}")
     hyps.append(_hyp("gains-positive", "gains positive", prop,
                      Check(VERIFIED, f"all of {', '.join(names)} > 0 for every robot")))
     # 2. heading offsets
@@ -168,7 +205,7 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
         chk = Check(REFUTED, f"robot {dth[0]} has heading offset dth = {spec.formation.offset(dth[0])[2]}: the derived "
                              "g(t, x) contains v_L (cos(dth + e_th) - 1), which does not vanish at x2 = 0")
         hyps.append(_hyp("heading-offsets-zero", "A2: g(t, x)|x2=0 = 0", "(38)", chk))
-        return _not_certified(spec, hyps, f"heading offset of robot {dth[0]} is non-zero (A2 fails)")
+        return fail(f"heading offset of robot {dth[0]} is non-zero (A2 fails)")
     # 3. bounds (19)
     w0, v0 = spec.reference.w0_expr, spec.reference.v0_expr
     parts = {"v0": sup_bound(v0, t, label="v0"), "w0": sup_bound(w0, t, label="w0"),
@@ -178,94 +215,144 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
         hyps.append(_hyp(f"bounds-19-{k}", f"sup|{k}| < oo", "(19)", chk))
         if not chk.holds:
             why = "unbounded reference" if chk.verdict == REFUTED else "reference bound not established"
-            return _not_certified(spec, hyps, f"{why}: {chk.evidence}", bounds=bounds)
+            return fail(f"{why}: {chk.evidence}", bounds=bounds)
     # 4. PE
-    pe = pe_constants(w0, t)
+    pe = _pe_constants(w0)
     pe_json = {"mu": None if pe.mu is None else sp.sstr(pe.mu), "T": None if pe.T is None else sp.sstr(pe.T),
                "mu_float": None if pe.mu is None else float(pe.mu), "T_float": None if pe.T is None else float(pe.T),
                "exact": pe.exact, "method": pe.method}
     hyps.append(_hyp("pe-11", "w0 persistently exciting", "(11)", pe.check))
     if not pe.check.holds:
         why = "reference not PE" if pe.check.verdict == REFUTED else "PE of the reference not decided"
-        return _not_certified(spec, hyps, f"{why}: {pe.check.evidence}", pe=pe_json, bounds=bounds)
+        return fail(f"{why}: {pe.check.evidence}", pe=pe_json, bounds=bounds)
     # 5. interconnection structure
     chk, om_expr, nu_expr = interconnection_structure(model)
     hyps.append(_hyp("interconnection", "interconnection bound", "(20)/(32), (38)", chk))
     if not chk.holds:
-        return _not_certified(spec, hyps, "interconnection structure", pe=pe_json, bounds=bounds)
+        return fail("interconnection structure", pe=pe_json, bounds=bounds)
+    om, nu = {}, {}
+    for i in range(1, n + 1):
+        sub = {PAIR.gains[k]: g.of(k, i) for k in declared.gains}
+        om[i] = rational_upper(om_expr.xreplace(sub))
+        nu[i] = rational_upper(nu_expr.xreplace(sub))
+    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]))
+
+
+def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
+    """The hypothesis ``<subsystem>-lyapunov`` stated for the certificate ``cid`` (pipeline and ``check``)."""
+    route = route_named(cert.route)
+    note = (f" (CONSERVATIVE: explicit PE bound, far below the true rate; {cert.pe_bound['theorem']})"
+            if route is not None and route.conservative and cert.pe_bound else "")
+    eq = family(cert.model, cert.subsystem, dict(cert.gains)).equation
+    return _hyp(f"{cert.subsystem}-lyapunov", f"{cert.subsystem} subsystem {cid} exponentially stable", eq,
+                Check(VERIFIED, f"route {cert.route}: rate {float(Fraction(cert.rate)):.6g}, "
+                                f"k = {cert.overshoot:.4g}; exact re-check passed{note}"))
+
+
+def robustness_bounds(model: str, leaders: tuple[int, ...], nominal: dict, q: int | None,
+                      d: Any) -> dict[int, float]:
+    """Robot i -> ultimate bound of ``|x1_i|`` for ``|delta| <= d`` on robot q's velocity (pipeline and ``check``)."""
+    EF, EL = disturbance_gains(model)
+    out = {}
+    for i in sorted(nominal):
+        col = EF if i == q else (EL if q is not None and leaders[i - 1] == q else None)
+        out[i] = ultimate_bound(nominal[i], None if q is None else col, float(d))
+    return out
+
+
+def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
+    opts = options or options_from_spec(spec)
+    model, n, g = spec.model, spec.robots, spec.gains
+    declared = get_model(model)
+    pre = _premises(spec)
+    if pre.failure is not None:
+        return pre.failure
+    hyps = list(pre.hyps)
+    w0 = spec.reference.w0_expr
     # 6. subsystem certificates, shared between robots with equal gains
     lyap: dict[str, LyapunovCertificate] = {}
     ids: dict[tuple, str] = {}
-    per: dict[str, dict[int, LyapunovCertificate]] = {"nominal": {}, "heading": {}}
     per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
-    om, nu = {}, {}
     for i in range(1, n + 1):
         gi = {name: g.of(name, i) for name in declared.gains}
-        sub = {PAIR.gains[k]: v for k, v in gi.items()}
-        om[i] = rational_upper(om_expr.xreplace(sub))
-        nu[i] = rational_upper(nu_expr.xreplace(sub))
         for subsystem in ("nominal", "heading"):
             fam = family(model, subsystem, gi)
             k = (subsystem, tuple(sorted(fam.gains.items())))
             if k not in ids:
                 sel = select_certificate(model, subsystem, gi, w0)
-                eq = fam.equation
-                hid = f"{subsystem}-lyapunov"
                 if sel.certificate is None:
-                    hyps.append(_hyp(hid, f"{subsystem} subsystem exponentially stable", eq,
-                                     Check(INCONCLUSIVE, sel.reason)))
+                    hyps.append(_hyp(f"{subsystem}-lyapunov", f"{subsystem} subsystem exponentially stable",
+                                     fam.equation, Check(INCONCLUSIVE, sel.reason)))
                     lead = "no certificate" if sel.outcome is Outcome.REFUSED else "solver could not certify"
-                    return _not_certified(spec, hyps, f"{lead} {eq} for robot {i}: {sel.reason}",
-                                          pe=pe_json, bounds=bounds)
-                cert = sel.certificate
+                    return _not_certified(spec, hyps, f"{lead} {fam.equation} for robot {i}: {sel.reason}",
+                                          pe=pre.pe, bounds=pre.bounds)
                 ids[k] = f"{subsystem}-{len([x for x in ids if x[0] == subsystem]) + 1}"
+                cert = sel.certificate
+                if not fam.depends_on_w and cert.w0 != sp.sstr(w0):
+                    # selection shares w-independent certificates between references: state this file's w0
+                    # (sound: A does not depend on w, so w0 enters no inequality of the certificate)
+                    cert = replace(cert, w0=sp.sstr(w0))
                 lyap[ids[k]] = cert
-                route = route_named(cert.route)
-                note = (f" (CONSERVATIVE: explicit PE bound, far below the true rate; {cert.pe_bound['theorem']})"
-                        if route is not None and route.conservative else "")
-                hyps.append(_hyp(hid, f"{subsystem} subsystem {ids[k]} exponentially stable", eq,
-                                 Check(VERIFIED, f"route {cert.route}: rate {float(Fraction(cert.rate)):.6g}, "
-                                                 f"k = {cert.overshoot:.4g}; exact re-check passed{note}")))
-            per[subsystem][i] = lyap[ids[k]]
+                hyps.append(lyapunov_hypothesis(ids[k], cert))
             per_id[subsystem][i] = ids[k]
+    return assemble(spec, opts, pre, tuple(hyps), lyap, per_id)
+
+
+def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap: dict[str, LyapunovCertificate],
+             per_id: dict[str, dict[int, str]]) -> Certificate:
+    """Steps 7-8: the envelope, robustness, target and the :class:`Certificate` (pipeline and ``check``).
+
+    ``lyap`` are exactly checked certificates, ``per_id[subsystem][i]`` the id robot i uses.
+    ``check`` calls this with the file's certificates: one definition of every derived field.
+    """
+    model, n, g = spec.model, spec.robots, spec.gains
+    hyps = list(hyps)
+    per = {s: {i: lyap[cid] for i, cid in per_id[s].items()} for s in ("nominal", "heading")}
     # 7. envelope
-    bv0 = rational_upper(parts["v0"][1])
+    rho = q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q)))
     env = compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                            om, nu, bv0, q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q))))
+                            pre.om, pre.nu, pre.bv0, rho)
     # 8. robustness
-    EF, EL = disturbance_gains(model)
-    d = opts.disturbance_bound
     q = opts.disturbance_robot
+    ub = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound)
     robots = []
     for e in env:
         i = e.robot
-        nc = per["nominal"][i]
-        col = EF if i == q else (EL if q is not None and spec.formation.leaders[i - 1] == q else None)
-        ub = ultimate_bound(nc, None if q is None else col, float(d))
-        robots.append(RobotEnvelope(i, per_id["nominal"][i], per_id["heading"][i], nc.rate_float,
+        useful = useful_transient(e.overshoot, e.log10_overshoot, e.x1_sup)
+        robots.append(RobotEnvelope(i, per_id["nominal"][i], per_id["heading"][i], per["nominal"][i].rate_float,
                                     per["heading"][i].rate_float, e.rate_float,
-                                    e.overshoot, e.log10_overshoot, e.x1_sup, ub))
+                                    e.overshoot if useful else None, e.log10_overshoot if useful else None,
+                                    e.x1_sup if useful else None, ub[i]))
     cl = min(r.closed_loop_rate for r in robots)
-    worst = max(robots, key=lambda r: r.log10_overshoot)
+    finite = all(math.isfinite(e.log10_overshoot) for e in env)
+    all_useful = all(r.overshoot is not None for r in robots)
+    worst = max(robots, key=lambda r: r.log10_overshoot) if all_useful else None
     target = float(opts.target_rate)
-    margins = {"target_rate": target, "rate_margin": cl - target, "nominal_fraction_of_true": None}
+    margins = {"target_rate": target, "rate_margin": cl - target}
+    kpart = (f"max K = {worst.overshoot:.4g}" if worst is not None else
+             f"{NO_USEFUL_TRANSIENT} (K > {TRANSIENT_K_MAX:g}) for robot(s) "
+             + ", ".join(str(r.robot) for r in robots if r.overshoot is None))
     hyps.append(_hyp("cascade-envelope", "cascade envelope", "Theorem 6.1", Check(
-        VERIFIED, f"|e_i(t)| <= K_i e^(-lambda_i (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= {opts.ball_radius}; "
-                  f"min lambda = {cl:.6g}, max log10 K = {worst.log10_overshoot:.4g}")))
-    certified = cl > 0 and cl >= target
-    reason = None if certified else f"certified closed-loop rate {cl:.6g} is below the target {target:.6g}"
+        VERIFIED if finite else INCONCLUSIVE,
+        f"|e_i(t)| <= K_i e^(-lambda_i (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= {opts.ball_radius}; "
+        f"min lambda = {cl:.6g}; {kpart}" if finite else "the envelope constant overflowed the ball arithmetic")))
+    certified = finite and cl > 0 and cl >= target
+    reason = None if certified else (f"certified closed-loop rate {cl:.6g} is below the target {target:.6g}"
+                                     if finite else "no finite envelope constant")
     if target > 0:
         hyps.append(_hyp("target-rate", "rate >= target", "[certify].target_rate",
                          Check(VERIFIED if certified else REFUTED, f"{cl:.6g} vs target {target:.6g}")))
-    robust = {"robot": q, "bound": float(d), "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
+    robust = {"robot": q, "bound": float(opts.disturbance_bound),
+              "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
               "note": "limsup of |x1_i| for |delta| <= bound on robot q's linear velocity; headings unaffected"}
     conservative = any(getattr(route_named(c.route), "conservative", False) for c in lyap.values())
     return Certificate(
-        certified, model, n, spec.reference.as_dict(), reason, tuple(hyps), pe_json, bounds,
+        certified, model, n, spec.reference.as_dict(), reason, tuple(hyps), pre.pe, pre.bounds,
         nominal_rate=min(r.nominal_rate for r in robots), heading_rate=min(r.heading_rate for r in robots),
-        closed_loop_rate=cl, overshoot=worst.overshoot, log10_overshoot=worst.log10_overshoot,
+        closed_loop_rate=cl, overshoot=None if worst is None else worst.overshoot,
+        log10_overshoot=None if worst is None else worst.log10_overshoot,
         ball_radius=sp.sstr(opts.ball_radius), route=", ".join(sorted({c.route for c in lyap.values()})),
         per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
-        composition={"bv0": q_str(bv0), "om": {str(i): q_str(v) for i, v in om.items()},
-                     "nu": {str(i): q_str(v) for i, v in nu.items()}, "leaders": list(spec.formation.leaders)},
+        composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
+                     "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
         gains={name: [sp.sstr(v) for v in g[name]] for name in g.names})

@@ -1,7 +1,8 @@
 """The readable certificate printed by ``formation-verify certify`` (text only; no logic)."""
 from __future__ import annotations
 
-from formation_verify.certification.certificate import Certificate
+from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate
+from formation_verify.defaults import TRANSIENT_K_MAX
 
 __all__ = ["render"]
 
@@ -17,23 +18,25 @@ def render(cert: Certificate) -> str:
     if cert.pe:
         lines.append(f"PE (11): mu = {cert.pe.get('mu')}, T = {cert.pe.get('T')} "
                      f"({'exact' if cert.pe.get('exact') else 'lower bound'}, {cert.pe.get('method')})")
-    if cert.certified or cert.closed_loop_rate is not None:
+    if cert.closed_loop_rate is not None:
         lines.append(f"rates: nominal {cert.nominal_rate:.6g}, heading {cert.heading_rate:.6g}, "
                      f"closed loop {cert.closed_loop_rate:.6g} (route {cert.route})")
         if cert.conservative:
             lines.append("CONSERVATIVE: route pe-bound (d) -- an explicit bound from the PE constants (mu, T) and "
                          "(19), valid but typically orders of magnitude below the true rate")
-        k = "inf" if cert.overshoot is None else f"{cert.overshoot:.4g}"
-        lines.append(f"envelope: |e_i(t)| <= K e^(-lambda (t-t0)) |e_i(t0)| on the ball |e_j(t0)| <= "
-                     f"{cert.ball_radius}: K = {k} (log10 K = {cert.log10_overshoot:.4g})")
+        if cert.certified:
+            v = cert.verdict()
+            lines.append(f"stability: {v['stability']}")
+            lines.append(f"transient: {v['transient']}" + ("" if cert.overshoot is not None else
+                         f" (some K_i > {TRANSIENT_K_MAX:g}, the usefulness threshold; the rate above stands)"))
         if len(cert.per_robot) <= 10:
             for r in cert.per_robot:
-                kk = "inf" if r.overshoot is None else f"{r.overshoot:.4g}"
+                kk = NO_USEFUL_TRANSIENT if r.overshoot is None else f"K = {r.overshoot:.4g} (certified)"
                 lines.append(f"  robot {r.robot}: nominal {r.nominal_rate:.6g}, heading {r.heading_rate:.6g}, "
-                             f"closed loop {r.closed_loop_rate:.6g}, K = {kk}")
+                             f"closed loop {r.closed_loop_rate:.6g} (certified); {kk}")
         rb = cert.robustness
         if rb.get("robot"):
-            ub = {k: v for k, v in rb["ultimate_bounds"].items() if v}
+            ub = {k: v for k, v in rb.get("ultimate_bounds", {}).items() if v}
             lines.append(f"robustness: |delta| <= {rb['bound']} on robot {rb['robot']}'s velocity: ultimate bound "
                          + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
         m = cert.margins

@@ -14,7 +14,7 @@ from formation_verify.errors import SpecError
 if TYPE_CHECKING:
     from formation_verify.spec import Spec
 
-__all__ = ["add_config_arguments", "specs_from_args"]
+__all__ = ["add_config_arguments", "specs_from_args", "check_output_path"]
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True) -> None:
@@ -49,3 +49,24 @@ def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> 
     if args.robots is None:
         return [paper_spec(m) for m in models]
     return [chain_spec(args.robots, m) for m in models]
+
+
+def check_output_path(path: str | None, key: str) -> None:
+    """Validate an output path before any computation: ``SpecError(key, ...)`` (exit 2, one line) if its
+    folder is missing or not writable, or the path is a folder or an unwritable file.  ``None`` and
+    ``"-"`` (stdout) pass."""
+    import os
+    from pathlib import Path
+
+    if path is None or path == "-":
+        return
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise SpecError(key, f"{path} is a folder, expected a file path")
+    if not folder.is_dir():
+        raise SpecError(key, f"folder {folder} of {path} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise SpecError(key, f"folder {folder} of {path} is not writable")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise SpecError(key, f"{path} exists and is not writable")

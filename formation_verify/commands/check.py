@@ -4,8 +4,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-HELP = ("Re-check a certificate file in exact rational/ball arithmetic (no solver); exit 0 if it holds, "
-        "1 if it is rejected, 2 for an unreadable file.")
+HELP = ("Re-check a certificate file (one certificate or several, as written by `certify --json`) in exact "
+        "rational/ball arithmetic (no solver); exit 0 if every certificate holds, 1 if one is rejected, 2 for an "
+        "unreadable file.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -13,12 +14,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certification import load_certificate, recheck
+    from formation_verify.certification import load_certificates, recheck
+    from formation_verify.certification.certificate import MalformedCertificate
 
-    cert = load_certificate(args.certificate)
-    result = recheck(cert)
-    ok = result.ok
-    for m in result.messages:
-        sys.stdout.write(m + "\n")
-    sys.stdout.write(("VALID" if ok else "REJECTED") + f": {args.certificate}\n")
+    try:
+        certs = load_certificates(args.certificate)
+    except MalformedCertificate as err:
+        sys.stdout.write(f"REJECTED: {args.certificate}: {' '.join(str(err).split())}\n")
+        return 1
+    ok = True
+    for k, cert in enumerate(certs):
+        result = recheck(cert)
+        label = f"[{k + 1}/{len(certs)} {cert.model}] " if len(certs) > 1 else ""
+        for m in result.messages:
+            sys.stdout.write(label + m + "\n")
+        ok &= result.ok
+        if not result.ok:
+            sys.stdout.write(f"REJECTED: {args.certificate}: {label}{result.reason}\n")
+    if ok:
+        sys.stdout.write(f"VALID: {args.certificate}" + (f" ({len(certs)} certificates)" if len(certs) > 1 else "")
+                         + "\n")
     return 0 if ok else 1

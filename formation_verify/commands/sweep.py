@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from formation_verify.commands._common import add_config_arguments, specs_from_args
+from formation_verify.commands._common import add_config_arguments, check_output_path, specs_from_args
 from formation_verify.errors import SpecError
 
 HELP = ("Certified closed-loop decay rate over a grid of two gains (the others as in the set-up); writes a PNG "
@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from formation_verify.certification.sweep import sweep
     from formation_verify.report.plots import plot_sweep
 
+    check_output_path(args.png, "--png")  # before any computation
     if args.model is None and args.config is None:
         args.model = "kinematic"
     (spec,) = specs_from_args(args, default_model="kinematic")
