@@ -43,8 +43,10 @@ def _ball(rng, n, ns, rho):
     return e / np.linalg.norm(e, axis=1, keepdims=True) * rho * rng.uniform(0.2, 1.0, size=(n, 1))
 
 
-@pytest.mark.parametrize("model,runs", [("kinematic", 12), ("dynamic", 6)])
+@pytest.mark.parametrize("model,runs", [("kinematic", 12)])
 def test_monte_carlo_inside_envelope(paper, model, runs):
+    """Every stated K holds on simulations (robots whose K is not useful state none; the dynamic paper set-up
+    states none, see test_honest_verdicts)."""
     cert, s = paper[model], paper_spec(model)
     rho = float(cert.ball_radius)
     rng = np.random.default_rng(1)
@@ -53,7 +55,9 @@ def test_monte_carlo_inside_envelope(paper, model, runs):
     for _ in range(runs):
         e0 = _ball(rng, 5, ns, rho)
         times, E = simulate_errors(s, e0, 6.0, dt=0.1)
-        for r in cert.per_robot:
+        stated = [r for r in cert.per_robot if r["overshoot"] is not None]
+        assert stated, "the kinematic paper set-up states K for robot 1"
+        for r in stated:
             i = r["robot"] - 1
             env = r["overshoot"] * np.exp(-r["closed_loop_rate"] * times) * np.linalg.norm(e0[i])
             actual = np.linalg.norm(E[:, i, :], axis=1)
@@ -254,3 +258,56 @@ def test_package_attribute_certify_stays_callable():
     assert callable(fv.certify) and not isinstance(fv.certify, type(fv))
     cert = fv.certify(spec(), necessity=False)
     assert cert.certified and isinstance(cert, Certificate)
+
+
+def test_honest_verdicts(paper):
+    """The rate and the transient constant are separate statements; K above TRANSIENT_K_MAX is 'no useful
+    transient bound' in the text and the JSON, never inf or null."""
+    from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT
+    from formation_verify.defaults import TRANSIENT_K_MAX
+
+    for model, cert in paper.items():
+        text, data = render(cert), cert.to_json()
+        assert "exponentially stable on the ball" in text and "(certified)" in text
+        assert "inf" not in text.replace("info", "")
+        dumped = json.dumps(data, allow_nan=False)
+        assert "null" not in dumped
+        assert data["verdict"]["stability"].startswith("exponentially stable")
+        for r in data["per_robot"]:
+            if r["overshoot"] == NO_USEFUL_TRANSIENT:
+                assert "log10_overshoot" not in r and "x1_sup" not in r
+            else:
+                assert 1 <= r["overshoot"] <= TRANSIENT_K_MAX
+    kin = paper["kinematic"].to_json()["per_robot"]
+    assert isinstance(kin[0]["overshoot"], float) and kin[4]["overshoot"] == NO_USEFUL_TRANSIENT
+    assert paper["kinematic"].to_json()["verdict"]["transient"] == NO_USEFUL_TRANSIENT
+
+
+def test_slow_reference_states_no_useful_transient_bound():
+    """Route (d) on a quasi-periodic reference: log10 K in the hundreds, reported as such, rate still certified."""
+    from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT
+
+    cert = certify(spec(reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
+    data = cert.to_json()
+    assert cert.certified and cert.overshoot is None
+    assert all(r["overshoot"] == NO_USEFUL_TRANSIENT for r in data["per_robot"])
+    assert "null" not in json.dumps(data, allow_nan=False)
+    assert "transient: no useful transient bound" in render(cert)
+
+
+def test_irrational_gain_never_crashes_certify():
+    """spec.py may reject irrational gains at parse time; if one arrives, certify refuses it (no traceback)."""
+    import dataclasses
+
+    import sympy as sp
+
+    s = spec()
+    values = dict(s.gains.values)
+    values["c2"] = (sp.sqrt(2),) + tuple(values["c2"][1:])
+    try:
+        gains = dataclasses.replace(s.gains, values=values)
+    except SpecError:
+        pytest.skip("Gains rejects irrational values itself")
+    cert = certify(dataclasses.replace(s, gains=gains))
+    assert not cert.certified and "not an exact rational" in cert.reason
+    assert "null" not in json.dumps(cert.to_json(), allow_nan=False)

@@ -15,15 +15,32 @@ def write(tmp_path, text, name="cfg.toml"):
 KIN = 'model = "kinematic"\nrobots = 2\n[gains]\nc1 = 2\nc2 = 5\n'
 
 
-def test_certify_paper_defaults(tmp_path, capsys):
+def test_certify_paper_defaults_one_file_both_models(tmp_path, capsys):
     out = tmp_path / "c.json"
     assert main(["certify", "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "CERTIFIED" in text and "PE (11)" in text and "robustness" in text
-    for model in ("kinematic", "dynamic"):
-        data = json.loads((tmp_path / f"c-{model}.json").read_text())
-        assert data["certified"] is True and data["model"] == model
-        assert data["pe"]["mu"] == "9"
+    assert f"wrote {out}: 2 certificate(s): kinematic (certified) and dynamic (certified)" in text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
+    raw = out.read_text()
+    assert "null" not in raw and "Infinity" not in raw and "NaN" not in raw
+    data = json.loads(raw)
+    assert data["format"] == "formation-verify-certificate-set/1"
+    assert [c["model"] for c in data["certificates"]] == ["kinematic", "dynamic"]
+    for c in data["certificates"]:
+        assert c["certified"] is True and c["pe"]["mu"] == "9"
+    assert main(["check", str(out)]) == 0
+    assert "VALID" in capsys.readouterr().out
+    # one forged member rejects the whole file
+    from formation_verify.certification.certificate import verdict_statements
+    dyn = data["certificates"][1]
+    dyn["closed_loop_rate"] *= 2
+    dyn["verdict"] = verdict_statements(dyn["closed_loop_rate"], None, dyn["ball_radius"])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    assert main(["check", str(bad)]) == 1
+    out_text = capsys.readouterr().out
+    assert "REJECTED" in out_text and "dynamic" in out_text and "VALID" not in out_text
 
 
 def test_certify_config_and_check_roundtrip(tmp_path, capsys):
@@ -127,7 +144,7 @@ def test_certify_necessity_flag(tmp_path, capsys):
     nec = json.loads(out.read_text())["necessity"]
     assert nec["e_y"] == [1.0, pytest.approx(1.0)] and nec["converged"] is False
     assert main(["certify", write(tmp_path, body), "--no-necessity", "--json", str(out)]) == 1
-    assert json.loads(out.read_text())["necessity"] is None
+    assert "necessity" not in json.loads(out.read_text())  # no null in a file
 
 
 def test_certify_route_d_json(tmp_path):
@@ -137,3 +154,48 @@ def test_certify_route_d_json(tmp_path):
     data = json.loads(out.read_text())
     assert data["conservative"] is True and "pe-bound" in data["route"]
     assert main(["check", str(out)]) == 0
+
+
+@pytest.mark.parametrize("argv_of", [
+    lambda d: ["certify", "--json", str(d / "missing" / "c.json")],
+    lambda d: ["certify", "--json", str(d)],
+    lambda d: ["certify", "--pe-curve", str(d / "missing" / "mu.png")],
+    lambda d: ["certify", "--model", "kinematic", "--pe-curve", str(d)],
+    lambda d: ["sweep", "--png", str(d / "missing" / "s.png")],
+    lambda d: ["sweep", "--png", str(d)],
+    lambda d: ["certify", "--json", str(d / "ro" / "c.json")],
+])
+def test_output_paths_validated_before_any_computation(tmp_path, capsys, monkeypatch, argv_of):
+    import os
+
+    import formation_verify.certification as cert_pkg
+    import formation_verify.certification.sweep as sweep_mod
+
+    def forbidden(*a, **k):
+        raise AssertionError("computed before validating the output path")
+
+    monkeypatch.setattr(cert_pkg, "certify", forbidden)
+    monkeypatch.setattr(sweep_mod, "sweep", forbidden)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        argv = argv_of(tmp_path)
+        if str(ro) in " ".join(argv) and os.access(ro, os.W_OK):
+            pytest.skip("running as a user who can write anywhere (root): no unwritable folder to test")
+        capsys.readouterr()
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    finally:
+        ro.chmod(0o700)
+
+
+def test_check_reports_malformed_file_in_one_line(tmp_path, capsys):
+    p = tmp_path / "x.json"
+    p.write_text(json.dumps({"format": "formation-verify-certificate/2", "certified": True, "per_robot": "x"}))
+    assert main(["check", str(p)]) == 1
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1 and out.startswith("REJECTED")
+    p.write_text("[1, 2")
+    assert main(["check", str(p)]) == 2

@@ -604,7 +604,14 @@ def certificates_from_json(data: Any) -> tuple[Certificate, ...]:
         if set(data) != {"format", "certificates"} or not isinstance(data["certificates"], list) \
                 or not data["certificates"]:
             raise MalformedCertificate(f"a {SET_FORMAT} file has the keys format and certificates (a non-empty list)")
-        return tuple(Certificate.from_json(c) for c in data["certificates"])
+        out = []
+        for k, c in enumerate(data["certificates"]):
+            try:
+                out.append(Certificate.from_json(c))
+            except MalformedCertificate as err:
+                model = c.get("model") if isinstance(c, Mapping) else None
+                raise MalformedCertificate(f"certificates[{k}] ({model!r:.20}): {err.problem}") from None
+        return tuple(out)
     return (Certificate.from_json(data),)
 
 
