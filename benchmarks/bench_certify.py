@@ -40,7 +40,7 @@ def main() -> None:
     qc, _ = _time("certify quasi-periodic w0 (kinematic, route (d) pe-bound)", lambda: certify(qp))
     _time("check, pe-bound certificate", lambda: recheck(qc))
     print(f"  route (d): certified nominal rate {qc.nominal_rate:.4g} (conservative={qc.conservative}), "
-          f"log10 K {qc.log10_overshoot:.4g}")
+          f"K: {'no useful transient bound' if qc.overshoot is None else f'{qc.overshoot:.4g}'}")
     nonpe = spec_from_dict({"model": "kinematic", "robots": 5, "reference": {"v0": "15", "w0": "0"},
                             "gains": {"c1": 2, "c2": 5}})
     nc, _ = _time("certify w0 = 0 (refused, with the necessity simulation)", lambda: certify(nonpe))
@@ -50,7 +50,8 @@ def main() -> None:
     for m, c in certs.items():
         print(f"  {m}: nominal {c.nominal_rate:.5g}, heading {c.heading_rate:.5g}, closed loop "
               f"{c.closed_loop_rate:.5g}, log10 K (robot 1 .. 5) "
-              + ", ".join(f"{r['log10_overshoot']:.3g}" for r in c.per_robot))
+              + ", ".join("n/u" if r["log10_overshoot"] is None else f"{r['log10_overshoot']:.3g}" for r in c.per_robot)
+              + " (n/u: no useful transient bound)")
     # Monte Carlo tightness: envelope / worst simulated error (robot 1 and robot 5)
     rng = np.random.default_rng(0)
     for m, c in certs.items():
@@ -62,6 +63,8 @@ def main() -> None:
             times, E = simulate_errors(paper_spec(m), e0, 6.0, dt=0.1)
             for i in ratios:
                 r = c.per_robot[i - 1]
+                if r["overshoot"] is None:  # no useful transient bound stated
+                    continue
                 env = r["overshoot"] * np.exp(-r["closed_loop_rate"] * times)
                 act = np.linalg.norm(E[:, i - 1], axis=1)
                 ratios[i] = min(ratios[i], float(np.min(env / np.maximum(act, 1e-300))))

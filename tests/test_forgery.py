@@ -352,3 +352,25 @@ def test_schema_patterns_are_well_formed():
     for pat, fld in SCHEMA.items():
         assert fld.kind in kinds and fld.sense in ("=", "<=", ">="), pat
         assert re.fullmatch(r"[A-Za-z0-9_*]+(\.[A-Za-z0-9_*]+)*", pat), pat
+
+
+def test_wrong_types_anywhere_never_crash(files):
+    """Seeded: replace random nodes of a real file by values of the wrong type; never a traceback.
+
+    (A number put into a rate or bound field may be a weaker, true statement: not asserted.)"""
+    import random
+
+    rng = random.Random(8)
+    data = files["kinematic"]
+    paths = [p for p, _ in _leaves(data) if p]
+    junk = [None, [], {}, "x", 1e308, -1, True, [1, 2], {"a": 1}, float("nan")]
+    for _ in range(150):
+        bad = copy.deepcopy(data)
+        path = rng.choice(paths)
+        new = rng.choice(junk)
+        _set(bad, path, new)
+        got = outcome(json.loads(json.dumps(bad)))
+        fld = field_of(path)
+        weaker_number = fld is not None and fld.sense != "=" and isinstance(new, (int, float)) and new == new
+        if fld is not None and fld.kind not in ("informational", "input") and not weaker_number:
+            assert got != "valid", (path, new)

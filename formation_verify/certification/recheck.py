@@ -35,7 +35,8 @@ from typing import Any
 import sympy as sp
 
 from formation_verify.arith import parse_q
-from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate, LyapunovCertificate, field_of
+from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, LyapunovCertificate,
+                                                        field_of, useful_transient)
 from formation_verify.certification.family import family
 from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
                                                      pe_curve_data)
@@ -250,6 +251,12 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
     if cert.necessity is not None:
         rec = rec.with_(necessity=cert.necessity)
     _compare(cert.to_json(), rec.to_json(), ())
+    stated_k = [("overshoot", cert.overshoot)] + [(f"per_robot[{r.robot - 1}].overshoot", r.overshoot)
+                                                  for r in cert.per_robot]
+    for where, k in stated_k:
+        if k is not None and not useful_transient(k, 0.0, 0.0):
+            raise _Rejected(f"{where} = {k:.4g} is above the usefulness threshold TRANSIENT_K_MAX: the file must say "
+                            f"{NO_USEFUL_TRANSIENT!r}")
     k = "no useful transient bound" if rec.overshoot is None else f"max K {rec.overshoot:.4g}"
     msgs.append(f"recomputed every field: closed-loop rate {rec.closed_loop_rate:.6g}, {k}")
 
