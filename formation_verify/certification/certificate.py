@@ -459,8 +459,8 @@ def verdict_statements(rate: Any, overshoot: Any, ball_radius: Any) -> dict[str,
     else:
         if not isinstance(overshoot, (int, float)) or isinstance(overshoot, bool):
             raise TypeError(f"overshoot: expected a number, got {overshoot!r:.40}")
-        out["transient"] = (f"transient bound |e_i(t)| <= K e^(-lambda (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= "
-                            f"{ball_radius}, K = {overshoot:.4g} (certified)")
+        out["transient"] = (f"K = {overshoot:.4g}: |e_i(t)| <= K e^(-lambda (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= "
+                            f"{ball_radius} (certified)")
     return out
 
 
