@@ -187,7 +187,10 @@ def test_generated_certificates_validate(certificates):
 def test_the_certificate_schema_names_exactly_the_fields_of_the_records():
     s = schemas.schema("certificate")
     fields = lambda cls: {f.name for f in dataclasses.fields(cls)}  # noqa: E731
-    assert set(s["properties"]) == set(s["required"]) == fields(Certificate)
+    # every record field, plus the derived top-level "verdict" text; fields that may be absent
+    # (a file holds no null: reason, K, ...) are not required
+    assert set(s["properties"]) == fields(Certificate) | {"verdict"}
+    assert set(s["required"]) < set(s["properties"])
     assert set(s["$defs"]["lyapunov"]["properties"]) == fields(LyapunovCertificate)
     assert set(s["$defs"]["robot"]["properties"]) == fields(RobotEnvelope)
 
