@@ -92,3 +92,37 @@ NECESSITY_DT = 0.1
 NECESSITY_CONVERGED = 1e-3
 #: Absolute and relative tolerances of the CVODES error simulation used by falsification.
 FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
+
+# -- input limits --
+# Documented in README ("Input limits"); past a limit the input is refused with a one-line error naming
+# the key (exit 2), past a work budget the claim or certificate is "inconclusive" with the reason (exit 1).
+#: Largest TOML set-up file read [bytes] (checked before the file is parsed).
+MAX_CONFIG_BYTES = 4_000_000
+#: Largest certificate file read by ``check`` [bytes] (checked before the file is parsed).
+MAX_CERTIFICATE_BYTES = 20_000_000
+#: Deepest nesting of tables and lists in a set-up file (the schema needs 5; checked after parsing,
+#: and a file nested beyond the parser's own recursion limit is refused as such).
+MAX_NESTING = 8
+#: Longest list anywhere in a set-up file (one entry per robot at most: the robot limit).
+MAX_LIST_LENGTH = 10_000
+#: Largest number of robots.
+MAX_ROBOTS = 10_000
+#: Largest magnitude of an integer in a set-up file (a 64-bit signed integer: seeds, indices).
+MAX_INTEGER = 2**63 - 1
+#: Largest magnitude of any number in a set-up file, and of any constant (sub-)expression [1].
+MAX_MAGNITUDE = 1e12
+#: Nonzero numbers inside a reference expression (v0, w0) lie in [1/MAX_REFERENCE_NUMBER, MAX_REFERENCE_NUMBER]
+#: in magnitude (frequencies, amplitudes, offsets of time: 1e300 t or 1e-300 t are refused).
+MAX_REFERENCE_NUMBER = 1e6
+#: Largest polynomial degree of a reference expression in t and its oscillations (Add: max, Mul: sum,
+#: integer power: times the exponent), e.g. 3 + sin(t)**4 has degree 4; sympy's exact integrals and
+#: periodicity tests grow steeply with it (measured: degree 5 takes 40 s in certify, 8 does not end).
+MAX_REFERENCE_DEGREE = 4
+#: Deepest nesting of function calls whose argument depends on t in a reference (sin(sin(sin(t))) is 3).
+MAX_REFERENCE_CALL_NESTING = 4
+#: Largest simulated duration [s].
+MAX_DURATION = 1e7
+#: Work budget of certify: the periodic route integrates over one period of w0, so a reference whose
+#: slowest angular frequency is below this [rad/s] (period above 2 pi / 0.05 = 126 s) is not
+#: certified ("inconclusive: work budget", exit 1) instead of integrating for minutes.
+MIN_CERTIFY_FREQUENCY = 0.05

@@ -28,6 +28,8 @@ from typing import Any, Callable
 
 import sympy
 
+from formation_verify.defaults import (MAX_MAGNITUDE, MAX_REFERENCE_CALL_NESTING, MAX_REFERENCE_DEGREE,
+                                       MAX_REFERENCE_NUMBER)
 from formation_verify.errors import ExpressionError, SpecError
 
 __all__ = [
@@ -36,8 +38,12 @@ __all__ = [
     "CONSTANTS",
     "MAX_LENGTH",
     "MAX_DEPTH",
+    "NUMERIC_FUNCTIONS",
     "parse_expression",
     "parse_constant",
+    "numeric_obstacle",
+    "check_reference",
+    "reference_degree",
 ]
 
 #: The time variable of every reference expression (a real symbol).
@@ -77,6 +83,14 @@ FUNCTIONS: dict[str, tuple[Callable[..., sympy.Expr], int | None]] = {
     "min": (sympy.Min, None),
     "max": (sympy.Max, None),
 }
+
+#: sympy classes of the whitelisted functions that the numeric layer evaluates:
+#: :mod:`formation_verify.numeric.translate` builds its CasADi table over exactly these classes
+#: (tested), and :func:`numeric_obstacle` refuses anything else, so whatever the spec accepts
+#: as a reference (and its time derivative, which the simulation also needs) translates.
+NUMERIC_FUNCTIONS: tuple[type, ...] = (
+    sympy.sin, sympy.cos, sympy.tan, sympy.exp, sympy.log, sympy.Abs, sympy.tanh, sympy.sinh, sympy.cosh,
+    sympy.atan, sympy.asin, sympy.acos, sympy.sign, sympy.floor, sympy.Min, sympy.Max)
 
 #: Named constants.
 CONSTANTS: dict[str, sympy.Expr] = {"pi": sympy.pi, "e": sympy.E}
@@ -232,6 +246,9 @@ class _Builder:
             raise self.fail(f"{_show(self.source)} is not finite (division by zero or a singularity)")
         if isinstance(value, sympy.Rational) and max(abs(value.p).bit_length(), value.q.bit_length()) > _MAX_BITS:
             raise self.fail(f"a number in {_show(self.source)} is too large (more than {_MAX_BITS} bits)")
+        if isinstance(value, sympy.Expr) and value.is_number and _magnitude(value) > MAX_MAGNITUDE:
+            raise self.fail(f"a constant in {_show(self.source)} is too large ({_number_text(value)} exceeds "
+                            f"{MAX_MAGNITUDE:g} in magnitude)")
         return value
 
     def guard_power(self, base: sympy.Expr, exponent: sympy.Expr) -> None:
@@ -248,6 +265,25 @@ class _Builder:
         for term in sympy.Add.make_args(argument):
             if term.is_number and abs(float(sympy.re(term.evalf(15)))) > _MAX_EXP_ARGUMENT:
                 raise self.fail(f"the argument of exp in {_show(self.source)} is too large")
+
+
+def _magnitude(value: sympy.Expr) -> float:
+    """``|value|`` of a constant sympy expression as a float (``inf`` when it overflows a float)."""
+    if isinstance(value, sympy.Rational):
+        return abs(value.p) / value.q if abs(value.p) < 2**1000 else math.inf
+    try:
+        number = value.evalf(15)
+        return float(abs(number)) if number.is_real is not False else float(abs(complex(number)))
+    except (TypeError, ValueError, OverflowError):
+        return math.inf
+
+
+def _number_text(value: sympy.Expr) -> str:
+    """A short rendering of a constant for an error message (``1e+300``, ``exp(9000)``)."""
+    size = _magnitude(value)
+    if isinstance(value, sympy.Rational) and math.isfinite(size):
+        return f"{float(value):.3g}"
+    return _show(str(value), 30)
 
 
 def parse_expression(text: str, *, key: str, variables: tuple[str, ...] = ("t",)) -> sympy.Expr:
@@ -328,11 +364,15 @@ def parse_constant(value: Any, *, key: str) -> sympy.Expr:
     if isinstance(value, bool) or type(value).__name__ == "bool_":
         raise SpecError(key, f"expected a number, got a boolean ({value!r})")
     if isinstance(value, numbers.Integral):
+        if abs(value) > MAX_MAGNITUDE:
+            raise SpecError(key, f"{_show(str(value), 30)} exceeds {MAX_MAGNITUDE:g} in magnitude")
         return sympy.Integer(int(value))
     if isinstance(value, numbers.Real) and not isinstance(value, sympy.Basic):
         number = float(value)
         if not math.isfinite(number):
             raise SpecError(key, f"expected a finite number, got {number!r}")
+        if abs(number) > MAX_MAGNITUDE:
+            raise SpecError(key, f"{number!r} exceeds {MAX_MAGNITUDE:g} in magnitude")
         return sympy.Rational(repr(number))
     if isinstance(value, str):
         result = parse_expression(value, key=key, variables=())
@@ -346,6 +386,8 @@ def parse_constant(value: Any, *, key: str) -> sympy.Expr:
         raise SpecError(key, f"{result} is not a number: {err}") from None
     if not (math.isfinite(number.real) and math.isfinite(number.imag)):
         raise SpecError(key, f"expected a finite number, got {_show(str(result))} (too large for a float)")
+    if abs(number) > MAX_MAGNITUDE:
+        raise SpecError(key, f"{_show(str(result))} exceeds {MAX_MAGNITUDE:g} in magnitude")
     if result.is_real is False or number.imag != 0:
         raise SpecError(key, f"expected a real number, got {_show(str(result))}")
     return result
@@ -358,3 +400,96 @@ def _describe(value: Any) -> str:
     if isinstance(value, dict):
         return "a table"
     return f"{value!r} ({type(value).__name__})"
+
+
+# -- what every layer supports ---------------------------------------------------------------
+def numeric_obstacle(expr: sympy.Basic) -> str | None:
+    """The first part of ``expr`` that the numeric layer cannot evaluate, described; None if all can.
+
+    Accepted: symbols, finite real numbers, ``pi``, ``E``, ``+``, ``*``, powers with a rational
+    exponent and the functions :data:`NUMERIC_FUNCTIONS`; e.g. ``Derivative(floor(t), t)``,
+    ``DiracDelta`` (the derivative of ``sign``), ``Heaviside`` (of ``min``/``max``) and ``t**t``
+    are obstacles.  The same rules as :func:`formation_verify.numeric.translate.to_casadi`.
+    """
+    stack = [sympy.sympify(expr)]
+    while stack:
+        e = stack.pop()
+        if e.is_Symbol or e is sympy.pi or e is sympy.E:
+            continue
+        if e.is_Number:
+            if not (e.is_Rational or e.is_Float) or not e.is_finite:
+                return f"the number {e}"
+            continue
+        if isinstance(e, (sympy.Add, sympy.Mul)):
+            stack.extend(e.args)
+        elif isinstance(e, sympy.Pow):
+            if not e.exp.is_Rational:
+                return f"the power {_show(str(e), 40)} (only constant rational exponents; write exp(...) instead)"
+            stack.append(e.base)
+        elif type(e) in NUMERIC_FUNCTIONS:
+            stack.extend(e.args)
+        else:
+            return f"{type(e).__name__} (in {_show(str(e), 40)})"
+    return None
+
+
+def reference_degree(expr: sympy.Expr, t: sympy.Symbol = T) -> int:
+    """Polynomial degree of ``expr`` in t and its oscillations: Add max, Mul sum, power times exponent.
+
+    A function of a t-dependent argument counts at least 1 (``sin(t)**4`` has degree 4,
+    ``t**2 sin(t)`` degree 3); constants count 0.
+    """
+    if not expr.has(t):
+        return 0
+    if expr.is_Symbol:
+        return 1
+    if isinstance(expr, sympy.Add):
+        return max(reference_degree(a, t) for a in expr.args)
+    if isinstance(expr, sympy.Mul):
+        return sum(reference_degree(a, t) for a in expr.args)
+    if isinstance(expr, sympy.Pow) and expr.exp.is_Rational and not expr.exp.has(t):
+        return math.ceil(abs(expr.exp)) * reference_degree(expr.base, t)
+    return max([1] + [reference_degree(a, t) for a in expr.args])
+
+
+def _call_nesting(expr: sympy.Expr, t: sympy.Symbol) -> int:
+    if not expr.has(t) or not expr.args:
+        return 0
+    inner = max(_call_nesting(a, t) for a in expr.args)
+    return inner + (1 if isinstance(expr, sympy.Function) else 0)
+
+
+def check_reference(expr: sympy.Expr, *, key: str, t: sympy.Symbol = T) -> sympy.Expr:
+    """Refuse a reference velocity that some layer cannot handle (documented limits, README).
+
+    * every nonzero number in it has magnitude in ``[1/MAX_REFERENCE_NUMBER, MAX_REFERENCE_NUMBER]``
+      (``sin(1e300 t)``, ``sin(1e-300 t)`` are refused);
+    * degree (:func:`reference_degree`) at most ``MAX_REFERENCE_DEGREE``; calls of t-dependent
+      arguments nested at most ``MAX_REFERENCE_CALL_NESTING`` deep;
+    * the expression and its time derivative translate to the numeric layer
+      (:func:`numeric_obstacle`): ``floor``/``sign``/``min``/``max`` of t, ``t**t`` are refused.
+
+    Returns ``expr``; raises :class:`ExpressionError` naming ``key``.
+    """
+    low, high = 1 / MAX_REFERENCE_NUMBER, MAX_REFERENCE_NUMBER
+    for number in expr.atoms(sympy.Number):
+        if number != 0 and not low <= _magnitude(number) <= high:
+            raise ExpressionError(key, f"the number {_number_text(number)} is out of range: nonzero numbers in a "
+                                       f"reference have magnitude between {low:g} and {high:g}")
+    degree = reference_degree(expr, t)
+    if degree > MAX_REFERENCE_DEGREE:
+        raise ExpressionError(key, f"degree {degree} in t and its oscillations exceeds the limit "
+                                   f"{MAX_REFERENCE_DEGREE} (e.g. sin(t)**{MAX_REFERENCE_DEGREE} is the largest power)")
+    nesting = _call_nesting(expr, t)
+    if nesting > MAX_REFERENCE_CALL_NESTING:
+        raise ExpressionError(key, f"function calls of t are nested {nesting} deep; the limit is "
+                                   f"{MAX_REFERENCE_CALL_NESTING}")
+    obstacle = numeric_obstacle(expr)
+    if obstacle is not None:
+        raise ExpressionError(key, f"it contains {obstacle}, which the numeric layer cannot evaluate")
+    obstacle = numeric_obstacle(sympy.diff(expr, t))
+    if obstacle is not None:
+        raise ExpressionError(key, f"its time derivative contains {obstacle}, which the numeric layer cannot "
+                                   "evaluate (floor, sign, min and max of t-dependent arguments are not supported "
+                                   "in references)")
+    return expr

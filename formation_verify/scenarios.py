@@ -27,8 +27,8 @@ import numpy as np
 
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant
-from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_RTOL, FORMATION_TOLERANCE, GRID_TOL, MAX_FIXED_STEPS,
-                                       STEADY_WINDOW)
+from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_RTOL, FORMATION_TOLERANCE, GRID_TOL, MAX_DURATION,
+                                       MAX_FIXED_STEPS, MAX_INTEGER, STEADY_WINDOW)
 from formation_verify.numeric.compose import disturbance_channels
 from formation_verify.numeric.model_view import model_names, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS
@@ -97,6 +97,8 @@ def _int(value: Any, key: str, low: int | None = None) -> int:
         raise SpecError(key, f"expected an integer, got {value!r}")
     if low is not None and value < low:
         raise SpecError(key, f"expected an integer >= {low}, got {value}")
+    if abs(value) > MAX_INTEGER:
+        raise SpecError(key, f"integer exceeds the limit {MAX_INTEGER}")
     return int(value)
 
 
@@ -296,6 +298,8 @@ class Scenario:
         elif self.initial_velocities is not None:
             raise SpecError(f"{S}.initial_velocities", f"the {self.spec.model} model has no velocity states")
         duration = _positive(self.duration, f"{S}.duration")
+        if duration > MAX_DURATION:
+            raise SpecError(f"{S}.duration", f"{duration:g} s exceeds the limit of {MAX_DURATION:g} s")
         if self.method not in RK_METHODS:
             raise SpecError(f"{S}.method", f"expected one of {', '.join(RK_METHODS)}, got {self.method!r}")
         step = _positive(self.step, f"{S}.step")

@@ -25,8 +25,10 @@ import numpy as np
 import sympy
 
 from formation_verify import tree
+from formation_verify.defaults import (MAX_CONFIG_BYTES, MAX_INTEGER, MAX_LIST_LENGTH, MAX_MAGNITUDE, MAX_NESTING,
+                                       MAX_ROBOTS)
 from formation_verify.errors import SpecError
-from formation_verify.expr import parse_constant, parse_expression
+from formation_verify.expr import check_reference, parse_constant, parse_expression
 from formation_verify.models import KINEMATIC, get_model
 
 if sys.version_info >= (3, 11):
@@ -56,8 +58,6 @@ DEFAULT_MODEL = KINEMATIC.name
 OPTIONAL_SECTIONS = ("simulation", "disturbance", "certify", "schedule")
 #: Every accepted top-level key of a spec file.
 TOP_LEVEL_KEYS = ("model", "robots", "reference", "gains", "formation") + OPTIONAL_SECTIONS
-#: Largest number of robots accepted.
-MAX_ROBOTS = 10_000
 
 _DEFAULT_ROBOTS = 5
 _DEFAULT_REFERENCE = {"v0": "15", "w0": "3"}
@@ -108,6 +108,42 @@ def _positive_int(value: Any, key: str) -> int:
     if value > MAX_ROBOTS:
         raise SpecError(key, f"at most {MAX_ROBOTS} robots are supported, got {value}")
     return int(value)
+
+
+def _exact_gain(value: Any, key: str) -> sympy.Expr:
+    """A gain as an exact rational (``2``, ``0.5``, ``"3/2"``); ``sqrt(2)``, ``exp(1)`` are refused.
+
+    The certificates are re-checked in exact rational arithmetic, so gains must be rationals.
+    """
+    number = parse_constant(value, key=key)
+    if not number.is_Rational:
+        raise SpecError(key, f"expected an exact rational number (an integer, a decimal or a fraction such as "
+                             f"\"3/2\"), got {_got(value) if not isinstance(value, sympy.Basic) else value}")
+    return number
+
+
+def _check_limits(data: Any, source: str) -> None:
+    """Documented size limits of a parsed set-up (defaults.py, "input limits"), with the dotted key.
+
+    Nesting depth <= MAX_NESTING, lists <= MAX_LIST_LENGTH entries, integers <= MAX_INTEGER and
+    floats <= MAX_MAGNITUDE in magnitude.  Iterative, so a deep input cannot exhaust the stack.
+    """
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:
+        value, key, depth = stack.pop()
+        where = key or source
+        if depth > MAX_NESTING:
+            raise SpecError(where, f"tables and lists are nested more than {MAX_NESTING} levels deep")
+        if isinstance(value, Mapping):
+            stack.extend((v, f"{key}.{k}" if key else str(k), depth + 1) for k, v in value.items())
+        elif _is_list(value):
+            if len(value) > MAX_LIST_LENGTH:
+                raise SpecError(where, f"a list of {len(value)} entries exceeds the limit of {MAX_LIST_LENGTH}")
+            stack.extend((v, f"{key}[{k}]", depth + 1) for k, v in enumerate(value))
+        elif _is_int(value) and abs(value) > MAX_INTEGER:
+            raise SpecError(where, f"integer with {len(str(abs(value)))} digits exceeds the limit {MAX_INTEGER}")
+        elif isinstance(value, float) and value == value and abs(value) != float("inf") and abs(value) > MAX_MAGNITUDE:
+            raise SpecError(where, f"{value!r} exceeds {MAX_MAGNITUDE:g} in magnitude")
 
 
 def _check_model(model: Any, key: str = "model") -> str:
@@ -314,7 +350,7 @@ class Gains:
             if not _is_list(row) or len(row) != n:
                 raise SpecError(key, f"expected {n} values (one per robot), got "
                                      f"{len(row) if _is_list(row) else _got(row)}")
-            table[name] = tuple(parse_constant(v, key=f"{key}[{k}]") for k, v in enumerate(row))
+            table[name] = tuple(_exact_gain(v, f"{key}[{k}]") for k, v in enumerate(row))
         object.__setattr__(self, "n", n)
         object.__setattr__(self, "values", MappingProxyType(table))
 
@@ -328,8 +364,10 @@ class Gains:
     def from_user(cls, raw: Any, n: int, model: str, key: str = "gains") -> Gains:
         """Validate a raw ``[gains]`` table: each value a scalar (every robot) or a list of ``n``.
 
-        Values are numbers or constant expression strings (``"sqrt(3)"``).  Unknown
-        names, wrong list lengths, NaN, infinity and booleans raise :class:`SpecError`.
+        Values are exact rationals: integers, decimals, or constant expression strings that
+        are rational (``"3/2"``); ``"sqrt(2)"`` is refused (certificates are re-checked in
+        exact rational arithmetic).  Unknown names, wrong list lengths, NaN, infinity and
+        booleans raise :class:`SpecError`.
         """
         model = _check_model(model)
         n = _positive_int(n, "robots")
@@ -348,9 +386,9 @@ class Gains:
             if _is_list(value):
                 if len(value) != n:
                     raise SpecError(where, f"expected {n} values (one per robot), got {len(value)}")
-                table[name] = tuple(parse_constant(v, key=f"{where}[{k}]") for k, v in enumerate(value))
+                table[name] = tuple(_exact_gain(v, f"{where}[{k}]") for k, v in enumerate(value))
             else:
-                table[name] = (parse_constant(value, key=where),) * n
+                table[name] = (_exact_gain(value, where),) * n
         return cls(table, n)
 
     @property
@@ -416,7 +454,7 @@ class Reference:
             key = f"reference.{name}"
             text = _reference_text(getattr(self, name), key)
             object.__setattr__(self, name, text)
-            object.__setattr__(self, f"{name}_expr", parse_expression(text, key=key))
+            object.__setattr__(self, f"{name}_expr", check_reference(parse_expression(text, key=key), key=key))
 
     def as_dict(self) -> dict[str, str]:
         """Source text of both velocities, ``{"v0": ..., "w0": ...}``."""
@@ -530,6 +568,7 @@ def spec_from_dict(data: Mapping[str, Any], *, source: str = "<dict>") -> Spec:
     """
     if not isinstance(data, Mapping):
         raise SpecError(source, f"expected a table of settings, got {_got(data)}")
+    _check_limits(data, source)
     _check_keys(data, TOP_LEVEL_KEYS, "", "top-level key")
     model = _check_model(data.get("model", DEFAULT_MODEL))
     robots = _positive_int(data["robots"], "robots") if "robots" in data else None
@@ -559,7 +598,13 @@ def load_spec(path: str | Path) -> Spec:
             raise SpecError(name, "no such file")
         if file.is_dir():
             raise SpecError(name, "is a directory, not a TOML file")
-        raw = file.read_bytes()
+        size = file.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise SpecError(name, f"the file has {size} bytes; the limit for a set-up file is {MAX_CONFIG_BYTES}")
+        with file.open("rb") as handle:
+            raw = handle.read(MAX_CONFIG_BYTES + 1)
+        if len(raw) > MAX_CONFIG_BYTES:  # grew while being read, or not a regular file
+            raise SpecError(name, f"more than {MAX_CONFIG_BYTES} bytes; the limit for a set-up file")
     except OSError as err:
         raise SpecError(name, f"cannot read the file: {err.strerror or err}") from None
     except TypeError:
@@ -570,6 +615,10 @@ def load_spec(path: str | Path) -> Spec:
         raise SpecError(name, f"invalid TOML: not UTF-8 text (byte {err.start})") from None
     except tomllib.TOMLDecodeError as err:
         raise SpecError(name, f"invalid TOML: {str(err).replace('(at line', '(line')}") from None
+    except RecursionError:
+        raise SpecError(name, f"invalid TOML: nested too deeply (the limit is {MAX_NESTING} levels)") from None
+    except ValueError as err:  # e.g. an integer of more than 4300 digits (int conversion limit)
+        raise SpecError(name, f"invalid TOML: {str(err).split(';')[0]}") from None
     return spec_from_dict(data, source=name)
 
 

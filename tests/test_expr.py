@@ -237,7 +237,7 @@ def test_parse_constant(value, expected):
         ("nan", "'nan' is not an allowed name"),
         ("1/0", "not finite"),
         ("sqrt(-2)", "not real"),
-        ("10**1000", "too large for a float"),
+        ("10**1000", "too large"),
     ],
 )
 def test_parse_constant_rejects(value, fragment):

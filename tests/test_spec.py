@@ -249,9 +249,9 @@ def test_formation_rejects_offset_mismatch_and_bad_indices():
 
 # -- gains ---------------------------------------------------------------------------
 def test_gains_access():
-    g = Gains.from_user({"c1": "sqrt(2)", "c2": [1, 2.5, -3]}, 3, "kinematic")
+    g = Gains.from_user({"c1": "3/2", "c2": [1, 2.5, -3]}, 3, "kinematic")
     assert g.names == ("c1", "c2")
-    assert g["c1"] == (sympy.sqrt(2),) * 3
+    assert g["c1"] == (sympy.Rational(3, 2),) * 3
     assert g.of("c2", 2) == sympy.Rational(5, 2)
     np.testing.assert_allclose(g.floats("c2"), [1.0, 2.5, -3.0])
     assert g.positive("c1") and not g.positive("c2")

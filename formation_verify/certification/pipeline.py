@@ -40,6 +40,7 @@ from formation_verify.certification.robustness import disturbance_gains, ultimat
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
+from formation_verify.defaults import MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.models import get_model
@@ -71,6 +72,8 @@ def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
         raise SpecError(key, f"expected a number, got {value!r}") from None
     if (positive and q <= 0) or q < 0:
         raise SpecError(key, f"expected a {'positive' if positive else 'non-negative'} number, got {value!r}")
+    if q > MAX_MAGNITUDE:
+        raise SpecError(key, f"{value!r} exceeds {MAX_MAGNITUDE:g}")
     return q
 
 
@@ -114,7 +117,8 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     None: only when refusing because the reference is not PE; False: never).  ``pe_curve``:
     attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
     """
-    cert = _certify(spec, options)
+    budget = _work_budget(spec)
+    cert = _certify(spec, options) if budget is None else budget
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -123,6 +127,32 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
         cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
     return cert
+
+
+def _slowest_frequency(w0: sp.Expr) -> sp.Expr | None:
+    """Smallest |omega| over the oscillations sin/cos/tan(omega t + phi) of ``w0`` (None if none)."""
+    rates = []
+    for f in w0.atoms(sp.sin, sp.cos, sp.tan):
+        omega = sp.diff(f.args[0], t)
+        if omega != 0 and not omega.has(t):
+            rates.append(sp.Abs(omega))
+    return min(rates, key=float) if rates else None
+
+
+def _work_budget(spec: Spec) -> Certificate | None:
+    """Refuse up front (not certified, inconclusive) a set-up past the work budget of defaults.py.
+
+    The periodic route integrates the converse Lyapunov equation over one period of w0; an
+    oscillation slower than ``MIN_CERTIFY_FREQUENCY`` makes that integration run for minutes
+    (measured: ``3 sin(0.001 t)`` did not end in 60 s), so it is refused with the reason.
+    """
+    slowest = _slowest_frequency(spec.reference.w0_expr)
+    if slowest is not None and float(slowest) < MIN_CERTIFY_FREQUENCY:
+        why = (f"work budget: w0 oscillates at {slowest} rad/s, slower than {MIN_CERTIFY_FREQUENCY:g} rad/s "
+               "(defaults.MIN_CERTIFY_FREQUENCY); certificates over such long periods are not attempted")
+        hyp = _hyp("work-budget", "within the work budget", "defaults.py", Check(INCONCLUSIVE, why))
+        return _not_certified(spec, [hyp], why)
+    return None
 
 
 def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | None, str]:

@@ -12,9 +12,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("certificate", metavar="CERT.json", help="a file written by `certify --json`")
 
 
+def _check_size(path: str) -> None:
+    """Refuse a certificate file above ``MAX_CERTIFICATE_BYTES`` before anything parses it (exit 2)."""
+    import os
+
+    from formation_verify.defaults import MAX_CERTIFICATE_BYTES
+    from formation_verify.errors import SpecError
+    try:
+        size = os.stat(path).st_size
+    except OSError:
+        return  # missing / unreadable: load_certificate reports it
+    except (TypeError, ValueError):
+        raise SpecError("certificate", f"expected a file path, got {path!r}") from None
+    if size > MAX_CERTIFICATE_BYTES:
+        raise SpecError(path, f"the file has {size} bytes; the limit for a certificate file is "
+                              f"{MAX_CERTIFICATE_BYTES}")
+
+
 def run(args: argparse.Namespace) -> int:
     from formation_verify.certification import load_certificate, recheck
 
+    _check_size(args.certificate)
     cert = load_certificate(args.certificate)
     result = recheck(cert)
     ok = result.ok

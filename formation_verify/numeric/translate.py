@@ -17,7 +17,7 @@ import sympy as sp
 
 from formation_verify.errors import FormationVerifyError
 
-__all__ = ["TranslationError", "SUPPORTED_FUNCTIONS", "to_casadi", "sx_function"]
+__all__ = ["TranslationError", "SUPPORTED_FUNCTIONS", "TRANSLATED_CLASSES", "to_casadi", "sx_function"]
 
 Casadi = Union[ca.SX, ca.MX]
 
@@ -34,6 +34,10 @@ _UNARY: dict[type, Callable[[Any], Any]] = {
 }
 #: n-ary sympy functions folded with a binary CasADi function.
 _FOLD: dict[type, Callable[[Any, Any], Any]] = {sp.Min: ca.fmin, sp.Max: ca.fmax}
+#: The sympy function classes :func:`to_casadi` translates; :data:`formation_verify.expr.NUMERIC_FUNCTIONS`
+#: (what the spec accepts in a reference, checked by ``expr.numeric_obstacle`` at parse time) must be
+#: exactly these (tests/test_input_limits.py), so a validated reference never fails to translate.
+TRANSLATED_CLASSES: frozenset[type] = frozenset(_UNARY) | frozenset(_FOLD)
 #: Names of everything :func:`to_casadi` accepts besides symbols and numbers.
 SUPPORTED_FUNCTIONS: tuple[str, ...] = tuple(
     sorted(f.__name__ for f in (*_UNARY, *_FOLD))) + ("Add", "Mul", "Pow", "sqrt", "pi", "E")
