@@ -150,7 +150,9 @@ def _work_budget(spec: Spec) -> Certificate | None:
     if slowest is not None and float(slowest) < MIN_CERTIFY_FREQUENCY:
         why = (f"work budget: w0 oscillates at {slowest} rad/s, slower than {MIN_CERTIFY_FREQUENCY:g} rad/s "
                "(defaults.MIN_CERTIFY_FREQUENCY); certificates over such long periods are not attempted")
-        hyp = _hyp("work-budget", "within the work budget", "defaults.py", Check(INCONCLUSIVE, why))
+        # the step not attempted is the subsystem certificate (HYPOTHESIS_IDS is certificate.py's registry)
+        hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable", "(20)/(32)",
+                   Check(INCONCLUSIVE, why))
         return _not_certified(spec, [hyp], why)
     return None
 
