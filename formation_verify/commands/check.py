@@ -32,8 +32,13 @@ def _check_size(path: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from formation_verify.certification import load_certificate, recheck
 
+    from formation_verify.errors import SpecError
+
     _check_size(args.certificate)
-    cert = load_certificate(args.certificate)
+    try:
+        cert = load_certificate(args.certificate)
+    except RecursionError:  # e.g. "[[[[...]]]]": the JSON parser recurses per level
+        raise SpecError(args.certificate, "invalid certificate: nested too deeply") from None
     result = recheck(cert)
     ok = result.ok
     for m in result.messages:
