@@ -35,7 +35,7 @@ from formation_verify.certification.certificate import Certificate, Hypothesis, 
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
 from formation_verify.certification.falsify import necessity_demo
 from formation_verify.certification.family import family
-from formation_verify.certification.reference import mu_curve, pe_constants, sup_bound
+from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
@@ -143,18 +143,30 @@ def _work_budget(spec: Spec) -> Certificate | None:
     """Refuse up front (not certified, inconclusive) a set-up past the work budget of defaults.py.
 
     The periodic route integrates the converse Lyapunov equation over one period of w0; an
-    oscillation slower than ``MIN_CERTIFY_FREQUENCY`` makes that integration run for minutes
-    (measured: ``3 sin(0.001 t)`` did not end in 60 s), so it is refused with the reason.
+    oscillation slower than ``MIN_CERTIFY_FREQUENCY``, or a common period above
+    ``2 pi / MIN_CERTIFY_FREQUENCY`` (e.g. ``sin(0.123457 t) + sin(0.654321 t)``, period about
+    6e6 s), makes that integration run for minutes (measured: ``3 sin(0.001 t)`` did not end in
+    60 s), so it is refused with the reason instead.
     """
-    slowest = _slowest_frequency(spec.reference.w0_expr)
-    if slowest is not None and float(slowest) < MIN_CERTIFY_FREQUENCY:
-        why = (f"work budget: w0 oscillates at {slowest} rad/s, slower than {MIN_CERTIFY_FREQUENCY:g} rad/s "
-               "(defaults.MIN_CERTIFY_FREQUENCY); certificates over such long periods are not attempted")
-        # the step not attempted is the subsystem certificate (HYPOTHESIS_IDS is certificate.py's registry)
-        hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable", "(20)/(32)",
-                   Check(INCONCLUSIVE, why))
-        return _not_certified(spec, [hyp], why)
-    return None
+    w0 = spec.reference.w0_expr
+    slowest = _slowest_frequency(w0)
+    if slowest is None:
+        return None
+    why = None
+    if float(slowest) < MIN_CERTIFY_FREQUENCY:
+        why = f"w0 oscillates at {slowest} rad/s, slower than {MIN_CERTIFY_FREQUENCY:g} rad/s"
+    else:
+        period = period_of(w0, t)
+        if period is not None and float(period) > 2 * float(sp.pi) / MIN_CERTIFY_FREQUENCY:
+            why = (f"w0 has period {sp.sstr(period)} = {float(period):.4g} s, longer than 2 pi / "
+                   f"{MIN_CERTIFY_FREQUENCY:g} rad/s")
+    if why is None:
+        return None
+    why = (f"work budget: {why} (defaults.MIN_CERTIFY_FREQUENCY); certificates over such long periods "
+           "are not attempted")
+    # the step not attempted is the subsystem certificate (HYPOTHESIS_IDS is certificate.py's registry)
+    hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable", "(20)/(32)", Check(INCONCLUSIVE, why))
+    return _not_certified(spec, [hyp], why)
 
 
 def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | None, str]:

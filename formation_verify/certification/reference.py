@@ -36,7 +36,7 @@ from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import MU_CURVE_FRACTIONS, TORUS_BUDGET, TORUS_MU_FRACTIONS, TRIG_MAX_FREQUENCIES
 
-__all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
+__all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps", "period_integral",
            "mu_of_T", "mu_curve", "period_of", "trig_terms", "trig_pe",
            "torus_window_bound", "window_bound_holds"]
 
@@ -141,6 +141,43 @@ def period_of(w0: sp.Expr, t: sp.Symbol) -> sp.Expr | None:
     return period
 
 
+def _trig_polynomial(expr: sp.Expr, t: sp.Symbol) -> bool:
+    """Whether ``expr`` is a polynomial in sin/cos of arguments linear in t (its t-part only)."""
+    if not expr.has(t):
+        return True
+    if isinstance(expr, (sp.sin, sp.cos)):
+        arg = expr.args[0]
+        return not sp.diff(arg, t).has(t)
+    if isinstance(expr, (sp.Add, sp.Mul)):
+        return all(_trig_polynomial(a, t) for a in expr.args)
+    if isinstance(expr, sp.Pow):
+        return expr.exp.is_Integer and expr.exp >= 0 and _trig_polynomial(expr.base, t)
+    return False
+
+
+def period_integral(w0: sp.Expr, t: sp.Symbol, period: sp.Expr) -> tuple[sp.Expr | None, sp.Expr]:
+    """``int_0^P w0^2`` over a period P of ``w0``: ``(exact value or None, rigorous lower bound)``.
+
+    Exact for a trigonometric polynomial: ``w0^2`` rewritten in ``exp(i omega t)`` has only
+    frequencies that are multiples of ``2 pi / P`` (P is a period), so the integral is P times the
+    constant term (no symbolic integration).  Otherwise sympy's ``integrate`` is *not* called (it
+    does not end on e.g. ``exp(sin t) cos(3 t)``): the midpoint rule in ball arithmetic, widened by
+    its error bound (:func:`_quadrature`), gives a rational lower bound (0 if it is not positive).
+    """
+    sq = sp.expand(sp.sympify(w0) ** 2)
+    if _trig_polynomial(sq, t):
+        z = sp.expand(sq.rewrite(sp.exp))
+        const = sp.Add(*[term for term in sp.Add.make_args(z) if not term.has(t)])
+        value = sp.simplify(period * const)
+        return value, value
+    P = arb_eval(period, flint.arb(0))
+    try:
+        lo = ball_bounds(_quadrature(sq, t, flint.arb(0), P))[0]
+    except ValueError:  # not enclosable (e.g. a discontinuous function)
+        return None, sp.Integer(0)
+    return None, (sp.Rational(int(lo.p), int(lo.q)) if lo > 0 else sp.Integer(0))
+
+
 def growing_gaps(w0: sp.Expr, t: sp.Symbol) -> Check | None:
     """Refute PE of ``w0 = f(g(t))`` with f periodic, f(z*) = 0 and g' -> 0 (gaps grow).
 
@@ -211,12 +248,18 @@ def pe_constants(w0: sp.Expr, t: sp.Symbol) -> PEResult:
                         mu, sp.Integer(1), True, "constant")
     period = period_of(w0, t)
     if period is not None:
-        mu = sp.simplify(sp.integrate(w0**2, (t, 0, period)))
-        if mu.is_positive:
+        exact, lower = period_integral(w0, t, period)
+        if exact is not None and exact.is_positive:
             return PEResult(Check(VERIFIED, f"w0 periodic (period {period}); int over any window of length "
-                                            f"T = {period} equals {mu} > 0"), mu, period, True, "periodic", period)
-        if mu == 0:
+                                            f"T = {period} equals {exact} > 0"), exact, period, True, "periodic",
+                            period)
+        if exact is not None and exact == 0:
             return PEResult(Check(REFUTED, "w0 periodic with int_0^T w0^2 = 0, so w0 = 0: not PE"))
+        if exact is None and lower.is_positive:
+            return PEResult(Check(VERIFIED, f"w0 periodic (period {period}); int over any window of length "
+                                            f"T = {period} is at least {lower} > 0 (validated quadrature in ball "
+                                            "arithmetic; lower bound)"), lower, period, False,
+                            "periodic-quadrature", period)
     box = enclosure(w0, t, 0, sp.oo)
     if box is not None and box[0].is_finite and box[1].is_finite:
         lo, hi = box
@@ -273,10 +316,13 @@ def mu_of_T(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, *, grid: int = 400) -> tuple[
         return _trig_mu(parsed, T), False
     full = sp.simplify(T / period)
     if full.is_Integer:
-        return float(full * sp.integrate(w0**2, (t, 0, period))), True
+        exact, lower = period_integral(w0, t, period)
+        return (float(full * exact), True) if exact is not None else (float(full * lower), False)
     sq = sp.expand(w0**2)
-    anti = sp.integrate(sq, t)
-    antiderivative_ok = not anti.has(sp.Integral) and sp.simplify(sp.diff(anti, t) - sq) == 0
+    antiderivative_ok = False
+    if _trig_polynomial(sq, t):  # sympy's antiderivative is only tried where it ends quickly
+        anti = sp.integrate(sq, t)
+        antiderivative_ok = not anti.has(sp.Integral) and sp.simplify(sp.diff(anti, t) - sq) == 0
     T_arb = arb_eval(T, flint.arb(0))
     P_arb = arb_eval(period, flint.arb(0))
     B = _sup_on(sq, t, flint.arb(0).union(P_arb))
@@ -563,7 +609,8 @@ def window_bound_holds(w0: sp.Expr, t: sp.Symbol, T: sp.Expr, mu: sp.Expr) -> bo
     if period is not None:
         full = sp.simplify(T / period)
         if full.is_Integer and full > 0:
-            return bool(sp.simplify(full * sp.integrate(w0**2, (t, 0, period)) - mu) >= 0)
+            exact, lower = period_integral(w0, t, period)
+            return bool(sp.simplify(full * (lower if exact is None else exact) - mu) >= 0)
     parsed = trig_terms(w0, t)
     if parsed is None or len(parsed[1]) > TRIG_MAX_FREQUENCIES:
         return False
