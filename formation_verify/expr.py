@@ -246,10 +246,18 @@ class _Builder:
             raise self.fail(f"{_show(self.source)} is not finite (division by zero or a singularity)")
         if isinstance(value, sympy.Rational) and max(abs(value.p).bit_length(), value.q.bit_length()) > _MAX_BITS:
             raise self.fail(f"a number in {_show(self.source)} is too large (more than {_MAX_BITS} bits)")
-        if isinstance(value, sympy.Expr) and value.is_number and _magnitude(value) > MAX_MAGNITUDE:
-            raise self.fail(f"a constant in {_show(self.source)} is too large ({_number_text(value)} exceeds "
-                            f"{MAX_MAGNITUDE:g} in magnitude)")
         return value
+
+    def check_constants(self, result: sympy.Expr) -> None:
+        """Every constant sub-expression of the result is at most ``MAX_MAGNITUDE`` in magnitude.
+
+        Checked on the final expression (not on intermediate literals: ``"7507499999999999/5e15"``
+        is 1.5), including inside larger constants (``(exp(9000) + 1)/exp(9000)`` overflows a float).
+        """
+        for node in sympy.preorder_traversal(result):
+            if isinstance(node, sympy.Expr) and node.is_number and _magnitude(node) > MAX_MAGNITUDE:
+                raise self.fail(f"a constant in {_show(self.source)} is too large ({_number_text(node)} exceeds "
+                                f"{MAX_MAGNITUDE:g} in magnitude)")
 
     def guard_power(self, base: sympy.Expr, exponent: sympy.Expr) -> None:
         """Refuse powers whose exact value would be astronomically large."""
@@ -333,6 +341,7 @@ def parse_expression(text: str, *, key: str, variables: tuple[str, ...] = ("t",)
     builder = _Builder(source, key, tuple(variables))
     try:
         result = builder.build(tree.body)
+        builder.check_constants(result)
     except ExpressionError:
         raise
     except (TypeError, ValueError, ArithmeticError, RecursionError) as err:

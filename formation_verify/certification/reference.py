@@ -175,7 +175,11 @@ def period_integral(w0: sp.Expr, t: sp.Symbol, period: sp.Expr) -> tuple[sp.Expr
         lo = ball_bounds(_quadrature(sq, t, flint.arb(0), P))[0]
     except ValueError:  # not enclosable (e.g. a discontinuous function)
         return None, sp.Integer(0)
-    return None, (sp.Rational(int(lo.p), int(lo.q)) if lo > 0 else sp.Integer(0))
+    if not lo > 0:
+        return None, sp.Integer(0)
+    short = rational_down(float(lo) * (1 - 1e-9), 6)  # a short rational, checked to stay below lo
+    lo = short if 0 < short <= lo else lo
+    return None, sp.Rational(int(lo.p), int(lo.q))
 
 
 def growing_gaps(w0: sp.Expr, t: sp.Symbol) -> Check | None:
