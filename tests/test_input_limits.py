@@ -232,3 +232,40 @@ def test_duration_limit_from_the_command_line(capsys, tmp_path):
     rc, _, err = run_cli(capsys, ["simulate", "--duration", "1e308", "--out", str(tmp_path / "o"), "--no-plots"])
     assert rc == 2 and "duration" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+# -- work budgets of certify and the PE analysis -----------------------------------------
+def test_long_common_period_is_inconclusive_not_a_hang(capsys, tmp_path):
+    """sin(0.123457 t) + sin(0.654321 t): both frequencies above the budget, but the common period is
+    2e6 pi s (measured without the budget: certify did not end in 90 s)."""
+    path = tmp_path / "long-period.toml"
+    path.write_text(config(w0="sin(0.123457*t)+sin(0.654321*t)"))
+    rc, out, _ = run_cli(capsys, ["certify", str(path), "--model", "kinematic"])
+    assert rc == 1 and "work budget" in out and "period 2000000*pi" in out
+
+
+@pytest.mark.parametrize("text", ["3*sin(t)", "sin(t)**2*cos(t)**2 + 1", "3 + sin(2*t)*cos(t)", "cos(3*t + 1)**2",
+                                  "2 + sin(t)**3"])
+def test_period_integral_of_trigonometric_polynomials_is_exact(text):
+    """The constant-Fourier-term shortcut agrees with sympy's own integral (checked numerically)."""
+    from formation_verify.certification.reference import period_integral, period_of
+    w0 = parse_expression(text, key="k")
+    period = period_of(w0, T)
+    exact, lower = period_integral(w0, T, period)
+    assert exact is not None and exact == lower
+    assert float(exact) == pytest.approx(float(sympy.Integral(w0**2, (T, 0, period)).evalf(20)), rel=1e-12)
+
+
+def test_period_integral_without_symbolic_integration_is_a_validated_lower_bound():
+    """exp(sin t) cos(3 t) made sympy's integrate run without end; now a quadrature lower bound."""
+    import mpmath
+
+    from formation_verify.certification.reference import pe_constants, window_bound_holds
+    w0 = parse_expression("exp(sin(t))*cos(3*t)", key="k")
+    with time_limit(30):
+        r = pe_constants(w0, T)
+    assert r.check.holds and r.method == "periodic-quadrature" and not r.exact
+    true = mpmath.quad(lambda x: (mpmath.exp(mpmath.sin(x)) * mpmath.cos(3 * x)) ** 2, [0, 2 * mpmath.pi])
+    assert 0 < float(r.mu) <= float(true)
+    assert window_bound_holds(w0, T, r.T, r.mu)
+    assert not window_bound_holds(w0, T, r.T, sympy.Rational(str(float(true) * 1.001)))  # a false claim fails
