@@ -269,3 +269,9 @@ def test_period_integral_without_symbolic_integration_is_a_validated_lower_bound
     assert 0 < float(r.mu) <= float(true)
     assert window_bound_holds(w0, T, r.T, r.mu)
     assert not window_bound_holds(w0, T, r.T, sympy.Rational(str(float(true) * 1.001)))  # a false claim fails
+
+
+@pytest.mark.parametrize("axis", ["c1=1:1e308:3", "c1=1:inf:3", "c1=nan:3:3", "c1=1:3:" + "9" * 30])
+def test_sweep_axis_limits(capsys, axis):
+    rc, _, err = run_cli(capsys, ["sweep", "--x", axis])
+    assert rc == 2 and err.startswith("formation-verify: error: --x: expected 0 < LO < HI") and err.count("\n") == 1

@@ -17,8 +17,9 @@ def _range(text: str, key: str) -> tuple[float, float, int]:
         lo_f, hi_f, n_i = float(lo), float(hi), int(n)
     except ValueError:
         raise SpecError(key, f"expected LO:HI:N, got {text!r}") from None
-    if not (0 < lo_f < hi_f) or not 2 <= n_i <= 60:
-        raise SpecError(key, f"expected 0 < LO < HI and 2 <= N <= 60, got {text!r}")
+    from formation_verify.defaults import MAX_MAGNITUDE
+    if not (0 < lo_f < hi_f <= MAX_MAGNITUDE) or not 2 <= n_i <= 60:
+        raise SpecError(key, f"expected 0 < LO < HI <= {MAX_MAGNITUDE:g} and 2 <= N <= 60, got {text!r}")
     return lo_f, hi_f, n_i
 
 
