@@ -126,3 +126,6 @@ MAX_DURATION = 1e7
 #: slowest angular frequency is below this [rad/s] (period above 2 pi / 0.05 = 126 s) is not
 #: certified ("inconclusive: work budget", exit 1) instead of integrating for minutes.
 MIN_CERTIFY_FREQUENCY = 0.05
+#: Work budget of certify: a reference oscillating faster than this [rad/s] is not certified (inconclusive,
+#: exit 1); measured: 3 sin(1000 t) is certified in about 20 s, 3 sin(1e6 t) broke route (d) (infinite enclosure).
+MAX_CERTIFY_FREQUENCY = 1000.0

@@ -125,6 +125,14 @@ def test_slow_oscillation_is_inconclusive_not_a_hang(capsys, tmp_path):
     assert float(_slowest_frequency(sympy.sympify("3*sin(t)", locals={"t": T}))) >= defaults.MIN_CERTIFY_FREQUENCY
 
 
+def test_fast_oscillation_is_inconclusive_not_a_crash(capsys, tmp_path):
+    """3 sin(1e6 t): route (d) failed on an infinite enclosure (ValueError traceback); now the work budget."""
+    path = tmp_path / "fast.toml"
+    path.write_text(config(w0="3*sin(1e6*t)"))
+    rc, out, _ = run_cli(capsys, ["certify", str(path), "--model", "kinematic"])
+    assert rc == 1 and "work budget" in out and "faster than 1000 rad/s" in out
+
+
 def test_check_refuses_a_100mb_certificate_by_size(capsys, tmp_path):
     cert = tmp_path / "huge.json"
     with cert.open("wb") as f:  # sparse: the size is what is checked, before anything is read

@@ -40,7 +40,7 @@ from formation_verify.certification.robustness import disturbance_gains, ultimat
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
-from formation_verify.defaults import MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY
+from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.models import get_model
@@ -129,13 +129,19 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     return cert
 
 
-def _slowest_frequency(w0: sp.Expr) -> sp.Expr | None:
-    """Smallest |omega| over the oscillations sin/cos/tan(omega t + phi) of ``w0`` (None if none)."""
+def _frequencies(w0: sp.Expr) -> list[sp.Expr]:
+    """|omega| of every oscillation sin/cos/tan(omega t + phi) of ``w0``."""
     rates = []
     for f in w0.atoms(sp.sin, sp.cos, sp.tan):
         omega = sp.diff(f.args[0], t)
         if omega != 0 and not omega.has(t):
             rates.append(sp.Abs(omega))
+    return rates
+
+
+def _slowest_frequency(w0: sp.Expr) -> sp.Expr | None:
+    """Smallest |omega| over the oscillations sin/cos/tan(omega t + phi) of ``w0`` (None if none)."""
+    rates = _frequencies(w0)
     return min(rates, key=float) if rates else None
 
 
@@ -146,14 +152,18 @@ def _work_budget(spec: Spec) -> Certificate | None:
     oscillation slower than ``MIN_CERTIFY_FREQUENCY``, or a common period above
     ``2 pi / MIN_CERTIFY_FREQUENCY`` (e.g. ``sin(0.123457 t) + sin(0.654321 t)``, period about
     6e6 s), makes that integration run for minutes (measured: ``3 sin(0.001 t)`` did not end in
-    60 s), so it is refused with the reason instead.
+    60 s), so it is refused with the reason instead; so is an oscillation faster than
+    ``MAX_CERTIFY_FREQUENCY`` (measured: ``3 sin(1e6 t)`` made route (d) fail on an infinite enclosure).
     """
     w0 = spec.reference.w0_expr
     slowest = _slowest_frequency(w0)
     if slowest is None:
         return None
     why = None
-    if float(slowest) < MIN_CERTIFY_FREQUENCY:
+    fastest = max(_frequencies(w0), key=float)
+    if float(fastest) > MAX_CERTIFY_FREQUENCY:
+        why = f"w0 oscillates at {fastest} rad/s, faster than {MAX_CERTIFY_FREQUENCY:g} rad/s"
+    elif float(slowest) < MIN_CERTIFY_FREQUENCY:
         why = f"w0 oscillates at {slowest} rad/s, slower than {MIN_CERTIFY_FREQUENCY:g} rad/s"
     else:
         period = period_of(w0, t)
@@ -162,8 +172,8 @@ def _work_budget(spec: Spec) -> Certificate | None:
                    f"{MIN_CERTIFY_FREQUENCY:g} rad/s")
     if why is None:
         return None
-    why = (f"work budget: {why} (defaults.MIN_CERTIFY_FREQUENCY); certificates over such long periods "
-           "are not attempted")
+    why = (f"work budget: {why} (defaults.MIN_CERTIFY_FREQUENCY, MAX_CERTIFY_FREQUENCY); certificates for "
+           "such references are not attempted")
     # the step not attempted is the subsystem certificate (HYPOTHESIS_IDS is certificate.py's registry)
     hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable", "(20)/(32)", Check(INCONCLUSIVE, why))
     return _not_certified(spec, [hyp], why)
