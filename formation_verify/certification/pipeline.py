@@ -38,12 +38,12 @@ from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Cer
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
 from formation_verify.certification.falsify import necessity_demo
 from formation_verify.certification.family import family
-from formation_verify.certification.reference import mu_curve, pe_constants, sup_bound
+from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
-from formation_verify.defaults import TRANSIENT_K_MAX
+from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.models import get_model
@@ -76,6 +76,8 @@ def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
         raise SpecError(key, f"expected a number, got {value!r}") from None
     if (positive and q <= 0) or q < 0:
         raise SpecError(key, f"expected a {'positive' if positive else 'non-negative'} number, got {value!r}")
+    if q > MAX_MAGNITUDE:
+        raise SpecError(key, f"{value!r} exceeds {MAX_MAGNITUDE:g}")
     return q
 
 
@@ -119,7 +121,8 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     None: only when refusing because the reference is not PE; False: never).  ``pe_curve``:
     attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
     """
-    cert = _certify(spec, options)
+    budget = _work_budget(spec)
+    cert = _certify(spec, options) if budget is None else budget
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -128,6 +131,56 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
         cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
     return cert
+
+
+def _frequencies(w0: sp.Expr) -> list[sp.Expr]:
+    """|omega| of every oscillation sin/cos/tan(omega t + phi) of ``w0``."""
+    rates = []
+    for f in w0.atoms(sp.sin, sp.cos, sp.tan):
+        omega = sp.diff(f.args[0], t)
+        if omega != 0 and not omega.has(t):
+            rates.append(sp.Abs(omega))
+    return rates
+
+
+def _slowest_frequency(w0: sp.Expr) -> sp.Expr | None:
+    """Smallest |omega| over the oscillations sin/cos/tan(omega t + phi) of ``w0`` (None if none)."""
+    rates = _frequencies(w0)
+    return min(rates, key=float) if rates else None
+
+
+def _work_budget(spec: Spec) -> Certificate | None:
+    """Refuse up front (not certified, inconclusive) a set-up past the work budget of defaults.py.
+
+    The periodic route integrates the converse Lyapunov equation over one period of w0; an
+    oscillation slower than ``MIN_CERTIFY_FREQUENCY``, or a common period above
+    ``2 pi / MIN_CERTIFY_FREQUENCY`` (e.g. ``sin(0.123457 t) + sin(0.654321 t)``, period about
+    6e6 s), makes that integration run for minutes (measured: ``3 sin(0.001 t)`` did not end in
+    60 s), so it is refused with the reason instead; so is an oscillation faster than
+    ``MAX_CERTIFY_FREQUENCY`` (measured: ``3 sin(1e6 t)`` made route (d) fail on an infinite enclosure).
+    """
+    w0 = spec.reference.w0_expr
+    slowest = _slowest_frequency(w0)
+    if slowest is None:
+        return None
+    why = None
+    fastest = max(_frequencies(w0), key=float)
+    if float(fastest) > MAX_CERTIFY_FREQUENCY:
+        why = f"w0 oscillates at {fastest} rad/s, faster than {MAX_CERTIFY_FREQUENCY:g} rad/s"
+    elif float(slowest) < MIN_CERTIFY_FREQUENCY:
+        why = f"w0 oscillates at {slowest} rad/s, slower than {MIN_CERTIFY_FREQUENCY:g} rad/s"
+    else:
+        period = period_of(w0, t)
+        if period is not None and float(period) > 2 * float(sp.pi) / MIN_CERTIFY_FREQUENCY:
+            why = (f"w0 has period {sp.sstr(period)} = {float(period):.4g} s, longer than 2 pi / "
+                   f"{MIN_CERTIFY_FREQUENCY:g} rad/s")
+    if why is None:
+        return None
+    why = (f"work budget: {why} (defaults.MIN_CERTIFY_FREQUENCY, MAX_CERTIFY_FREQUENCY); certificates for "
+           "such references are not attempted")
+    # the step not attempted is the subsystem certificate (HYPOTHESIS_IDS is certificate.py's registry)
+    hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable", "(20)/(32)", Check(INCONCLUSIVE, why))
+    return _not_certified(spec, [hyp], why)
 
 
 def pe_curve_data(w0: sp.Expr, *, refuted: bool = False) -> tuple[list[dict] | None, str]:

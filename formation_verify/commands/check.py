@@ -13,15 +13,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("certificate", metavar="CERT.json", help="a file written by `certify --json`")
 
 
+def _check_size(path: str) -> None:
+    """Refuse a certificate file above ``MAX_CERTIFICATE_BYTES`` before anything parses it (exit 2)."""
+    import os
+
+    from formation_verify.defaults import MAX_CERTIFICATE_BYTES
+    from formation_verify.errors import SpecError
+    try:
+        size = os.stat(path).st_size
+    except OSError:
+        return  # missing / unreadable: load_certificate reports it
+    except (TypeError, ValueError):
+        raise SpecError("certificate", f"expected a file path, got {path!r}") from None
+    if size > MAX_CERTIFICATE_BYTES:
+        raise SpecError(path, f"the file has {size} bytes; the limit for a certificate file is "
+                              f"{MAX_CERTIFICATE_BYTES}")
+
+
 def run(args: argparse.Namespace) -> int:
     from formation_verify.certification import load_certificates, recheck
     from formation_verify.certification.certificate import MalformedCertificate
 
+    from formation_verify.errors import SpecError
+
+    _check_size(args.certificate)
     try:
         certs = load_certificates(args.certificate)
     except MalformedCertificate as err:
         sys.stdout.write(f"REJECTED: {args.certificate}: {' '.join(str(err).split())}\n")
         return 1
+    except RecursionError:  # e.g. "[[[[...]]]]": the JSON parser recurses per level
+        raise SpecError(args.certificate, "invalid certificate: nested too deeply") from None
     ok = True
     for k, cert in enumerate(certs):
         result = recheck(cert)
