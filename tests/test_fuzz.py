@@ -264,13 +264,11 @@ def test_certificate_files_through_check(tmp_path_factory, capsys, certificate_j
         assert one_line_error(captured.err), captured.err
 
 
-@pytest.mark.xfail(strict=True, reason="found by benchmarks/fuzz_long.py: certification/recheck.py (issue 8's files, "
-                                       "not this branch's) compares a wrong-typed 'nominal_rate' without validating "
-                                       "it (TypeError); strict, so the fix there turns this into a failure to remove")
 def test_check_wrong_typed_rate_found_by_the_long_fuzz(tmp_path, capsys, certificate_json):
     data = json.loads(json.dumps(certificate_json))
     data["nominal_rate"] = []
     path = tmp_path / "cert.json"
     path.write_text(json.dumps(data))
     rc = main(["check", str(path)])
+    # found by benchmarks/fuzz_long.py (a wrong-typed rate once raised TypeError in recheck)
     assert rc in (1, 2) and "Traceback" not in capsys.readouterr().err
