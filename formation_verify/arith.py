@@ -139,8 +139,9 @@ def arb_eval(expr: sp.Expr, t: flint.arb, symbol: sp.Symbol = _T) -> flint.arb:
     """Ball-arithmetic enclosure of ``expr`` for every value of ``symbol`` in the ball ``t``.
 
     Supports numbers, pi, E, +, *, powers (integer, 1/2, or general ``x**y = exp(y log x)``),
-    the continuous functions of the reference whitelist, Min and Max.  Anything else
-    (sign, floor: discontinuous) raises ``ValueError``.
+    the continuous functions of the reference whitelist, Min, Max and sign (``[-1, 1]`` on a ball
+    containing 0: the a.e. derivative of ``abs``).  Anything else (floor, DiracDelta) raises
+    ``ValueError``.
     """
     e = sp.sympify(expr)
     if e == symbol:
@@ -173,6 +174,10 @@ def arb_eval(expr: sp.Expr, t: flint.arb, symbol: sp.Symbol = _T) -> flint.arb:
         return (arb_eval(e.exp, t, symbol) * base.log()).exp()
     if type(e) in _ARB_UNARY and len(e.args) == 1:
         return _ARB_UNARY[type(e)](arb_eval(e.args[0], t, symbol))
+    if isinstance(e, sp.sign) and len(e.args) == 1:
+        # sign of a ball: +-1 when the ball excludes 0, else the ball [-1, 1] (sound, discontinuous at 0)
+        arg = arb_eval(e.args[0], t, symbol)
+        return flint.arb(1) if arg > 0 else flint.arb(-1) if arg < 0 else flint.arb(0, 1)
     if isinstance(e, (sp.Min, sp.Max)):
         bounds = [ball_bounds(arb_eval(a, t, symbol)) for a in e.args]
         pick = min if isinstance(e, sp.Min) else max

@@ -78,6 +78,10 @@ FUNCTIONS: dict[str, tuple[Callable[..., sympy.Expr], int | None]] = {
     "max": (sympy.Max, None),
 }
 
+#: sympy's printed names of whitelisted functions (``sp.sstr`` writes ``Abs(sin(t))`` into certificate
+#: files), read as the whitelisted function they print; not listed in error messages.
+SYMPY_NAMES: dict[str, str] = {"Abs": "abs", "Min": "min", "Max": "max"}
+
 #: Named constants.
 CONSTANTS: dict[str, sympy.Expr] = {"pi": sympy.pi, "e": sympy.E}
 
@@ -205,7 +209,7 @@ class _Builder:
         if not isinstance(node.func, ast.Name):
             self.build(node.func, depth + 1)  # raises, naming what is wrong
             raise self.fail("only calls to whitelisted functions are allowed")  # pragma: no cover
-        name = node.func.id
+        name = SYMPY_NAMES.get(node.func.id, node.func.id)
         if name not in FUNCTIONS:
             allowed = ", ".join(sorted(FUNCTIONS))
             raise self.fail(f"'{name}' is not an allowed name; allowed functions are {allowed}")

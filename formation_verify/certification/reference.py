@@ -36,7 +36,7 @@ from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import MU_CURVE_FRACTIONS, TORUS_BUDGET, TORUS_MU_FRACTIONS, TRIG_MAX_FREQUENCIES
 
-__all__ = ["sup_bound", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
+__all__ = ["sup_bound", "interval_enclosure", "NoEnclosure", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps",
            "mu_of_T", "mu_curve", "period_of", "trig_terms", "trig_pe",
            "torus_window_bound", "window_bound_holds"]
 
@@ -48,6 +48,13 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
     expr = sp.sympify(expr)
     if not expr.has(t):
         return Check(VERIFIED, f"sup|{label}| = {sp.Abs(expr)} (constant)"), sp.Abs(expr)
+    if expr.has(*_PIECEWISE):
+        # sympy's AccumBounds mis-handles these (it encloses floor(t) - floor(t/2) in [0, 0]):
+        # only the piecewise enclosure may bound them; an unbounded signal still gets refuted below
+        chk, b = _piecewise_bound(expr, t, label)
+        if chk.holds or expr.has(sp.Derivative, sp.Subs, sp.DiracDelta):
+            return chk, b
+        return _unbounded_or(chk, expr, t, label)
     box = enclosure(expr, t, 0, sp.oo)
     if box is not None and box[0].is_finite and box[1].is_finite:
         b = sp.Max(sp.Abs(box[0]), sp.Abs(box[1]))
@@ -61,6 +68,19 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
     if b is not None:
         return Check(VERIFIED, f"|{label}| <= {b} for t >= 0 (each sin/cos of a real argument enclosed in "
                                "[-1, 1], ball arithmetic)"), b
+    chk, b = _piecewise_bound(expr, t, label)
+    if chk.holds:
+        return chk, b
+    return _unbounded_or(chk, expr, t, label)
+
+
+#: functions that sympy's AccumBounds enclosure does not handle soundly: the piecewise enclosure decides
+_PIECEWISE = (sp.floor, sp.ceiling, sp.sign, sp.Heaviside, sp.Min, sp.Max, sp.Abs, sp.Piecewise, sp.DiracDelta,
+              sp.Derivative, sp.Subs)
+
+
+def _unbounded_or(chk: Check, expr: sp.Expr, t: sp.Symbol, label: str) -> tuple[Check, None]:
+    """Refute (19) by a limit or along a sequence when possible; otherwise return ``chk`` (inconclusive)."""
     try:
         lim = sp.limit(sp.Abs(expr), t, sp.oo)
     except (NotImplementedError, ValueError, TypeError):
@@ -70,7 +90,223 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
     witness = _unbounded_along_sequence(expr, t)
     if witness is not None:
         return Check(REFUTED, f"|{label}| is unbounded: {witness}"), None
-    return Check(INCONCLUSIVE, f"could not bound |{label}| over t >= 0"), None
+    return chk, None
+
+
+def _piecewise_bound(expr: sp.Expr, t: sp.Symbol, label: str) -> tuple[Check, sp.Expr | None]:
+    """(19) by :func:`interval_enclosure`: verified with the bound, or inconclusive with the reason."""
+    try:
+        lo, hi = interval_enclosure(expr, t)
+    except NoEnclosure as why:
+        return Check(INCONCLUSIVE, f"could not bound |{label}| over t >= 0: {why}"), None
+    if lo.is_finite and hi.is_finite:
+        b = max(abs(lo), abs(hi))
+        return Check(VERIFIED, f"|{label}| <= {b} for t >= 0 (interval enclosure [{lo}, {hi}]; abs, sign, floor, "
+                               "min, max, Heaviside enclosed piece by piece)"), b
+    return Check(INCONCLUSIVE, f"could not bound |{label}| over t >= 0: interval enclosure [{lo}, {hi}]"), None
+
+
+class NoEnclosure(ValueError):
+    """:func:`interval_enclosure` met a sub-expression it cannot enclose (the message says which)."""
+
+
+_INF = sp.oo
+
+
+def _down(x: flint.arb) -> sp.Expr:
+    lo = ball_bounds(x)[0]
+    return sp.Rational(int(lo.p), int(lo.q))
+
+
+def _up(x: flint.arb) -> sp.Expr:
+    hi = ball_bounds(x)[1]
+    return sp.Rational(int(hi.p), int(hi.q))
+
+
+def _num(c: sp.Expr) -> tuple[sp.Expr, sp.Expr]:
+    """A real constant as a rational interval (outward-rounded ball when irrational)."""
+    if c.is_Rational:
+        return c, c
+    if c.is_real is False or c.is_extended_real is False:
+        raise NoEnclosure(f"{c} is not real")
+    try:
+        ball = arb_eval(c, flint.arb(0))
+        return _down(ball), _up(ball)
+    except ValueError as err:
+        raise NoEnclosure(f"cannot enclose the constant {c}: {err}") from None
+
+
+def _mul(a, b):
+    # finite reals times finite reals: a zero endpoint times an infinite one contributes 0
+    prods = [sp.Integer(0) if (x == 0 or y == 0) else x * y for x in a for y in b]
+    return min(prods), max(prods)
+
+
+def _monotone(f, lo, hi, at_inf):
+    """Image of [lo, hi] under an increasing f (f(+-oo) given by at_inf)."""
+    def one(x, down):
+        if x in (_INF, -_INF):
+            return at_inf[x]
+        ball = f(flint.arb(flint.fmpq(int(x.p), int(x.q))))
+        return _down(ball) if down else _up(ball)
+    return one(lo, True), one(hi, False)
+
+
+def interval_enclosure(expr: sp.Expr, t: sp.Symbol, lo: sp.Expr = sp.Integer(0),
+                       hi: sp.Expr = sp.oo) -> tuple[sp.Expr, sp.Expr]:
+    """An interval ``[a, b]`` (rational or infinite endpoints) containing ``expr`` for every t in [lo, hi].
+
+    Sound interval arithmetic, piece by piece, for the reference whitelist including its
+    discontinuous functions (the bounds (19) of signals such as ``abs(sin(t))``,
+    ``3 + sign(sin(t))`` or the square wave ``floor(t) - 2 floor(t/2)``):
+
+    * ``t`` is ``[lo, hi]`` (``[0, oo]`` by default); constants are outward-rounded balls;
+    * ``+``, ``*`` (with ``0 * oo = 0``: the values are finite reals), integer powers, square
+      roots, ``1/x`` only when the enclosure of x excludes 0;
+    * ``sin``, ``cos`` of any real argument lie in ``[-1, 1]`` (``tanh``, ``atan`` are bounded and
+      increasing, ``exp``, ``log``, ``sqrt``, ``sinh``, ``asin``, ``acos`` monotone);
+    * ``abs([a, b])`` is ``[a, b]``, ``[-b, -a]`` or ``[0, max(-a, b)]``; ``sign([a, b])`` is ``{1}`` when
+      a > 0, ``{-1}`` when b < 0, else a sub-interval of ``[-1, 1]``; ``floor([a, b]) = [floor a,
+      floor b]`` (ceiling likewise); ``Min``/``Max`` take the min/max of the endpoints;
+      ``Heaviside`` lies in ``[0, 1]`` (``{0}``/``{1}`` when the sign of its argument is fixed);
+      ``DiracDelta(u)`` is 0 when the enclosure of u excludes 0 (otherwise no enclosure: an impulse);
+    * a ``Piecewise`` whose last condition is ``True`` is the hull of its branches.
+
+    The dependency problem only widens the result (``t - t`` is ``[-oo, oo]``), never narrows it.
+    Raises :class:`NoEnclosure` naming the sub-expression it cannot enclose.
+    """
+    e = sp.sympify(expr)
+    return _enclose(_cancel_floors(e, t), {t: (sp.sympify(lo), sp.sympify(hi))})
+
+
+def _cancel_floors(e: sp.Expr, t: sp.Symbol) -> sp.Expr:
+    """``floor(u) = u - {u}`` with the fractional part ``{u}`` a fresh symbol in [0, 1] (u polynomial in t).
+
+    Lets the linear parts cancel before the interval evaluation: the square wave
+    ``floor(t) - 2 floor(t/2)`` becomes ``2 f2 - f1`` in ``[-1, 2]`` instead of ``[-oo, oo]``.
+    Sound because the identity holds for every t and each fresh symbol is enclosed in [0, 1]
+    (the fractional parts are treated as independent, which only widens the enclosure).
+    """
+    if e.has(sp.Derivative, sp.Subs):
+        return e
+    floors = [f for f in e.atoms(sp.floor) if f.args[0].is_polynomial(t) and f.args[0].has(t)]
+    if not floors:
+        return e
+    sub = {f: f.args[0] - _Frac(k) for k, f in enumerate(floors)}
+    return sp.expand(e.xreplace(sub))
+
+
+class _Frac(sp.Symbol):
+    """The fractional part ``u - floor(u)`` of one floor in :func:`_cancel_floors`: ranges over [0, 1]."""
+
+    def __new__(cls, k: int):
+        return super().__new__(cls, f"frac_{k}", real=True, nonnegative=True)
+
+
+def _enclose(e: sp.Expr, ranges: dict) -> tuple[sp.Expr, sp.Expr]:
+    t = next(iter(ranges))
+    lo, hi = ranges[t]
+    if e in ranges:
+        return ranges[e]
+    if isinstance(e, _Frac):
+        return sp.Integer(0), sp.Integer(1)
+    if not e.free_symbols:
+        return _num(e)
+    rec = lambda x: _enclose(x, ranges)  # noqa: E731
+    if e.is_Add:
+        a, b = sp.Integer(0), sp.Integer(0)
+        for arg in e.args:
+            x, y = rec(arg)
+            a, b = a + x, b + y
+        if a is sp.nan or b is sp.nan:
+            return -_INF, _INF
+        return a, b
+    if e.is_Mul:
+        out = (sp.Integer(1), sp.Integer(1))
+        for arg in e.args:
+            out = _mul(out, rec(arg))
+        return out
+    if e.is_Pow:
+        a, b = rec(e.base)
+        if e.exp.is_Integer:
+            n = int(e.exp)
+            if n < 0:
+                if a <= 0 <= b:
+                    raise NoEnclosure(f"{e.base} may vanish in {e}")
+                a, b = (1 / b, 1 / a)
+                n = -n
+            cands = [a**n, b**n]
+            if n % 2 == 0 and a < 0 < b:
+                cands.append(sp.Integer(0))
+            return min(cands), max(cands)
+        if e.exp == sp.Rational(1, 2):
+            if a < 0:
+                raise NoEnclosure(f"sqrt of a possibly negative {e.base}")
+            return _monotone(lambda x: x.sqrt(), a, b, {_INF: _INF})
+        raise NoEnclosure(f"power {e}")
+    if isinstance(e, (sp.sin, sp.cos)):
+        if e.args[0].is_real is not True:
+            raise NoEnclosure(f"{e}: argument not real")
+        return sp.Integer(-1), sp.Integer(1)
+    if isinstance(e, sp.Abs):
+        a, b = rec(e.args[0])
+        if a >= 0:
+            return a, b
+        if b <= 0:
+            return -b, -a
+        return sp.Integer(0), max(-a, b)
+    if isinstance(e, sp.sign):
+        a, b = rec(e.args[0])
+        if a > 0:
+            return sp.Integer(1), sp.Integer(1)
+        if b < 0:
+            return sp.Integer(-1), sp.Integer(-1)
+        return (sp.Integer(0) if a >= 0 else sp.Integer(-1)), (sp.Integer(0) if b <= 0 else sp.Integer(1))
+    if isinstance(e, (sp.floor, sp.ceiling)):
+        a, b = rec(e.args[0])
+        f = sp.floor if isinstance(e, sp.floor) else sp.ceiling
+        return (a if a == -_INF else f(a)), (b if b == _INF else f(b))
+    if isinstance(e, (sp.Min, sp.Max)):
+        boxes = [rec(arg) for arg in e.args]
+        pick = min if isinstance(e, sp.Min) else max
+        return pick(x for x, _ in boxes), pick(y for _, y in boxes)
+    if isinstance(e, sp.Heaviside):
+        a, b = rec(e.args[0])
+        if a > 0:
+            return sp.Integer(1), sp.Integer(1)
+        if b < 0:
+            return sp.Integer(0), sp.Integer(0)
+        return sp.Integer(0), sp.Integer(1)
+    if isinstance(e, sp.DiracDelta):
+        a, b = rec(e.args[0])
+        if a > 0 or b < 0:
+            return sp.Integer(0), sp.Integer(0)
+        raise NoEnclosure(f"{e} is an impulse: the signal jumps where {e.args[0]} = 0")
+    if isinstance(e, sp.Piecewise):
+        if e.args[-1].cond is not sp.true:
+            raise NoEnclosure(f"{e} is not defined everywhere")
+        boxes = [rec(arg.expr) for arg in e.args]
+        return min(x for x, _ in boxes), max(y for _, y in boxes)
+    if isinstance(e, (sp.Derivative, sp.Subs)):
+        raise NoEnclosure(f"{e}: the derivative of a discontinuous function (a jump)")
+    if len(e.args) == 1 and type(e) in _MONOTONE:
+        a, b = rec(e.args[0])
+        f, at_inf, domain = _MONOTONE[type(e)]
+        if (domain[0] is not None and a < domain[0]) or (domain[1] is not None and b > domain[1]):
+            raise NoEnclosure(f"{e}: argument may leave the domain")
+        return _monotone(f, a, b, at_inf)
+    raise NoEnclosure(f"no interval rule for {type(e).__name__}")
+
+
+#: increasing unary functions: (ball function, values at -oo/+oo, closed domain bounds or None)
+_MONOTONE = {
+    sp.exp: (lambda x: x.exp(), {-_INF: sp.Integer(0), _INF: _INF}, (None, None)),
+    sp.log: (lambda x: x.log(), {_INF: _INF}, (sp.Rational(1, 10**30), None)),
+    sp.tanh: (lambda x: x.tanh(), {-_INF: sp.Integer(-1), _INF: sp.Integer(1)}, (None, None)),
+    sp.sinh: (lambda x: x.sinh(), {-_INF: -_INF, _INF: _INF}, (None, None)),
+    sp.atan: (lambda x: x.atan(), {-_INF: sp.Rational(-8, 5), _INF: sp.Rational(8, 5)}, (None, None)),  # pi/2 < 8/5
+    sp.asin: (lambda x: x.asin(), {}, (sp.Integer(-1), sp.Integer(1))),
+}
 
 
 def _oscillation_bound(expr: sp.Expr, t: sp.Symbol) -> sp.Expr | None:
@@ -217,7 +453,7 @@ def pe_constants(w0: sp.Expr, t: sp.Symbol) -> PEResult:
                                             f"T = {period} equals {mu} > 0"), mu, period, True, "periodic", period)
         if mu == 0:
             return PEResult(Check(REFUTED, "w0 periodic with int_0^T w0^2 = 0, so w0 = 0: not PE"))
-    box = enclosure(w0, t, 0, sp.oo)
+    box = _trusted_enclosure(w0, t)
     if box is not None and box[0].is_finite and box[1].is_finite:
         lo, hi = box
         a = sp.Min(sp.Abs(lo), sp.Abs(hi)) if (lo.is_positive or hi.is_negative) else None
@@ -242,6 +478,16 @@ def pe_constants(w0: sp.Expr, t: sp.Symbol) -> PEResult:
     return PEResult(Check(INCONCLUSIVE, "PE of w0 not decided: neither constant, periodic, bounded away from 0, "
                                         "a trigonometric polynomial with a validated torus bound, "
                                         "nor of a recognized non-PE form"))
+
+
+def _trusted_enclosure(expr: sp.Expr, t: sp.Symbol) -> tuple[sp.Expr, sp.Expr] | None:
+    """An enclosure of ``expr`` over t >= 0: sympy's AccumBounds, or the piecewise one for :data:`_PIECEWISE`."""
+    if not expr.has(*_PIECEWISE):
+        return enclosure(expr, t, 0, sp.oo)
+    try:
+        return interval_enclosure(expr, t)
+    except NoEnclosure:
+        return None
 
 
 def persistently_exciting(w0: sp.Expr, t: sp.Symbol) -> tuple[Check, tuple[sp.Expr, sp.Expr] | None]:
