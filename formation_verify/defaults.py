@@ -92,3 +92,17 @@ NECESSITY_DT = 0.1
 NECESSITY_CONVERGED = 1e-3
 #: Absolute and relative tolerances of the CVODES error simulation used by falsification.
 FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
+
+# -- torus route (quasi-periodic w0 with two frequencies; issue 9) -------------------------------------
+#: Grids (N_s along the flow, N_phi across it) tried by the torus route, in order.
+TORUS_GRIDS = ((512, 96),)
+#: Fractions of the numeric Lyapunov-exponent estimate tried by the torus route, in order.
+TORUS_FRACTIONS = (0.88, 0.84, 0.8, 0.7, 0.5, 0.3)
+#: Over-rate g of the torus proposal: P is generated for lam + g (estimate - lam).
+TORUS_OVERRATE = 0.5
+#: Share of the over-rate spent on the jump margin (weight exp(2 kappa s), kappa = share * (lam_gen - lam)).
+TORUS_JUMP_SHARE = 0.3
+#: Integration step [s] and Runge-Kutta sub-steps per grid step of the torus proposal (float stage).
+TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
+#: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
+TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
