@@ -97,9 +97,9 @@ FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
 #: Grids (N_s along the flow, N_phi across it) tried by the torus route, in order.
 TORUS_GRIDS = ((512, 96),)
 #: Fractions of the numeric Lyapunov-exponent estimate tried by the torus route, in order.
-TORUS_FRACTIONS = (0.88, 0.84, 0.8, 0.7, 0.5, 0.3)
-#: Over-rate g of the torus proposal: P is generated for lam + g (estimate - lam).
-TORUS_OVERRATE = 0.5
+TORUS_FRACTIONS = (0.88, 0.8, 0.6, 0.4, 0.3, 0.2)
+#: Over-rates g tried by the torus proposal: P is generated for lam + g (estimate - lam).
+TORUS_OVERRATES = (0.5, 0.15)
 #: Share of the over-rate spent on the jump margin (weight exp(2 kappa s), kappa = share * (lam_gen - lam)).
 TORUS_JUMP_SHARE = 0.3
 #: Integration step [s] and Runge-Kutta sub-steps per grid step of the torus proposal (float stage).

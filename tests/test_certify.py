@@ -17,6 +17,16 @@ def spec(model="kinematic", gains=None, reference=None, robots=2, **extra):
     return spec_from_dict(data)
 
 
+@pytest.fixture
+def without_torus():
+    """Route (d) as it was before route (e) torus took the quasi-periodic references (issue 9)."""
+    import formation_verify.certification.routes as routes
+
+    route = routes.unregister("torus")
+    yield
+    routes.register(route, before="pe-bound")
+
+
 @pytest.fixture(scope="module")
 def paper():
     return {m: certify(paper_spec(m)) for m in ("kinematic", "dynamic")}
@@ -146,7 +156,7 @@ def test_thousand_robot_chain():
     json.dumps(cert.to_json())
 
 
-def test_route_d_quasi_periodic_kinematic_conservative():
+def test_route_d_quasi_periodic_kinematic_conservative(without_torus):
     cert = certify(spec(reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
     assert cert.certified and cert.conservative and "pe-bound" in cert.route
     data = cert.to_json()
@@ -159,7 +169,7 @@ def test_route_d_quasi_periodic_kinematic_conservative():
     assert not recheck(Certificate.from_json(bad)).ok
 
 
-def test_route_d_refusals():
+def test_route_d_refusals(without_torus):
     dyn = certify(spec("dynamic", reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
     assert not dyn.certified and "Theorem 2.1" in dyn.reason
     und = certify(spec(reference={"v0": "1", "w0": "sin(t)*(2 + sin(sqrt(2)*t))"}))
@@ -212,7 +222,7 @@ def test_certificate_is_frozen_and_hypothesis_ids_survive_the_file(paper):
     assert "id" not in cert.to_json()["hypotheses"][0]  # the file format is unchanged
 
 
-def test_refusal_reason_kinds_are_typed():
+def test_refusal_reason_kinds_are_typed(without_torus):
     from formation_verify.certification import Outcome, select_certificate
     from formation_verify.expr import parse_expression
 

@@ -87,7 +87,7 @@ from formation_verify.certification.reference import period_of, trig_terms
 from formation_verify.certification.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
 from formation_verify.claims import Check
 from formation_verify.defaults import (TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES, TORUS_FRACTIONS, TORUS_GRIDS,
-                                       TORUS_JUMP_SHARE, TORUS_OVERRATE, TORUS_STEP, TORUS_SUBSTEPS)
+                                       TORUS_JUMP_SHARE, TORUS_OVERRATES, TORUS_STEP, TORUS_SUBSTEPS)
 from formation_verify.expr import T, parse_expression
 
 NAME = "torus"
@@ -270,22 +270,23 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
         return None
     for Ns, Nphi in TORUS_GRIDS:
         for frac in TORUS_FRACTIONS:
-            lam = frac * mu
-            lam_gen = lam + TORUS_OVERRATE * (mu - lam)
-            kappa = TORUS_JUMP_SHARE * (lam_gen - lam)
-            horizon = min(2000.0, 8.0 / (mu - lam_gen))
-            tries += 1
-            nodes = proposal_nodes(fam, terms, Ns, Nphi, lam_gen, horizon)
-            s = np.arange(Ns + 1) * (2 * np.pi / float(terms[1][0][0])) / Ns
-            nodes = nodes * np.exp(2 * kappa * s)[:, None, None, None]
-            if not np.all(np.isfinite(nodes)):
-                continue
-            flow, jump = float_margins(fam, terms, nodes, lam)
-            if flow < 0 and jump < 0:
-                scale = 1.0 / float(np.min(np.linalg.eigvalsh(nodes)))
-                flat = [scale * P for P in nodes.reshape(-1, fam.size, fam.size)]
-                cert = round_nodes(fam, NAME, lam, flat, w0, (Ns, Nphi), 2 * sp.pi / terms[1][0][0])
-                return Proposal(NAME, cert, "optimal", tries)
+            for g in TORUS_OVERRATES:
+                lam = frac * mu
+                lam_gen = lam + g * (mu - lam)
+                kappa = TORUS_JUMP_SHARE * (lam_gen - lam)
+                horizon = min(2000.0, 8.0 / (mu - lam_gen))
+                tries += 1
+                nodes = proposal_nodes(fam, terms, Ns, Nphi, lam_gen, horizon)
+                s = np.arange(Ns + 1) * (2 * np.pi / float(terms[1][0][0])) / Ns
+                nodes = nodes * np.exp(2 * kappa * s)[:, None, None, None]
+                if not np.all(np.isfinite(nodes)):
+                    continue
+                flow, jump = float_margins(fam, terms, nodes, lam)
+                if flow < 0 and jump < 0:
+                    scale = 1.0 / float(np.min(np.linalg.eigvalsh(nodes)))
+                    flat = [scale * P for P in nodes.reshape(-1, fam.size, fam.size)]
+                    cert = round_nodes(fam, NAME, lam, flat, w0, (Ns, Nphi), 2 * sp.pi / terms[1][0][0])
+                    return Proposal(NAME, cert, "optimal", tries)
     return None
 
 

@@ -1,0 +1,116 @@
+"""Route (e) torus: quasi-periodic w0 = c0 + r1 sin(om1 t) + r2 sin(om2 t), both models, against an independent
+Lyapunov-exponent estimate, and the exact checker against deliberately broken certificates."""
+import dataclasses
+
+import numpy as np
+import pytest
+import sympy as sp
+from scipy.integrate import solve_ivp
+
+from formation_verify.arith import parse_q, q_str
+from formation_verify.certification.family import family
+from formation_verify.certification.routes import REGISTRY, check_lyapunov, torus
+from formation_verify.claims import REFUTED, VERIFIED
+from formation_verify.expr import T, parse_expression
+
+GAINS = {"kinematic": {"c2": 5}, "dynamic": {"c3": 12, "c4": 5}}
+QP1 = "sin(t) + sin(sqrt(2)*t)"
+QP2 = "1 + sin(t)/2 + sin(sqrt(2)*t)/2"
+
+
+def qr_exponent(fam, w, horizon=1500.0, chunk=10.0, phase=0.37):
+    """Independent estimate: -(top Lyapunov exponent) by QR re-orthonormalisation along scipy DOP853 chunks."""
+    n = fam.size
+    A0, A1 = fam.A0f, fam.A1f
+
+    def rhs(t, y):
+        return ((A0 + w(t + phase) * A1) @ y.reshape(n, n)).ravel()
+
+    X, acc, t = np.eye(n), 0.0, 0.0
+    while t < horizon:
+        sol = solve_ivp(rhs, (t, t + chunk), X.ravel(), method="DOP853", rtol=1e-10, atol=1e-12)
+        q, r = np.linalg.qr(sol.y[:, -1].reshape(n, n))
+        acc += np.log(abs(r[0, 0]))  # growth of the first column: the top exponent
+        X, t = q, t + chunk
+    return -acc / t
+
+
+def test_registered_before_the_fallback():
+    names = [r.name for r in REGISTRY]
+    assert names.index("torus") == names.index("pe-bound") - 1
+
+
+def test_accepts_only_two_frequency_quasi_periodic():
+    fam = family("kinematic", "nominal", GAINS["kinematic"])
+    assert torus.accepts(fam, parse_expression(QP1, key="w0"))
+    assert torus.accepts(fam, parse_expression(QP2, key="w0"))
+    for text in ("3*sin(t)", "sin(t) + sin(2*t)", "sin(t)*sin(sqrt(2)*t)", "3", "sin(t) + sin(sqrt(2)*t) + sin(sqrt(3)*t)"):
+        assert not torus.accepts(fam, parse_expression(text, key="w0")), text
+    assert not torus.accepts(family("kinematic", "heading", {"c1": 2}), parse_expression(QP1, key="w0"))
+
+
+@pytest.fixture(scope="module")
+def small(request):
+    """A cheap certificate (coarse grid, low fraction) for the checker tests: 128 x 32, 30 % of the estimate."""
+    fam = family("kinematic", "nominal", GAINS["kinematic"])
+    w0 = parse_expression(QP1, key="w0")
+    mp = pytest.MonkeyPatch()
+    mp.setattr(torus, "TORUS_GRIDS", ((128, 32),))
+    mp.setattr(torus, "TORUS_FRACTIONS", (0.3,))
+    try:
+        prop = torus.propose(fam, w0)
+    finally:
+        mp.undo()
+    assert prop is not None and prop.found
+    return prop.certificate
+
+
+def test_small_certificate_verifies(small):
+    chk = check_lyapunov(small)
+    assert chk.verdict == VERIFIED, chk.evidence
+
+
+def _with_node(cert, k, i, j, delta):
+    nodes = [list(map(list, P)) for P in cert.nodes]
+    x = parse_q(nodes[k][i][j]) + delta
+    nodes[k][i][j] = q_str(x)
+    if i != j:
+        nodes[k][j][i] = q_str(x)
+    return dataclasses.replace(cert, nodes=tuple(tuple(map(tuple, P)) for P in nodes))
+
+
+def test_broken_certificates_rejected(small):
+    """Deliberately broken inputs: each must be refuted by the exact check."""
+    lam = parse_q(small.rate)
+    cases = {
+        "rate doubled": dataclasses.replace(small, rate=q_str(2 * lam)),
+        "other w0 (larger amplitude)": dataclasses.replace(small, w0="3*sin(t) + 3*sin(sqrt(2)*t)"),
+        "other frequency": dataclasses.replace(small, w0="sin(t) + sin(sqrt(3)*t)"),
+        "grid mismatch": dataclasses.replace(small, interval=("127", "32")),
+        "node row R shrunk (jump up)": dataclasses.replace(
+            small, nodes=small.nodes[:-32] + tuple(tuple(tuple(q_str(parse_q(x) * 9 / 10) for x in r) for r in P)
+                                                   for P in small.nodes[-32:])),
+        "one node perturbed": _with_node(small, 5 * 32 + 7, 1, 1, -parse_q(small.nodes[5 * 32 + 7][1][1]) / 2),
+        "pmax too small": dataclasses.replace(small, pmax=small.pmin),
+    }
+    for what, cert in cases.items():
+        chk = check_lyapunov(cert)
+        assert chk.verdict == REFUTED, what
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model,text", [("kinematic", QP1), ("kinematic", QP2), ("dynamic", QP1)])
+def test_torus_certifies_80_percent_never_above(model, text):
+    """The issue's targets: >= 80 % of an independent QR estimate, never above it (margin for its own error)."""
+    fam = family(model, "nominal", GAINS[model])
+    w0 = parse_expression(text, key="w0")
+    prop = torus.propose(fam, w0)
+    assert prop is not None and prop.found
+    cert = prop.certificate
+    chk = check_lyapunov(cert)
+    assert chk.verdict == VERIFIED, chk.evidence
+    f = sp.lambdify(T, w0, "numpy")
+    truth = qr_exponent(fam, f)
+    rate = cert.rate_float
+    assert rate <= truth * 1.01 + 1e-3, (rate, truth)
+    assert rate >= 0.8 * truth, (rate, truth)
