@@ -136,3 +136,17 @@ MIN_CERTIFY_FREQUENCY = 0.05
 #: Work budget of certify: a reference oscillating faster than this [rad/s] is not certified (inconclusive,
 #: exit 1); measured: 3 sin(1000 t) is certified in about 20 s, 3 sin(1e6 t) broke route (d) (infinite enclosure).
 MAX_CERTIFY_FREQUENCY = 1000.0
+
+# -- torus route (quasi-periodic w0 with two frequencies; issue 9) -------------------------------------
+#: Grids (N_s along the flow, N_phi across it) tried by the torus route, in order.
+TORUS_GRIDS = ((512, 96),)
+#: Fractions of the numeric Lyapunov-exponent estimate tried by the torus route, in order.
+TORUS_FRACTIONS = (0.88, 0.8, 0.6, 0.4, 0.3, 0.2)
+#: Over-rates g tried by the torus proposal: P is generated for lam + g (estimate - lam).
+TORUS_OVERRATES = (0.5, 0.15)
+#: Share of the over-rate spent on the jump margin (weight exp(2 kappa s), kappa = share * (lam_gen - lam)).
+TORUS_JUMP_SHARE = 0.3
+#: Integration step [s] and Runge-Kutta sub-steps per grid step of the torus proposal (float stage).
+TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
+#: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
+TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4

@@ -91,6 +91,9 @@ FUNCTIONS: dict[str, tuple[Callable[..., sympy.Expr], int | None]] = {
 NUMERIC_FUNCTIONS: tuple[type, ...] = (
     sympy.sin, sympy.cos, sympy.tan, sympy.exp, sympy.log, sympy.Abs, sympy.tanh, sympy.sinh, sympy.cosh,
     sympy.atan, sympy.asin, sympy.acos, sympy.sign, sympy.floor, sympy.Min, sympy.Max)
+#: sympy's printed names of whitelisted functions (``sp.sstr`` writes ``Abs(sin(t))`` into certificate
+#: files), read as the whitelisted function they print; not listed in error messages.
+SYMPY_NAMES: dict[str, str] = {"Abs": "abs", "Min": "min", "Max": "max"}
 
 #: Named constants.
 CONSTANTS: dict[str, sympy.Expr] = {"pi": sympy.pi, "e": sympy.E}
@@ -219,7 +222,7 @@ class _Builder:
         if not isinstance(node.func, ast.Name):
             self.build(node.func, depth + 1)  # raises, naming what is wrong
             raise self.fail("only calls to whitelisted functions are allowed")  # pragma: no cover
-        name = node.func.id
+        name = SYMPY_NAMES.get(node.func.id, node.func.id)
         if name not in FUNCTIONS:
             allowed = ", ".join(sorted(FUNCTIONS))
             raise self.fail(f"'{name}' is not an allowed name; allowed functions are {allowed}")
