@@ -35,14 +35,23 @@ def files():
     The periodic one is made on route (c)'s coarsest grid (N = 512; c2 = 4 keeps it out of the
     selection cache of other tests) so that re-checking its perturbations stays fast.
     """
+    import formation_verify.certification.routes as routes
     import formation_verify.certification.routes.periodic as periodic
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(periodic, "PERIODIC_GRIDS", (512,))
         per = certify(_kin(c2=4, v0="1", w0="3*sin(t)"), pe_curve=True)
     assert len(per.lyapunov["nominal-1"].nodes) == 512
+    # route (d) as the fallback it is without route (e): a torus file (49k node matrices, its check
+    # ~15 s) is far too large to re-check once per perturbed field; tests/test_torus.py breaks it instead
+    torus = routes.unregister("torus")
+    try:
+        pe_bound = certify(_kin(v0="1", w0="sin(t) + sin(sqrt(2)*t)"))
+    finally:
+        routes.register(torus, before="pe-bound")
+    assert {c.route for c in pe_bound.lyapunov.values()} >= {"pe-bound"}
     out = {"kinematic": certify(paper_spec("kinematic")), "dynamic": certify(paper_spec("dynamic")),
-           "periodic": per, "pe-bound": certify(_kin(v0="1", w0="sin(t) + sin(sqrt(2)*t)"))}
+           "periodic": per, "pe-bound": pe_bound}
     for name, c in out.items():
         assert c.certified, (name, c.reason)
     return {name: json.loads(json.dumps(c.to_json())) for name, c in out.items()}
