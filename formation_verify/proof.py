@@ -13,7 +13,7 @@ from typing import Callable, Iterable, Sequence
 
 import sympy as sp
 
-from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, Claim, identical
+from formation_verify.claims import CONDITIONAL, INCONCLUSIVE, REFUTED, VERIFIED, Check, Claim, identical
 from formation_verify.models import RobotModel, get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.stacked import Stack, SubstitutionClass, robot
@@ -71,7 +71,7 @@ def all_hold(checks: Iterable[Check], *, label: str) -> Check:
     checks = list(checks)
     for c in checks:
         if c.verdict != VERIFIED:
-            return Check(c.verdict if c.verdict != "conditional" else INCONCLUSIVE,
+            return Check(c.verdict if c.verdict != CONDITIONAL else INCONCLUSIVE,
                          f"{label}: {c.evidence}", residual=c.residual, condition=c.condition)
     return Check(VERIFIED, f"{label}: all {len(checks)} checks verified")
 

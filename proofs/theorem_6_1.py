@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import sympy as sp
 
-from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz, identical
+from formation_verify.certification.subsystem import select_certificate
+from formation_verify.claims import (CONDITIONAL, INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz,
+                                     identical)
 from formation_verify.lyapunov import quadratic_constants
 from formation_verify.models import DYNAMIC, KINEMATIC
 from formation_verify.proof import all_hold
@@ -59,17 +61,40 @@ def _cited(earlier: dict, ids: list[str]) -> list[Check]:
         elif c.verdict == VERIFIED:
             out.append(Check(VERIFIED, f"{cid} verified"))
         else:
-            out.append(Check(c.verdict if c.verdict != "conditional" else INCONCLUSIVE, f"{cid}: {c.evidence}"))
+            out.append(Check(c.verdict if c.verdict != CONDITIONAL else INCONCLUSIVE, f"{cid}: {c.evidence}"))
     return out
 
 
+def _sigma1_by_certificate(ctx, pairs) -> Check:
+    """Sigma1 = (32) with a time-varying w_0: the exact decay-rate certificate is the proof.
+
+    Theorem 2.1 does not apply to (32) (T21.at-32), so UGES of x1' = A(w_0(t)) x1 is shown by
+    a Lyapunov function V = x^T P(t) x with p_min I <= P(t) <= p_max I and V' <= -2 lambda V,
+    which :func:`formation_verify.certification.subsystem.select_certificate` proposes and
+    re-checks in exact arithmetic (the same certificate ``certify`` writes): then
+    |x1(t)| <= sqrt(p_max / p_min) e^(-lambda (t - t0)) |x1(t0)| for all t0, i.e. UGES.
+    """
+    checks = []
+    for c3, c4 in sorted(pairs, key=str):
+        sel = select_certificate(DYNAMIC, "nominal", {"c3": c3, "c4": c4}, ctx.w0)
+        if sel.certificate is None:
+            checks.append(Check(INCONCLUSIVE, f"f1 of (32) with c3 = {c3}, c4 = {c4}: no exact certificate: "
+                                              f"{sel.reason}"))
+            continue
+        lc = sel.certificate
+        checks.append(Check(VERIFIED, f"f1 of (32) with c3 = {c3}, c4 = {c4}: route {lc.route}, V = x^T P(t) x with "
+                                      f"V' <= -2*{lc.rate} V and {lc.pmin} I <= P <= {lc.pmax} I, re-checked in "
+                                      "exact arithmetic"))
+    return all_hold(checks, label=f"Sigma1 (32) UGES for w_0 = {ctx.w0} by its exact decay-rate certificate "
+                                  "(Theorem 2.1 does not apply to (32))")
+
+
 def _sigma1_dynamic(ctx) -> Check:
-    """Sigma1 = (32) UGES: Theorem 2.1 does not apply (T21.at-32); for constant w_0 use Hurwitz directly."""
+    """Sigma1 = (32) UGES: Theorem 2.1 does not apply (T21.at-32); Hurwitz for constant w_0, else a certificate."""
     w0 = ctx.w0
-    if w0.free_symbols:
-        return Check(INCONCLUSIVE, "w_0 is time-varying and Theorem 2.1 does not apply to (32): "
-                                   "UGES of Sigma1 needs the decay-rate certificate (`formation-verify certify`)")
     pairs = {(ctx.spec.gains.of("c3", i), ctx.spec.gains.of("c4", i)) for i in range(1, ctx.spec.robots + 1)}
+    if w0.free_symbols:
+        return _sigma1_by_certificate(ctx, pairs)
     checks = [hurwitz(sp.Matrix([[0, -1, w0], [c3, -c4, 0], [-w0, 0, 0]]), label=f"f1 with c3 = {c3}, c4 = {c4}")
               for c3, c4 in sorted(pairs, key=str)]
     return all_hold(checks, label=f"f1 of (32) with w_0 = {w0} is Hurwitz (LTI, so UGES)")

@@ -313,3 +313,23 @@ def test_psi_that_does_not_vanish_at_zero_heading_is_rejected(monkeypatch):
     stack = Stack([0, 1, 2], "kinematic", {1: 0, 2: 0, 3: 0})
     c = sh.psi_vanishes(stack, blocks.psi_rows("(18)"), name="Psi", label="Psi(t, e_x, e_y, 0)")
     assert c.verdict != "verified" and "robot 1" in c.evidence
+
+
+@pytest.mark.slow
+def test_dynamic_sigma1_with_a_periodic_reference_is_proved_by_its_certificate(monkeypatch):
+    """Issue 9 item 4: Theorem 2.1 fails for (32); the exact decay-rate certificate proves Sigma1's UGES."""
+    from formation_verify.certification.subsystem import Outcome, Selection
+    from formation_verify.proofs import prove, theorem_6_1
+    from formation_verify.spec import spec_from_dict
+
+    spec = spec_from_dict({"model": "dynamic", "robots": 2, "gains": {"c3": 12, "c4": 5, "c5": 10, "c6": 10},
+                           "reference": {"v0": "15", "w0": "3*sin(t)"}})
+    ids = {c.id: c for c in prove(spec)}
+    assert ids["T61.P32-hypotheses"].verdict == "verified", ids["T61.P32-hypotheses"].evidence
+    assert all(c.decided for c in ids.values())
+    # broken: without a certificate (the selection finds none) Sigma1 is not proved
+    monkeypatch.setattr(theorem_6_1, "select_certificate",
+                        lambda *a, **k: Selection(None, "planted: no certificate", Outcome.SOLVER_FAILED))
+    bad = {c.id: c for c in prove(spec)}
+    assert bad["T61.P32-hypotheses"].verdict == "inconclusive"
+    assert "planted: no certificate" in bad["T61.P32-hypotheses"].evidence
