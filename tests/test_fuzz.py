@@ -14,10 +14,9 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
-from contextlib import contextmanager
 
 import pytest
+from helpers import time_limit as _time_limit
 
 hypothesis = pytest.importorskip("hypothesis", reason="the fuzz suite needs hypothesis (the [test] extra)")
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
@@ -38,17 +37,8 @@ settings.register_profile("long", max_examples=int(os.environ.get("FV_FUZZ_EXAMP
 settings.load_profile(os.environ.get("FV_FUZZ_PROFILE", "ci"))
 
 
-@contextmanager
 def time_limit(seconds: int = RUN_LIMIT):
-    def expired(signum, frame):
-        raise AssertionError(f"did not finish within {seconds} s")
-    old = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
+    return _time_limit(seconds)
 
 
 # -- strategies ------------------------------------------------------------------------

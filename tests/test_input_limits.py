@@ -5,13 +5,12 @@ no traceback, nothing written, and within a time limit (an alarm fails the test 
 """
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from helpers import time_limit as _time_limit
 import sympy
 
 from formation_verify import defaults
@@ -32,18 +31,8 @@ def config(v0="15", w0="3", c1="2", extra=""):
     return BASE.format(v0=v0, w0=w0, c1=c1) + extra
 
 
-@contextmanager
 def time_limit(seconds: int = LIMIT):
-    """Fail (not hang) when the body runs longer than ``seconds`` (SIGALRM, main thread)."""
-    def expired(signum, frame):
-        raise AssertionError(f"did not finish within {seconds} s")
-    old = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(seconds)
-    try:
-        yield
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
+    return _time_limit(seconds)
 
 
 def run_cli(capsys, argv):

@@ -19,7 +19,7 @@ import flint
 import numpy as np
 import sympy as sp
 
-from formation_verify.arith import (leading_minors_pos, principal_minors_nonneg, q_str, qeye, qlin, qmat, qmul,
+from formation_verify.arith import (leading_minors_pos, parse_q, principal_minors_nonneg, q_str, qeye, qlin, qmat, qmul,
                                     qneg, qsym, qT, rational_down, rational_up, to_rational)
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family
@@ -130,6 +130,20 @@ def check_nodes(cert: LyapunovCertificate, n: int, pmin: flint.fmpq, pmax: flint
         if not principal_minors_nonneg(qlin((-1, P), (pmax, qeye(n)))):
             return [], fail(f"p_max I - P_{k} is not positive semidefinite")
     return nodes, None
+
+
+def check_single_node(cert: LyapunovCertificate, fam, name: str) -> tuple[flint.fmpq, list | None, Check | None]:
+    """Exact: the certificate's rate and its one node ``P`` (routes with a constant P, (a) and (b)).
+
+    Returns ``(rate, P, None)``, or ``(rate, None, the refuted check)``.
+    """
+    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
+    nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
+    if bad is not None:
+        return lam, None, bad
+    if len(nodes) != 1:
+        return lam, None, fail(f"route {name} has exactly one P")
+    return lam, nodes[0], None
 
 
 def constant_vertex_lmis(A0: list, A1: list, P: list, lam: flint.fmpq, ws: Sequence[flint.fmpq]) -> Check | None:

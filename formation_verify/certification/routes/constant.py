@@ -19,7 +19,7 @@ from formation_verify.arith import parse_q, q_str, qmat
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family, spectral_rate
 from formation_verify.certification.routes._sdp import DecayProblem, maximize_rate
-from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_nodes, constant_vertex_lmis,
+from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_single_node, constant_vertex_lmis,
                                                   fail, ok, round_nodes)
 from formation_verify.claims import Check
 from formation_verify.defaults import BISECTION_TOL
@@ -66,12 +66,9 @@ def propose_at(fam: Family, q: flint.fmpq, w0: sp.Expr) -> Proposal:
 
 def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a constant-route certificate (the module docstring's inequalities)."""
-    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
-    nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
+    lam, P, bad = check_single_node(cert, fam, NAME)
     if bad is not None:
         return bad
-    if len(nodes) != 1:
-        return fail(f"route {NAME} has exactly one P")
     lo, hi = (parse_q(x) for x in cert.interval)
     if fam.depends_on_w:
         # the certificate is user input: its expressions go through the whitelist parser, never sympify
@@ -79,7 +76,7 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
         if lo != hi or sp.simplify(w0 - sp.Rational(q_str(lo))) != 0:
             return fail(f"w_0 = {w0} is not the constant {q_str(lo)} of the certificate")
     ws = (lo, hi) if fam.depends_on_w else (flint.fmpq(0),)
-    bad = constant_vertex_lmis(qmat(cert.A0), qmat(cert.A1), nodes[0], lam, ws)
+    bad = constant_vertex_lmis(qmat(cert.A0), qmat(cert.A1), P, lam, ws)
     if bad is not None:
         return bad
     return ok(f"{fam.equation}: V = x^T P x, V' <= -2*{q_str(lam)} V for route {NAME} "

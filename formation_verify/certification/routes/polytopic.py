@@ -22,7 +22,7 @@ from formation_verify.arith import grid_down, grid_up, parse_q, q_str, qmat
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family, spectral_rate
 from formation_verify.certification.routes._sdp import DecayProblem, maximize_rate
-from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_nodes, constant_vertex_lmis,
+from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_single_node, constant_vertex_lmis,
                                                   fail, ok, round_nodes)
 from formation_verify.claims import Check
 from formation_verify.defaults import BISECTION_TOL
@@ -75,12 +75,9 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a polytopic certificate (the module docstring's inequalities)."""
     if not fam.depends_on_w:
         return fail(f"route {NAME} needs a family that depends on w, {fam.equation} does not")
-    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
-    nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
+    lam, P, bad = check_single_node(cert, fam, NAME)
     if bad is not None:
         return bad
-    if len(nodes) != 1:
-        return fail(f"route {NAME} has exactly one P")
     lo, hi = (parse_q(x) for x in cert.interval)
     # the certificate is user input: its expressions go through the whitelist parser, never sympify
     w0 = parse_expression(str(cert.w0), key="certificate.w0")
@@ -93,7 +90,7 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
         bmin = bmax = w0
     if not (sp.Rational(q_str(lo)) <= bmin and bmax <= sp.Rational(q_str(hi))):
         return fail(f"w_0 in [{bmin}, {bmax}] is not inside [{q_str(lo)}, {q_str(hi)}]")
-    bad = constant_vertex_lmis(qmat(cert.A0), qmat(cert.A1), nodes[0], lam, (lo, hi))
+    bad = constant_vertex_lmis(qmat(cert.A0), qmat(cert.A1), P, lam, (lo, hi))
     if bad is not None:
         return bad
     return ok(f"{fam.equation}: V = x^T P x, V' <= -2*{q_str(lam)} V for route {NAME} (exact, 2 vertex LMI)")
