@@ -22,6 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pe-curve", metavar="PNG", default=None,
                         help="write the mu(T) curve of the reference as a PNG (and its data into the JSON); with "
                              "several models PNG-<model>.png")
+    parser.add_argument("--report", metavar="HTML", default=None,
+                        help="write one self-contained HTML page (set-up, hypotheses, rates, robustness, mu(T) "
+                             "and envelope figures, how to re-check) for every model certified; no external "
+                             "resources")
 
 
 def _curve_paths(base: str, models: list[str]) -> list[str]:
@@ -38,12 +42,14 @@ def run(args: argparse.Namespace) -> int:
 
     # every output path first: nothing is computed for an unwritable destination
     check_output_path(args.json, "--json")
+    check_output_path(args.report, "--report")
     specs = specs_from_args(args)
     pngs = _curve_paths(args.pe_curve, [s.model for s in specs]) if args.pe_curve else []
     for png in pngs:
         check_output_path(png, "--pe-curve")
     opts = [options_from_spec(s) for s in specs]  # validate every [certify] before any work
-    certs = [certify(s, o, necessity=args.necessity, pe_curve=args.pe_curve is not None)
+    want_curve = args.pe_curve is not None or args.report is not None
+    certs = [certify(s, o, necessity=args.necessity, pe_curve=want_curve)
              for s, o in zip(specs, opts)]
     out = sys.stdout if args.json != "-" else sys.stderr
     for c in certs:
@@ -56,6 +62,12 @@ def run(args: argparse.Namespace) -> int:
                 continue
             plot_mu_curve(c.pe["curve"], png, title=f"mu(T), w0 = {c.reference['w0']}")
             out.write(f"wrote {png}: mu(T) curve of the {c.model} set-up\n")
+    if args.report:
+        from formation_verify.report.html import render_html, write_html
+        figs = {i: _report_figures(s, c) for i, (s, c) in enumerate(zip(specs, certs))}
+        write_html(args.report, render_html(certs, figs, json_name=args.json if args.json not in (None, "-")
+                                            else "cert.json"))
+        out.write(f"wrote {args.report}: HTML report of {len(certs)} certificate(s)\n")
     if args.json == "-":
         data = [c.to_json() for c in certs]
         json.dump(data[0] if len(data) == 1 else {"format": _set_format(), "certificates": data}, sys.stdout,
@@ -66,6 +78,60 @@ def run(args: argparse.Namespace) -> int:
         what = " and ".join(f"{c.model} ({'certified' if c.certified else 'NOT certified'})" for c in certs)
         out.write(f"wrote {path}: {len(certs)} certificate(s): {what}\n")
     return 0 if all(c.certified for c in certs) else 1
+
+
+def _report_figures(spec, cert) -> list[tuple[str, bytes]]:
+    """The figures of ``--report``: the mu(T) curve, and (certified) the certified rate beside a simulated error."""
+    import numpy as np
+
+    from formation_verify.report.html import figure_png
+    from formation_verify.report.plots import plot_mu_curve
+
+    figs = []
+    if cert.pe.get("curve"):
+        figs.append((f"mu(T) curve of the reference, w0 = {cert.reference['w0']}",
+                     figure_png(plot_mu_curve(cert.pe["curve"], title=f"mu(T), w0 = {cert.reference['w0']}"))))
+    if cert.certified and cert.closed_loop_rate:
+        from matplotlib.figure import Figure
+
+        from formation_verify.certification.falsify import error_size, simulate_errors
+
+        lam, r0 = cert.closed_loop_rate, float(_fraction(cert.ball_radius))
+        e0 = np.full((cert.robots, error_size(cert.model)), r0 / np.sqrt(error_size(cert.model)) * 0.9)
+        t_end = min(ENVELOPE_T_END, 12.0 / lam)
+        times, errs = simulate_errors(spec, e0, t_end)
+        norms = np.linalg.norm(errs, axis=2)
+        fig = Figure(figsize=(6.5, 3.6), layout="constrained")
+        ax = fig.subplots()
+        for i in range(cert.robots):
+            ax.semilogy(times, np.maximum(norms[:, i], 1e-300), lw=1, label=f"|e_{i + 1}(t)| simulated")
+        n0 = float(np.max(norms[0]))
+        ax.semilogy(times, n0 * np.exp(-lam * times), "k--",
+                    label=f"|e(0)| exp(-{lam:.4g} t): certified rate (slope only)")
+        ks = [(r.robot, r.overshoot) for r in cert.per_robot if r.overshoot is not None]
+        for rob, k in ks[:3]:
+            ax.semilogy(times, k * float(norms[0, rob - 1]) * np.exp(-lam * times), ":",
+                        label=f"K_{rob} |e_{rob}(0)| exp(-lambda t), K = {k:.4g}")
+        ax.set_ylim(max(float(np.min(norms[norms > 0])) if np.any(norms > 0) else 1e-12, 1e-12) / 10,
+                    max([n0] + [k * n0 for _, k in ks[:3]]) * 10)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("error norm [m, rad]")
+        ax.set_title(f"{cert.model}, {cert.robots} robots: simulated errors vs the certified rate", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        figs.append(("error norms of a simulation (floating point, an illustration) from e_i(0) inside the "
+                     f"certified ball, beside the certified decay exp(-{lam:.6g} t)", figure_png(fig)))
+    return figs
+
+
+def _fraction(text: str):
+    from fractions import Fraction
+
+    return Fraction(str(text))
+
+
+#: Simulated horizon of the envelope figure of ``--report`` (at most; 12 time constants otherwise).
+ENVELOPE_T_END = 20.0
 
 
 def _set_format() -> str:
