@@ -148,3 +148,16 @@ def test_renders_in_headless_chromium(report, tmp_path):
     rgb = img[..., :3]
     assert len(np.unique(rgb.reshape(-1, 3), axis=0)) > 50  # text, tables and figures, not a blank page
     assert (rgb < 0.5).any(axis=-1).mean() > 0.01  # some dark ink (text) on the page
+
+
+def test_a_refused_set_up_gets_a_page_that_says_so(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('model = "kinematic"\nrobots = 2\n[reference]\nw0 = "exp(-t)"\n[gains]\nc1 = 2\nc2 = 5\n')
+    page = tmp_path / "r.html"
+    assert main(["certify", str(cfg), "--report", str(page), "--no-necessity"]) == 1
+    text = page.read_text(encoding="utf-8")
+    reason = capsys.readouterr().out.strip().splitlines()[-2]
+    assert reason.startswith("NOT CERTIFIED: ")
+    assert "NOT CERTIFIED</span>: " in text and "not PE" in text
+    assert "<h3>Rates</h3>" not in text and "simulated errors" not in text  # nothing certified, no envelope
+    assert external_resources(text) == []
