@@ -6,6 +6,7 @@ the sympy derivation (controllers (15), (26); RK4 steps of (1)+(15), (22)+(26)).
 """
 from __future__ import annotations
 
+import ctypes
 import math
 import shutil
 import subprocess
@@ -15,13 +16,15 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from formation_verify import codegen
+from formation_verify import codegen, scenarios
+from formation_verify import simulate as fv_simulate
 from formation_verify.errors import SpecError
 from formation_verify.symbolic import pair
 from formation_verify.models import DYNAMIC, unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t as T
 
 RTOL = 1e-12
+DOCUMENTED = ("fv_kinematic_controller", "fv_dynamic_controller", "fv_kinematic_step", "fv_dynamic_step")
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 DPS = 30  # digits of the mpmath reference evaluations
 
@@ -197,6 +200,11 @@ def build(tmp_path_factory):
     return {"files": files, "driver": driver, "main": main, "src": src}
 
 
+def _example_output(exe):
+    res = subprocess.run([str(exe)], capture_output=True, text=True, check=True)
+    return dict(line.split(" = ") for line in res.stdout.strip().splitlines())
+
+
 def _run_driver(driver, name, rows):
     text = "".join(name + " " + " ".join(repr(float(x)) for x in row) + "\n" for row in rows)
     res = subprocess.run([str(driver)], input=text, capture_output=True, text=True, check=True)
@@ -211,11 +219,14 @@ def _max_rel(got, want):
 # -- tests -----------------------------------------------------------------------------
 def test_export_writes_the_documented_files(build):
     names = sorted(p.name for p in build["files"])
-    assert names == ["fv.c", "fv.h", "fv_casadi.c", "fv_casadi.h", "main.c"]
+    assert names == ["CMakeLists.txt", "fv.c", "fv.h", "fv_casadi.c", "fv_casadi.h", "main.c"]
     header = (build["src"] / "fv.h").read_text()
     assert header.startswith("/*") and "eq. (15)" in header and "eq. (26)" in header
-    for fn in ("fv_kinematic_controller", "fv_dynamic_controller", "fv_kinematic_step", "fv_dynamic_step"):
-        assert f"int {fn}(" in header
+    assert "-lm" in header and "leaves the outputs untouched" in header
+    for fn in DOCUMENTED:
+        assert f"FV_API int {fn}(" in header
+    for name, (code, _) in codegen.ERROR_CODES.items():
+        assert f"#define FV_ERR_{name} {code} " in header and f"FV_ERR_{name} = {code}" in header
     assert "int main" not in (build["src"] / "fv_casadi.c").read_text()
 
 
@@ -238,8 +249,7 @@ def test_c_comparison_detects_swapped_arguments(build):
 
 
 def test_example_main_prints_the_controller_output(build):
-    res = subprocess.run([str(build["main"])], capture_output=True, text=True, check=True)
-    values = dict(line.split(" = ") for line in res.stdout.strip().splitlines())
+    values = _example_output(build["main"])
     ex = codegen.EXAMPLE_INPUTS
     row = [*ex["leader_pose"], *ex["leader_vel"], *ex["pose"], *ex["offset"], *ex["gains"]]
     v, w = (float(x) for x in kc_reference()(row))
@@ -277,3 +287,121 @@ def test_rejects_bad_prefix(tmp_path, prefix):
     with pytest.raises(SpecError) as info:
         codegen.export_c(tmp_path / "o", prefix=prefix)
     assert info.value.key == "--prefix"
+
+
+# -- the CMake package -----------------------------------------------------------------
+def _exported(lib):
+    """Names of the dynamic symbols ``lib`` defines (``nm -D --defined-only``), data and code."""
+    nm = shutil.which("nm")
+    if nm is None:
+        pytest.skip("nm (binutils) is not installed")
+    res = subprocess.run([nm, "-D", "--defined-only", str(lib)], capture_output=True, text=True, check=True)
+    return {line.split()[-1] for line in res.stdout.splitlines() if len(line.split()) == 3}
+
+
+@pytest.fixture(scope="module")
+def cmake_build(build):
+    """The export built by its own CMakeLists.txt (warnings are errors), in a fresh build folder."""
+    cmake = shutil.which("cmake")
+    if cmake is None:
+        pytest.skip("cmake is not installed")
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler (cc, gcc) is installed")
+    tree = build["src"].parent / "cmake-build"
+    try:
+        subprocess.run([cmake, "-S", str(build["src"]), "-B", str(tree), "-DCMAKE_C_FLAGS=-Werror"],
+                       check=True, capture_output=True, text=True)
+        subprocess.run([cmake, "--build", str(tree)], check=True, capture_output=True, text=True)
+    except subprocess.CalledProcessError as exc:
+        pytest.fail(f"cmake failed: {exc.cmd}\n{exc.stdout}\n{exc.stderr}")
+    return {"example": tree / "fv_example", "lib": tree / "libfv.so"}
+
+
+def _example_scenario(method, step):
+    ex, tr = codegen.EXAMPLE_INPUTS, codegen.EXAMPLE_TRAJECTORY
+    duration = tr["steps"] * tr["h"]
+    sc = scenarios.chain(1, model="kinematic", duration=duration)
+    # the example's set-up is the chain of one robot: reference (15, 3), gains (2, 5), zero offset
+    assert sc.spec.reference.as_dict() == {"v0": "15", "w0": "3"}
+    assert np.array_equal(sc.spec.formation.offsets_float, [ex["offset"]])
+    assert tuple(sc.r0_pose) == ex["leader_pose"] and ex["leader_vel"] == (15.0, 3.0) and ex["gains"] == (2.0, 5.0)
+    return sc.with_options(initial_poses=(ex["pose"],), method=method, step=step, output_step=step)
+
+
+def test_cmake_example_matches_the_python_simulation(cmake_build):
+    values = _example_output(cmake_build["example"])
+    got = np.array([float(values[k]) for k in ("e_x", "e_y", "e_th")])
+    tr = codegen.EXAMPLE_TRAJECTORY
+    assert float(values["t"]) == pytest.approx(tr["steps"] * tr["h"], rel=1e-15)
+    assert np.max(np.abs(got)) > 1e-3  # still transient: the comparison below is not between zeros
+    # the same RK4 steps in Python: agreement to rounding
+    same = fv_simulate(_example_scenario("rk4", tr["h"]))
+    assert same.t[-1] == pytest.approx(float(values["t"]), rel=1e-15)
+    assert np.max(np.abs(same.errors[-1, 0] - got)) <= 1e-12
+    # an independent adaptive DOP853 run: agreement to the RK4 step's accuracy
+    other = fv_simulate(_example_scenario("dop853-adaptive", 0.05))
+    assert np.max(np.abs(other.errors[-1, 0] - got)) <= 1e-7
+    # the comparison is sensitive: the Python run 0.01 s shorter is far off
+    shorter = fv_simulate(_example_scenario("rk4", tr["h"]).with_options(duration=tr["steps"] * tr["h"] - 0.01))
+    assert np.max(np.abs(shorter.errors[-1, 0] - got)) > 1e-4
+    # the example still prints the one controller call first
+    assert {"v", "w"} <= set(values)
+
+
+def test_shared_library_exports_only_the_documented_functions(cmake_build, build, tmp_path):
+    assert _exported(cmake_build["lib"]) == set(DOCUMENTED)
+    # the check can fail: the same sources linked without hidden visibility export CasADi's internals
+    plain = tmp_path / "libplain.so"
+    src = build["src"]
+    subprocess.run([_gcc(), "-std=c99", "-shared", "-fPIC", "-I", str(src), str(src / "fv.c"),
+                    str(src / "fv_casadi.c"), "-o", str(plain), "-lm"], check=True, capture_output=True, text=True)
+    leaked = _exported(plain) - set(DOCUMENTED)
+    assert "fv_cs_kinematic_controller" in leaked and len(leaked) > 40
+
+
+def _arr(values):
+    return (ctypes.c_double * len(values))(*values)
+
+
+def _call(lib, name, *arrays):
+    f = getattr(lib, name)
+    f.restype = ctypes.c_int
+    return f(*arrays)
+
+
+def test_documented_functions_reject_bad_inputs(cmake_build):
+    lib = ctypes.CDLL(str(cmake_build["lib"]))
+    ex = codegen.EXAMPLE_INPUTS
+    base = {k: list(v) for k, v in ex.items()}
+    nonfinite, nonpositive = (codegen.ERROR_CODES[k][0] for k in ("NONFINITE", "NONPOSITIVE"))
+    assert nonfinite != 0 and nonpositive != 0 and nonfinite != nonpositive
+
+    def kc(**changes):
+        a = {**base, **changes}
+        out = _arr([-7.0, -7.0])
+        rc = _call(lib, "fv_kinematic_controller", *(_arr(a[k]) for k in
+                                                     ("leader_pose", "leader_vel", "pose", "offset", "gains")), out)
+        return rc, list(out)
+
+    rc, out = kc()
+    assert rc == 0 and out != [-7.0, -7.0]
+    for changes, code in [({"pose": [math.nan, -1.0, 0.4]}, nonfinite),
+                          ({"leader_vel": [15.0, math.inf]}, nonfinite),
+                          ({"gains": [2.0, -5.0]}, nonpositive),
+                          ({"gains": [0.0, 5.0]}, nonpositive),
+                          ({"gains": [2.0, math.nan]}, nonfinite),
+                          ({"pose": [math.nan, 0.0, 0.0], "gains": [-2.0, -5.0]}, nonfinite)]:
+        assert kc(**changes) == (code, [-7.0, -7.0]), changes  # outputs left untouched
+
+    def ds(state=(0.0, -1.0, 0.4, 1.0, 0.5), gains=(12.0, 5.0, 10.0, 10.0), inertia=(1.0, 1.0), h=(0.01,)):
+        out = _arr([-7.0] * 5)
+        rc = _call(lib, "fv_dynamic_step", _arr([0.0, 0.0, 0.0, 15.0, 3.0]), _arr([0.0, 0.0]), _arr(state),
+                   _arr([0.0, 0.0, 0.0]), _arr(gains), _arr(inertia), _arr(h), out)
+        return rc, list(out)
+
+    assert ds()[0] == 0
+    assert ds(inertia=(1.0, 0.0)) == (nonpositive, [-7.0] * 5)
+    assert ds(inertia=(-1.0, 1.0)) == (nonpositive, [-7.0] * 5)
+    assert ds(gains=(12.0, 5.0, -10.0, 10.0)) == (nonpositive, [-7.0] * 5)
+    assert ds(h=(math.nan,)) == (nonfinite, [-7.0] * 5)
+    assert ds(state=(0.0, math.nan, 0.4, 1.0, 0.5)) == (nonfinite, [-7.0] * 5)
