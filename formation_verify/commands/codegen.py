@@ -9,7 +9,7 @@ from formation_verify.commands.simulate import atomic_output_dir
 __all__ = ["HELP", "add_arguments", "run"]
 
 HELP = ("Write C99 sources and a header with the per-robot controllers (15), (26) and closed-loop RK4 steps "
-        "(no CasADi needed at run time), plus an example main.c.")
+        "(no CasADi needed at run time), an example main.c and a CMakeLists.txt.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
         files = export_c(tmp, prefix=args.prefix, force=True)
     names = ", ".join(f.name for f in files)
     sys.stdout.write(f"wrote {args.out}/: {names}\n"
-                     f"build: gcc -std=c99 -O2 {args.out}/main.c {args.out}/{args.prefix}.c "
+                     f"build: cmake -S {args.out} -B {args.out}/build && cmake --build {args.out}/build\n"
+                     f"   or: gcc -std=c99 -O2 {args.out}/main.c {args.out}/{args.prefix}.c "
                      f"{args.out}/{args.prefix}_casadi.c -lm\n")
     return 0
