@@ -321,3 +321,15 @@ def test_irrational_gain_never_crashes_certify():
     cert = certify(dataclasses.replace(s, gains=gains))
     assert not cert.certified and "not an exact rational" in cert.reason
     assert "null" not in json.dumps(cert.to_json(), allow_nan=False)
+
+
+def test_certificate_reprs_are_compact_and_escaped():
+    """Notebook display: a one-line repr and an HTML table whose user texts are escaped."""
+    cert = certify(paper_spec("kinematic"), necessity=False)
+    assert repr(cert).startswith("Certificate(kinematic, 5 robot(s)") and "CERTIFIED, rate 2" in repr(cert)
+    assert len(repr(cert)) < 300
+    page = cert._repr_html_()
+    assert "CERTIFIED" in page and "exponentially stable" in page
+    hostile = cert.with_(certified=False, reason="<script>alert(1)</script>")
+    assert "<script>" not in hostile._repr_html_() and "&lt;script&gt;" in hostile._repr_html_()
+    assert "NOT CERTIFIED" in repr(hostile)

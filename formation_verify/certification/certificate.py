@@ -14,6 +14,7 @@ Every record is a frozen dataclass; sequences are tuples and key-value data are
 """
 from __future__ import annotations
 
+import html
 import json
 import math
 import os
@@ -332,7 +333,7 @@ class RobotEnvelope(_Keyed):
                           tuple(f.name for f in fields(cls) if f.name != "ultimate_bound"))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Certificate:
     """The closed-loop certificate written by ``formation-verify certify --json``."""
 
@@ -367,6 +368,28 @@ class Certificate:
             object.__setattr__(self, name, freeze(getattr(self, name)))
         if self.necessity is not None:
             object.__setattr__(self, "necessity", freeze(self.necessity))
+
+    def __repr__(self) -> str:
+        head = f"Certificate({self.model}, {self.robots} robot(s), w0 = {self.reference.get('w0')}"
+        if not self.certified:
+            return f"{head}: NOT CERTIFIED: {self.reason})"
+        v = self.verdict()
+        return f"{head}: CERTIFIED, rate {self.closed_loop_rate:.6g}, transient: {v['transient']})"
+
+    def _repr_html_(self) -> str:
+        """A compact table for notebooks: outcome, rates, transient bound and the hypotheses' verdicts."""
+        esc = lambda x: html.escape(str(x))  # noqa: E731  every text of a certificate file is user data
+        rows = [("model", self.model), ("robots", self.robots), ("v0", self.reference.get("v0")),
+                ("w0", self.reference.get("w0"))]
+        if self.certified:
+            v = self.verdict()
+            rows += [("outcome", "CERTIFIED"), ("stability", v["stability"]), ("transient", v["transient"]),
+                     ("routes", self.route)]
+        else:
+            rows += [("outcome", "NOT CERTIFIED"), ("reason", self.reason)]
+        rows += [(f"{h.verdict}", f"{h.name} {h.equations}") for h in self.hypotheses]
+        body = "".join(f"<tr><th style='text-align:left'>{esc(k)}</th><td>{esc(val)}</td></tr>" for k, val in rows)
+        return f"<table>{body}</table>"
 
     def hypothesis(self, hid: str) -> Hypothesis | None:
         """The first hypothesis with id ``hid`` (None if it was not reached)."""
