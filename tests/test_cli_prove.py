@@ -36,10 +36,11 @@ def test_prove_config_file(tmp_path, capsys):
     cfg = tmp_path / "tree.toml"
     cfg.write_text('model = "dynamic"\nrobots = 3\n[reference]\nv0 = "2"\nw0 = "3*sin(t)"\n'
                    '[gains]\nc3 = 4\nc4 = 5\nc5 = 10\nc6 = 10\n[formation]\nleaders = [0, 1, 1]\n')
-    # time-varying w0: Theorem 2.1 does not apply to (32), so Sigma1's UGES is left to `certify`
-    assert main(["prove", str(cfg)]) == 1
+    # time-varying w0: Theorem 2.1 does not apply to (32); Sigma1's UGES is proved by its exact
+    # decay-rate certificate (issue 9 item 4), so every claim is decided
+    assert main(["prove", str(cfg)]) == 0
     out = capsys.readouterr().out
-    assert "3 robots" in out and "not settled" in out and "T61.P32-hypotheses" in out
+    assert "3 robots" in out and "every claim decided" in out and "T61.P32-hypotheses" in out
     assert "P32.sum-w" in out  # the branching tree: printed sums over j = 1..i are not path sums
 
 
