@@ -311,13 +311,16 @@ def test_irrational_gain_never_crashes_certify():
 
     import sympy as sp
 
+    from types import MappingProxyType
+
     s = spec()
     values = dict(s.gains.values)
     values["c2"] = (sp.sqrt(2),) + tuple(values["c2"][1:])
-    try:
-        gains = dataclasses.replace(s.gains, values=values)
-    except SpecError:
-        pytest.skip("Gains rejects irrational values itself")
+    with pytest.raises(SpecError, match="gains.c2"):  # the boundary refuses it (exit 2 from a config)
+        dataclasses.replace(s.gains, values=values)
+    # defence in depth: a Gains built past its validation still never crashes certify
+    gains = dataclasses.replace(s.gains)
+    object.__setattr__(gains, "values", MappingProxyType(values))
     cert = certify(dataclasses.replace(s, gains=gains))
     assert not cert.certified and "not an exact rational" in cert.reason
     assert "null" not in json.dumps(cert.to_json(), allow_nan=False)
