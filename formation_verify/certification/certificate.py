@@ -17,9 +17,7 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
 import re
-import tempfile
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from fractions import Fraction
@@ -28,6 +26,7 @@ from typing import Any, Iterator, Mapping
 
 from formation_verify.defaults import TRANSIENT_K_MAX
 from formation_verify.errors import SpecError
+from formation_verify.files import write_text_atomic
 
 __all__ = ["FORMAT", "SET_FORMAT", "NO_USEFUL_TRANSIENT", "MalformedCertificate", "Field", "SCHEMA", "field_of",
            "useful_transient", "verdict_statements", "save_certificates", "load_certificates",
@@ -580,23 +579,10 @@ def _field_of(parts: tuple[str, ...]) -> Field | None:
     return None if best is None else best[1]
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder (never a partial file)."""
-    fd, tmp = tempfile.mkstemp(dir=str(path.parent), prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_certificate(cert: Certificate, path: str | Path) -> Path:
     """Write ``cert`` as JSON (atomically)."""
     path = Path(path)
-    _write_atomic(path, json.dumps(cert.to_json(), indent=1) + "\n")
+    write_text_atomic(path, json.dumps(cert.to_json(), indent=1) + "\n")
     return path
 
 
@@ -607,7 +593,7 @@ def save_certificates(certs: "tuple[Certificate, ...] | list[Certificate]", path
         return save_certificate(certs[0], path)
     path = Path(path)
     data = {"format": SET_FORMAT, "certificates": [c.to_json() for c in certs]}
-    _write_atomic(path, json.dumps(data, indent=1) + "\n")
+    write_text_atomic(path, json.dumps(data, indent=1) + "\n")
     return path
 
 

@@ -2,13 +2,12 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from importlib import resources
 from pathlib import Path
 
 from formation_verify.errors import SpecError
+from formation_verify.files import write_text_atomic
 
 __all__ = ["HELP", "TEMPLATE", "add_arguments", "run", "template_text"]
 
@@ -41,10 +40,7 @@ def run(args: argparse.Namespace) -> int:
         raise SpecError("PATH", f"folder {parent} does not exist")
     text = template_text()
     try:  # write next to the target and rename: never a half-written file
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
-        with os.fdopen(fd, "w", encoding="utf-8") as out:
-            out.write(text)
-        os.replace(tmp, path)
+        write_text_atomic(path, text)
     except OSError as err:
         raise SpecError("PATH", f"cannot write {path}: {err.strerror or err}") from None
     sys.stdout.write(f"wrote {path}: the paper's Section 4 set-up, every section commented; try\n"

@@ -17,6 +17,7 @@ from typing import Any, Mapping, Sequence
 from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate
 from formation_verify.claims import Verdict
 from formation_verify.defaults import TRANSIENT_K_MAX
+from formation_verify.files import write_text_atomic
 
 __all__ = ["figure_png", "render_html", "write_html"]
 
@@ -160,20 +161,4 @@ def render_html(certs: Sequence[Certificate], figures: Mapping[int, Sequence[tup
 
 def write_html(path: str, page: str) -> None:
     """Write the page atomically (a temporary file in the same folder, then renamed)."""
-    import os
-    import tempfile
-    from pathlib import Path
-
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=str(p.parent if str(p.parent) else "."))
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(page)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, page)
