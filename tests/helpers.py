@@ -17,3 +17,26 @@ def time_limit(seconds: int):
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
+
+
+def install_from_copy(root, tmp_path):
+    """Install the package (no deps) from a copy of ``root`` into a fresh venv; returns (venv, python, env).
+
+    Built from a copy: a build in the tree itself leaves build/lib behind, whose stale modules
+    (files since moved or deleted) a later wheel would ship. ``env`` drops PYTHONPATH, so what
+    runs comes from the installed package.
+    """
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    src = tmp_path / "src"
+    shutil.copytree(root, src, ignore=shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "__pycache__",
+                                                             ".pytest_cache"))
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
+    py = venv / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "-q", str(src)], check=True, capture_output=True)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return venv, py, env

@@ -2,14 +2,13 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import sysconfig
 from pathlib import Path
 
 import pytest
+from helpers import install_from_copy
 
 from formation_verify.cli import main
 
@@ -82,17 +81,7 @@ def test_console_script_and_module_agree():
 @pytest.mark.slow
 def test_non_editable_install_runs_the_proofs(tmp_path):
     """proofs/ ships as formation_verify.proofs: install a wheel into a fresh venv and run from elsewhere."""
-    # built from a copy: a build in the tree itself leaves build/lib behind, whose stale modules
-    # (files since moved or deleted) a later wheel would ship
-    src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "__pycache__",
-                                                             ".pytest_cache"))
-    venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
-    py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "-q", str(src)],
-                   check=True, capture_output=True)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    venv, py, env = install_from_copy(ROOT, tmp_path)
     run = subprocess.run([str(venv / "bin" / "formation-verify"), "prove", "--model", "kinematic"],
                          cwd=tmp_path, capture_output=True, text=True, env=env)
     assert run.returncode == 0, run.stderr

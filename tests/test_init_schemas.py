@@ -7,15 +7,13 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import os
 import re
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import install_from_copy
 
 from formation_verify import schemas
 from formation_verify.certification import certify
@@ -237,14 +235,7 @@ def test_schemas_are_valid_draft_2020_12_and_unknown_names_refused():
 @pytest.mark.slow
 def test_a_non_editable_install_ships_the_template_and_the_schemas(tmp_path):
     """Package data: ``init`` and the schemas work from a wheel installed into a fresh venv."""
-    src = tmp_path / "src"
-    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "__pycache__",
-                                                             ".pytest_cache"))
-    venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
-    py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "-q", str(src)], check=True, capture_output=True)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    venv, py, env = install_from_copy(ROOT, tmp_path)
     run = subprocess.run([str(venv / "bin" / "formation-verify"), "init", "x.toml"], cwd=tmp_path,
                          capture_output=True, text=True, env=env)
     assert run.returncode == 0, run.stderr
