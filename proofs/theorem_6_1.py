@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sympy as sp
 
+from formation_verify.certification.family import family
 from formation_verify.certification.subsystem import select_certificate
 from formation_verify.claims import (CONDITIONAL, INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz,
                                      identical)
@@ -95,8 +96,9 @@ def _sigma1_dynamic(ctx) -> Check:
     pairs = {(ctx.spec.gains.of("c3", i), ctx.spec.gains.of("c4", i)) for i in range(1, ctx.spec.robots + 1)}
     if w0.free_symbols:
         return _sigma1_by_certificate(ctx, pairs)
-    checks = [hurwitz(sp.Matrix([[0, -1, w0], [c3, -c4, 0], [-w0, 0, 0]]), label=f"f1 with c3 = {c3}, c4 = {c4}")
-              for c3, c4 in sorted(pairs, key=str)]
+    # the derived A(w_0) = A0 + w_0 A1 of (32) (never retyped), one per distinct (c3, c4)
+    fams = [(c3, c4, family(DYNAMIC, "nominal", {"c3": c3, "c4": c4})) for c3, c4 in sorted(pairs, key=str)]
+    checks = [hurwitz(f.A0 + w0 * f.A1, label=f"f1 with c3 = {c3}, c4 = {c4}") for c3, c4, f in fams]
     return all_hold(checks, label=f"f1 of (32) with w_0 = {w0} is Hurwitz (LTI, so UGES)")
 
 
