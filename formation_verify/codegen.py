@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import casadi as ca
@@ -44,7 +45,7 @@ from formation_verify.numeric.functions import (controller_function, plant_funct
 from formation_verify.numeric.runge_kutta import butcher_tableau, explicit_stages
 
 __all__ = [
-    "CFunction", "EXAMPLE_INPUTS", "EXAMPLE_TRAJECTORY", "ERROR_CODES", "exported_functions",
+    "CFunction", "SampledConstants", "EXAMPLE_INPUTS", "EXAMPLE_TRAJECTORY", "ERROR_CODES", "exported_functions",
     "step_function", "export_c",
 ]
 
@@ -195,7 +196,62 @@ def _signature(prefix: str, fn: CFunction, api: bool = False) -> str:
     return f"{head} {prefix}_{fn.name}({', '.join(params)})"
 
 
-def _header(prefix: str, fns: tuple[CFunction, ...]) -> str:
+@dataclass(frozen=True)
+class SampledConstants:
+    """The certified sample time of a set-up, written into ``<prefix>.h`` (``codegen CONFIG`` with ``sample_time``).
+
+    ``sample_time`` and ``max_sample_time`` are exact rational text (``"1/10"``), ``rate`` the
+    certified sampled rate [1/s] of the certificate's ``sampled`` section; ``model`` and
+    ``gains`` say which set-up they were certified for.
+    """
+
+    model: str
+    sample_time: str
+    rate: float
+    max_sample_time: str
+    gains: str
+
+    @classmethod
+    def from_certificate(cls, cert) -> "SampledConstants":
+        """From a certified :class:`~formation_verify.certification.certificate.Certificate` with a sampled section."""
+        s = cert.sampled
+        if not cert.certified or s is None or not s.certificates:
+            raise ValueError("the certificate does not certify a sample time")
+        gains = ", ".join(f"{k} = {'/'.join(dict.fromkeys(v))}" for k, v in cert.gains.items())
+        return cls(cert.model, s.sample_time, float(s.rate), s.max_sample_time, gains)
+
+
+def _down(x: float | Fraction, digits: int = 9) -> str:
+    """A C double literal <= x with ``digits`` decimals (a certified rate or limit is never rounded up)."""
+    q = Fraction(x)
+    return repr(float(Fraction(math.floor(q * 10**digits), 10**digits)))
+
+
+def _exact(text: str) -> str:
+    """The C double literal nearest to the rational ``text`` (``"1/10"`` -> ``0.1``)."""
+    return repr(float(Fraction(text)))
+
+
+def _sampled_lines(prefix: str, sc: SampledConstants) -> list[str]:
+    P = prefix.upper()
+    return [
+        f"/* Sampled-data certificate of the set-up ({sc.model} model; {sc.gains}; constant reference),",
+        " * from `formation-verify certify --sample-time` (re-check it with `formation-verify check`):",
+        f" * call {prefix}_{sc.model}_controller every {P}_SAMPLE_TIME seconds on every robot, synchronously, and",
+        " * hold its output until the next call (zero-order hold).  The linearized sampled loop then decays",
+        f" * with rate at least {P}_SAMPLED_RATE [1/s], intersample behaviour included (local exponential",
+        f" * stability of the nonlinear sampled loop).  {P}_MAX_SAMPLE_TIME [s] is the largest sample time",
+        " * for which a positive rate was certified (not every shorter one is claimed; certify each).",
+        f" * ({prefix}_{sc.model}_step re-evaluates the controller at every RK4 stage: it simulates the continuous",
+        " * loop, not the held one.) */",
+        f"#define {P}_SAMPLE_TIME {_exact(sc.sample_time)}",
+        f"#define {P}_SAMPLED_RATE {_down(sc.rate)}",
+        f"#define {P}_MAX_SAMPLE_TIME {_down(Fraction(sc.max_sample_time))}",
+        "",
+    ]
+
+
+def _header(prefix: str, fns: tuple[CFunction, ...], sampled: SampledConstants | None = None) -> str:
     guard = f"{prefix.upper()}_H"
     lines = [
         "/*",
@@ -240,7 +296,8 @@ def _header(prefix: str, fns: tuple[CFunction, ...]) -> str:
               "#  endif",
               "#endif", ""]
     lines += [f"#define {P}_ERR_{k} {c} /* {why} */" for k, (c, why) in ERROR_CODES.items()]
-    lines += ["", "#ifdef __cplusplus", 'extern "C" {', "#endif", ""]
+    lines += [""] + (_sampled_lines(prefix, sampled) if sampled is not None else [])
+    lines += ["#ifdef __cplusplus", 'extern "C" {', "#endif", ""]
     lines += [f"{_signature(prefix, fn, api=True)};" for fn in fns]
     lines += ["", "#ifdef __cplusplus", "}", "#endif", "", f"#endif /* {guard} */", ""]
     return "\n".join(lines)
@@ -360,7 +417,8 @@ def _cmake(prefix: str) -> str:
         ""])
 
 
-def export_c(out_dir: str | Path, *, prefix: str = "fv", force: bool = False) -> list[Path]:
+def export_c(out_dir: str | Path, *, prefix: str = "fv", force: bool = False,
+             sampled: SampledConstants | None = None) -> list[Path]:
     """Write the C export of the controllers (15), (26) and the RK4 steps.
 
     Parameters
@@ -371,6 +429,9 @@ def export_c(out_dir: str | Path, *, prefix: str = "fv", force: bool = False) ->
         C identifier prefixing every exported symbol and file name.
     force : bool
         Allow writing into an existing non-empty directory (files are overwritten).
+    sampled : SampledConstants, optional
+        A certified sample time: ``<PREFIX>_SAMPLE_TIME``, ``<PREFIX>_SAMPLED_RATE`` and
+        ``<PREFIX>_MAX_SAMPLE_TIME`` are defined, documented, in ``<prefix>.h``.
 
     Returns
     -------
@@ -399,7 +460,7 @@ def export_c(out_dir: str | Path, *, prefix: str = "fv", force: bool = False) ->
     cg.generate(str(out) + "/")
     files = [out / f"{prefix}_casadi.c", out / f"{prefix}_casadi.h"]
     files[0].write_text(_mark_parameters_used(files[0].read_text()))
-    for name, text in ((f"{prefix}.h", _header(prefix, fns)), (f"{prefix}.c", _source(prefix, fns)),
+    for name, text in ((f"{prefix}.h", _header(prefix, fns, sampled)), (f"{prefix}.c", _source(prefix, fns)),
                        ("main.c", _main(prefix)), ("CMakeLists.txt", _cmake(prefix))):
         (out / name).write_text(text)
         files.append(out / name)

@@ -150,3 +150,22 @@ TORUS_JUMP_SHARE = 0.3
 TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
 #: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
 TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
+
+# -- sampled-data certificate (certify --sample-time; issue 9 item 5) ------------------------------------
+#: Fractions of the numeric discrete rate -ln(rho(Phi))/H tried for the certified sampled rate, in order.
+SAMPLED_FRACTIONS = (0.995, 0.98, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2)
+#: Over-rate g: P solves the Stein equation for lam + g (estimate - lam), leaving an exact-check margin.
+SAMPLED_OVERRATE = 0.5
+#: Sub-intervals of [0, H] tried by the intersample check, in order (each an exact ball enclosure of Psi(s)).
+SAMPLED_PIECES = (16, 64)
+#: Relative widening of the numeric intersample factor gamma^2 before it is checked exactly.
+SAMPLED_GAMMA_MARGIN = (0.05, 0.3)
+#: Working precision [bits] of the ball-arithmetic matrix exponentials of the sampled check.
+SAMPLED_PRECISION = 192
+#: Decimal digits of a candidate sample time of the max_sample_time bisection (rounded down).
+SAMPLED_TIME_DIGITS = 6
+#: Bisection steps of max_sample_time (each candidate exactly checked).
+SAMPLED_BISECTION_STEPS = 12
+#: Growth factor of the numeric scan for the first sample time at which the linearized loop is unstable,
+#: and the longest sample time [s] scanned.
+SAMPLED_SCAN_FACTOR, SAMPLED_SCAN_MAX = 1.05, 100.0

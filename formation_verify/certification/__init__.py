@@ -10,6 +10,7 @@ Modules (imports run downward):
 * :mod:`~formation_verify.certification.subsystem` -- route selection for one subsystem;
 * :mod:`~formation_verify.certification.envelope` -- the cascade envelope (Theorem 6.1 made explicit);
 * :mod:`~formation_verify.certification.robustness` -- ultimate bounds under a velocity disturbance;
+* :mod:`~formation_verify.certification.sampled` -- the sampled-data (zero-order hold) certificate;
 * :mod:`~formation_verify.certification.falsify` -- error simulation and the necessity demo (no proofs);
 * :mod:`~formation_verify.certification.pipeline` -- :func:`certify`, :class:`CertifyOptions`;
 * :mod:`~formation_verify.certification.recheck` -- the ``check`` of a saved certificate;

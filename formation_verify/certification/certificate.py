@@ -31,7 +31,7 @@ from formation_verify.files import write_text_atomic
 __all__ = ["FORMAT", "SET_FORMAT", "NO_USEFUL_TRANSIENT", "MalformedCertificate", "Field", "SCHEMA", "field_of",
            "useful_transient", "verdict_statements", "save_certificates", "load_certificates",
            "certificates_from_json", "FrozenMap", "freeze", "thaw", "LyapunovCertificate", "Hypothesis",
-           "HYPOTHESIS_IDS", "RobotEnvelope", "Certificate", "save_certificate", "load_certificate"]
+           "HYPOTHESIS_IDS", "RobotEnvelope", "SampledCertificate", "SampledLoop", "Certificate", "save_certificate", "load_certificate"]
 
 #: Format tag written into every certificate file (/2: no nulls, "no useful transient bound", verdict).
 FORMAT = "formation-verify-certificate/2"
@@ -231,6 +231,121 @@ class LyapunovCertificate(_Keyed):
         return _drop_none(super().to_json())
 
 
+@dataclass(frozen=True)
+class SampledCertificate(_Keyed):
+    """Exact data of the sampled-data decay of one linearized subsystem ``x' = Ac x + Bs x_k`` (zero-order hold).
+
+    On ``[t_k, t_k + H)`` the state is ``x(t_k + s) = Psi(s) x_k``, ``Psi(s) = E11(s) + E12(s)`` with
+    ``E = exp([[Ac, Bs], [0, 0]] s)``.  The certificate states ``Psi(H)^T P Psi(H) <= e^{-2 rate H} P``
+    and ``Psi(s)^T P Psi(s) <= gamma2 e^{-2 rate s} P`` for every ``s`` in ``[0, H]`` (checked on
+    ``pieces`` sub-intervals), hence ``|x(t)| <= sqrt(gamma2 pmax / pmin) e^{-rate (t - t0)} |x(t0)|``
+    for a sample time ``t0`` (:mod:`formation_verify.certification.sampled`).
+
+    Attributes
+    ----------
+    model, subsystem, equation : str
+        The model, ``"nominal"`` / ``"heading"`` and the continuous subsystem's label.
+    gains : FrozenMap of str to str
+        The exact gains used by ``Ac``, ``Bs``.
+    w0 : str
+        The constant reference angular velocity (rational text).
+    sample_time : str
+        ``H`` (rational text).
+    Ac, Bs : tuple of tuple of str
+        The derived matrices (re-derived and compared by the checker).
+    rate, pmin, pmax, gamma2 : str
+        Rational decay rate, eigenvalue bounds of ``P`` and the intersample factor.
+    P : tuple of tuple of str
+        The exact Lyapunov matrix.
+    pieces : int
+        Sub-intervals of ``[0, H]`` of the intersample check.
+    """
+
+    model: str
+    subsystem: str
+    equation: str
+    gains: Mapping[str, str]
+    w0: str
+    sample_time: str
+    Ac: tuple
+    Bs: tuple
+    rate: str
+    pmin: str
+    pmax: str
+    gamma2: str
+    P: tuple
+    pieces: int
+
+    def __post_init__(self) -> None:
+        for name in ("gains", "Ac", "Bs", "P"):
+            object.__setattr__(self, name, freeze(getattr(self, name)))
+
+    @property
+    def rate_float(self) -> float:
+        return float(Fraction(self.rate))
+
+    @property
+    def overshoot(self) -> float:
+        """``sqrt(gamma2 pmax / pmin)``: ``|x(t)| <= k e^{-rate (t - t0)} |x(t0)|`` from a sample time t0."""
+        return math.sqrt(float(Fraction(self.gamma2) * Fraction(self.pmax) / Fraction(self.pmin)))
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> "SampledCertificate":
+        try:
+            out = _from_keys(cls, data, "sampled certificate", tuple(f.name for f in fields(cls)))
+        except (TypeError, ValueError) as err:
+            raise MalformedCertificate(f"malformed sampled certificate: {err}") from None
+        _typed(out.pieces, (int,), "sampled certificate pieces")
+        return out
+
+
+@dataclass(frozen=True)
+class SampledLoop(_Keyed):
+    """The sampled-data section of a certificate (``certify --sample-time H``; constant reference only).
+
+    ``certificates`` (at ``sample_time``) and ``limit`` (at ``max_sample_time``) hold one
+    :class:`SampledCertificate` per Lyapunov certificate id of the file (``nominal-1``, ...).
+    ``rate`` is ``min over robots of min(l1, l2, f max(l1, l2))`` (the envelope's rule,
+    :func:`~formation_verify.certification.envelope.envelope_rate`) of the certified sampled rates
+    at H; ``limit_rate`` the same at ``max_sample_time``; ``note`` states the scope.
+    """
+
+    sample_time: str
+    rate: float
+    nominal_rate: float
+    heading_rate: float
+    max_sample_time: str
+    limit_rate: float
+    certificates: Mapping[str, SampledCertificate]
+    limit: Mapping[str, SampledCertificate]
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("certificates", "limit"):
+            object.__setattr__(self, name, freeze(getattr(self, name)))
+
+    @property
+    def max_sample_time_float(self) -> float:
+        return float(Fraction(self.max_sample_time))
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> "SampledLoop":
+        if not isinstance(data, Mapping):
+            raise MalformedCertificate(f"sampled: expected a table, got {type(data).__name__}")
+        data = dict(data)
+        for k in ("sample_time", "max_sample_time", "note"):
+            if k in data:
+                _typed(data[k], (str,), f"sampled.{k}")
+        for k in ("rate", "nominal_rate", "heading_rate", "limit_rate"):
+            if k in data:
+                _typed(data[k], (int, float), f"sampled.{k}")
+        for k in ("certificates", "limit"):
+            if k in data:
+                _typed(data[k], (dict,), f"sampled.{k}")
+                data[k] = {cid: SampledCertificate.from_json(v) for cid, v in data[k].items()}
+        return _from_keys(cls, data, "sampled", tuple(f.name for f in fields(cls) if f.name != "note"))
+
+
 #: Stable hypothesis ids (what logic uses) -> the display name pattern written to files.
 HYPOTHESIS_IDS: dict[str, str] = {
     "gains-positive": r"gains positive",
@@ -244,6 +359,7 @@ HYPOTHESIS_IDS: dict[str, str] = {
     "heading-lyapunov": r"heading subsystem( heading-\d+)? exponentially stable",
     "cascade-envelope": r"cascade envelope",
     "target-rate": r"rate >= target",
+    "sampled-decay": r"sampled-data loop exponentially stable",
 }
 
 
@@ -359,6 +475,7 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    sampled: SampledLoop | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
@@ -440,6 +557,8 @@ class Certificate:
             kwargs["lyapunov"] = {k: LyapunovCertificate.from_json(v) for k, v in data.get("lyapunov", {}).items()}
             kwargs["hypotheses"] = tuple(Hypothesis.from_json(h) for h in data.get("hypotheses", ()))
             kwargs["per_robot"] = tuple(RobotEnvelope.from_json(r) for r in data.get("per_robot", ()))
+            if "sampled" in data:
+                kwargs["sampled"] = SampledLoop.from_json(data["sampled"])
             cert = cls(**kwargs)
         except (TypeError, AttributeError, ValueError) as err:
             if isinstance(err, SpecError):
@@ -553,6 +672,16 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # the sampled-data section (certify --sample-time): H is an input, the certificates are checked exactly
+    # (certification/sampled.py), the rates and max_sample_time recomputed from them
+    "sampled.sample_time": _IN, "sampled.rate": _RE_LO, "sampled.nominal_rate": _RE_LO,
+    "sampled.heading_rate": _RE_LO, "sampled.max_sample_time": _RE, "sampled.limit_rate": _RE_LO,
+    "sampled.note": _INFO,
+    **{f"sampled.{part}.*.{k}": _CHK for part in ("certificates", "limit")
+       for k in ("model", "subsystem", "equation", "gains.*", "w0", "sample_time", "Ac.*.*", "Bs.*.*", "P.*.*",
+                 "pieces")},
+    **{f"sampled.{part}.*.{k}": Field("checked", sense) for part in ("certificates", "limit")
+       for k, sense in (("rate", "<="), ("pmin", "<="), ("pmax", ">="), ("gamma2", ">="))},
 }
 
 

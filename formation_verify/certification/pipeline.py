@@ -34,37 +34,41 @@ import sympy as sp
 
 from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
-                                                        LyapunovCertificate, RobotEnvelope, useful_transient)
+                                                        LyapunovCertificate, RobotEnvelope, SampledLoop,
+                                                        useful_transient)
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
 from formation_verify.certification.falsify import necessity_demo
 from formation_verify.certification.family import family
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
+from formation_verify.certification.sampled import sampled_loop, search_sampled, unsupported_reference
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
-from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
+from formation_verify.defaults import (MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, SAMPLED_SCAN_MAX,
+                                       TRANSIENT_K_MAX)
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.models import get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data", "assemble",
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "sample_time_option", "certify", "pe_curve_data", "assemble",
            "lyapunov_hypothesis", "robustness_bounds"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
-CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound")
+CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "sample_time")
 
 
 @dataclass(frozen=True)
 class CertifyOptions:
-    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound)."""
+    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), sample time H (or None)."""
 
     ball_radius: sp.Rational = sp.Integer(1)
     target_rate: sp.Rational = sp.Integer(0)
     disturbance_robot: int | None = 2
     disturbance_bound: sp.Rational = sp.Rational(1, 2)
+    sample_time: sp.Rational | None = None
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -81,6 +85,14 @@ def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
     return q
 
 
+def sample_time_option(value: Any, key: str) -> sp.Rational:
+    """A sample time H [s]: a positive number up to ``SAMPLED_SCAN_MAX``, read exactly (``SpecError(key)`` otherwise)."""
+    H = _number(value, key, positive=True)
+    if H > SAMPLED_SCAN_MAX:
+        raise SpecError(key, f"{value!r} exceeds {SAMPLED_SCAN_MAX:g} s")
+    return H
+
+
 def options_from_spec(spec: Spec) -> CertifyOptions:
     """Validate ``spec.extra["certify"]``; a bad key raises ``SpecError("certify.<key>", ...)``."""
     raw = dict(spec.extra.get("certify", {}))
@@ -94,6 +106,8 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["target_rate"] = _number(raw["target_rate"], "certify.target_rate", positive=False)
     if "disturbance_bound" in raw:
         opts["disturbance_bound"] = _number(raw["disturbance_bound"], "certify.disturbance_bound", positive=False)
+    if "sample_time" in raw:
+        opts["sample_time"] = sample_time_option(raw["sample_time"], "certify.sample_time")
     if "disturbance_robot" in raw:
         r = raw["disturbance_robot"]
         if isinstance(r, bool) or not isinstance(r, int) or not 1 <= r <= spec.robots:
@@ -317,6 +331,11 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
     opts = options or options_from_spec(spec)
     model, n, g = spec.model, spec.robots, spec.gains
     declared = get_model(model)
+    if opts.sample_time is not None:
+        why = unsupported_reference(spec.reference.v0_expr, spec.reference.w0_expr)
+        if why is not None:
+            return _not_certified(spec, [_hyp("sampled-decay", SAMPLED_NAME, SAMPLED_EQ, Check(INCONCLUSIVE, why))],
+                                  f"not certified: {why}")
     pre = _premises(spec)
     if pre.failure is not None:
         return pre.failure
@@ -348,14 +367,21 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
                 lyap[ids[k]] = cert
                 hyps.append(lyapunov_hypothesis(ids[k], cert))
             per_id[subsystem][i] = ids[k]
-    return assemble(spec, opts, pre, tuple(hyps), lyap, per_id)
+    sampled = None
+    if opts.sample_time is not None:
+        H = flint.fmpq(int(opts.sample_time.p), int(opts.sample_time.q))
+        problems = {cid: (model, c.subsystem, dict(c.gains), sp.sstr(w0)) for cid, c in lyap.items()}
+        found = search_sampled(problems, H)
+        sampled = sampled_loop(H, found.certificates, found.max_sample_time, found.limit, per_id)
+    return assemble(spec, opts, pre, tuple(hyps), lyap, per_id, sampled)
 
 
 def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap: dict[str, LyapunovCertificate],
-             per_id: dict[str, dict[int, str]]) -> Certificate:
+             per_id: dict[str, dict[int, str]], sampled: SampledLoop | None = None) -> Certificate:
     """Steps 7-8: the envelope, robustness, target and the :class:`Certificate` (pipeline and ``check``).
 
-    ``lyap`` are exactly checked certificates, ``per_id[subsystem][i]`` the id robot i uses.
+    ``lyap`` are exactly checked certificates, ``per_id[subsystem][i]`` the id robot i uses;
+    ``sampled`` the sampled-data section built from exactly checked certificates (``--sample-time``).
     ``check`` calls this with the file's certificates: one definition of every derived field.
     """
     model, n, g = spec.model, spec.robots, spec.gains
@@ -395,6 +421,11 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     if target > 0:
         hyps.append(_hyp("target-rate", "rate >= target", "[certify].target_rate",
                          Check(VERIFIED if certified else REFUTED, f"{cl:.6g} vs target {target:.6g}")))
+    if sampled is not None:
+        chk, why = _sampled_check(sampled)
+        hyps.append(_hyp("sampled-decay", SAMPLED_NAME, SAMPLED_EQ, chk))
+        if certified and why is not None:
+            certified, reason = False, why
     robust = {"robot": q, "bound": float(opts.disturbance_bound),
               "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
               "note": "limsup of |x1_i| for |delta| <= bound on robot q's linear velocity; headings unaffected"}
@@ -408,4 +439,22 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
         composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
                      "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
-        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names})
+        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, sampled=sampled)
+
+
+#: Display name and equations of the sampled-data hypothesis (id ``sampled-decay``).
+SAMPLED_NAME = "sampled-data loop exponentially stable"
+SAMPLED_EQ = "(15)/(26) under zero-order hold"
+
+
+def _sampled_check(s: SampledLoop) -> tuple[Check, str | None]:
+    """The sampled hypothesis' verdict and, when the sample time is not certified, the reason."""
+    limit = (f"max_sample_time = {s.max_sample_time_float:.6g} s (rate {s.limit_rate:.6g} there)"
+             if s.limit else "no sample time is certified")
+    if not s.certificates:
+        why = f"sampled-data loop: sample time H = {float(Fraction(s.sample_time)):.6g} s is not certified; {limit}"
+        return Check(REFUTED, why), why
+    return Check(VERIFIED, f"at H = {float(Fraction(s.sample_time)):.6g} s: rate {s.rate:.6g} (nominal "
+                           f"{s.nominal_rate:.6g}, heading {s.heading_rate:.6g}); {limit}; exact re-check of "
+                           "every subsystem (ball matrix exponentials, intersample included); linearized sampled "
+                           "loop: local"), None

@@ -34,13 +34,14 @@ from typing import Any
 
 import sympy as sp
 
-from formation_verify.arith import parse_q
+from formation_verify.arith import parse_q, q_str
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, LyapunovCertificate,
-                                                        field_of, useful_transient)
+                                                        SampledCertificate, field_of, useful_transient)
 from formation_verify.certification.family import family
 from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
                                                      pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
+from formation_verify.certification.sampled import check_sampled, sampled_loop, unsupported_reference
 from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.errors import SpecError
@@ -178,7 +179,16 @@ def _setup(cert: Certificate):
         raise _Rejected("robustness.robot: a disturbance robot is stated exactly when there are 2 or more robots")
     if q is not None and not 1 <= _int(q, "robustness.robot") <= n:
         raise _Rejected(f"robustness.robot = {q} is not a robot of 1..{n}")
-    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)),
+    H = None
+    if cert.sampled is not None:
+        try:
+            Hq = parse_q(cert.sampled.sample_time)
+        except (ValueError, ZeroDivisionError):
+            raise _Rejected(f"sampled.sample_time = {cert.sampled.sample_time!r:.40} is not an exact rational") from None
+        if Hq <= 0:
+            raise _Rejected(f"sampled.sample_time = {cert.sampled.sample_time} is not positive")
+        H = sp.Rational(int(Hq.p), int(Hq.q))
+    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), sample_time=H,
                           target_rate=sp.Rational(_number(mg.get("target_rate"), "margins.target_rate")),
                           disturbance_robot=q,
                           disturbance_bound=sp.Rational(_number(rb.get("bound"), "robustness.bound")))
@@ -242,7 +252,8 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
     if unused:
         raise _Rejected(f"lyapunov: certificate(s) {', '.join(map(str, unused))} used by no robot")
     hyps = tuple(pre.hyps) + tuple(lyapunov_hypothesis(cid, lc) for cid, lc in lyap.items())
-    rec = assemble(spec, opts, pre, hyps, lyap, per_id)
+    sampled = None if cert.sampled is None else _recheck_sampled(cert, spec, lyap, per_id, msgs)
+    rec = assemble(spec, opts, pre, hyps, lyap, per_id, sampled)
     if not rec.certified:
         raise _Rejected(f"recomputed: not certified: {rec.reason}")
     if "curve" in cert.pe or "curve_note" in cert.pe:
@@ -259,6 +270,51 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
                             f"{NO_USEFUL_TRANSIENT!r}")
     k = "no useful transient bound" if rec.overshoot is None else f"max K {rec.overshoot:.4g}"
     msgs.append(f"recomputed every field: closed-loop rate {rec.closed_loop_rate:.6g}, {k}")
+
+
+@lru_cache(maxsize=64)
+def _decide_sampled(sc: SampledCertificate) -> Check:
+    """check_sampled, memoized on the certificate's full (frozen) content."""
+    try:
+        return check_sampled(sc)
+    except (ValueError, TypeError, ZeroDivisionError, KeyError, AttributeError, IndexError) as err:
+        return Check(REFUTED, f"malformed: {err}")
+
+
+def _recheck_sampled(cert: Certificate, spec, lyap: dict, per_id: dict, msgs: list[str]):
+    """The sampled section rebuilt from its exactly checked certificates, each tied to its robots, gains and w0."""
+    s = cert.sampled
+    why = unsupported_reference(spec.reference.v0_expr, spec.reference.w0_expr)
+    if why is not None:
+        raise _Rejected(f"sampled: {why}")
+    w0 = parse_q(sp.sstr(spec.reference.w0_expr))
+    H = parse_q(s.sample_time)
+    limits = {sc.sample_time for sc in s.limit.values()}
+    if len(limits) != 1:
+        raise _Rejected("sampled.limit: the certificates at max_sample_time must share one sample time")
+    Hmax = parse_q(next(iter(limits)))
+    for part, certs, want in (("certificates", s.certificates, H), ("limit", s.limit, Hmax)):
+        if set(certs) != set(lyap):
+            raise _Rejected(f"sampled.{part}: expected one certificate per Lyapunov id {sorted(lyap)}, "
+                            f"got {sorted(map(str, certs))[:8]}")
+        for cid, sc in certs.items():
+            where = f"sampled.{part}.{cid}"
+            lc = lyap[cid]
+            if sc.model != spec.model or sc.subsystem != lc.subsystem:
+                raise _Rejected(f"{where} is for {sc.model!r:.20} {sc.subsystem!r:.20}, the id is {spec.model} "
+                                f"{lc.subsystem}")
+            if parse_q(sc.sample_time) != want:
+                raise _Rejected(f"{where}: sample time {sc.sample_time!r:.30} is not {q_str(want)}")
+            if parse_q(sc.w0) != w0:
+                raise _Rejected(f"{where} is for w0 = {sc.w0!r:.30}, the reference is w0 = {q_str(w0)}")
+            for i, c in per_id[lc.subsystem].items():
+                if c == cid and any(parse_q(v) != parse_q(sp.sstr(spec.gains.of(k, i))) for k, v in sc.gains.items()):
+                    raise _Rejected(f"{where} is for other gains ({dict(sc.gains)}) than robot {i}'s")
+            chk = _decide_sampled(sc)
+            msgs.append(f"{where}: {chk.verdict}: {chk.evidence}")
+            if not chk.holds:
+                raise _Rejected(f"{where}: {chk.evidence}")
+    return sampled_loop(H, dict(s.certificates) or None, Hmax, dict(s.limit), per_id)
 
 
 def _pq(text: Any) -> tuple[int, int]:

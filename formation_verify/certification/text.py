@@ -1,6 +1,8 @@
 """The readable certificate printed by ``formation-verify certify`` (text only; no logic)."""
 from __future__ import annotations
 
+from fractions import Fraction
+
 from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate
 from formation_verify.defaults import TRANSIENT_K_MAX
 
@@ -41,6 +43,15 @@ def render(cert: Certificate) -> str:
                          + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
         m = cert.margins
         lines.append(f"margins: closed-loop rate - target = {m.get('rate_margin', 0):.6g}")
+    sm = cert.sampled
+    if sm is not None:
+        H = float(Fraction(sm.sample_time))
+        at = (f"rate {sm.rate:.6g} (nominal {sm.nominal_rate:.6g}, heading {sm.heading_rate:.6g})"
+              if sm.certificates else "NOT certified")
+        lim = (f"max_sample_time {sm.max_sample_time_float:.6g} s (rate {sm.limit_rate:.6g} there)"
+               if sm.limit else "no sample time certified")
+        lines.append(f"sampled-data loop (zero-order hold, H = {H:.6g} s): {at}; {lim}; linearized loop "
+                     "(local), intersample included")
     nec = cert.necessity
     if nec:
         if "error" in nec:

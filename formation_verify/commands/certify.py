@@ -22,6 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pe-curve", metavar="PNG", default=None,
                         help="write the mu(T) curve of the reference as a PNG (and its data into the JSON); with "
                              "several models PNG-<model>.png")
+    parser.add_argument("--sample-time", metavar="H", default=None,
+                        help="also certify the sampled-data loop: every robot evaluates its controller at t_k = k H "
+                             "[s] and holds the command (zero-order hold); reports the rate at H and "
+                             "max_sample_time; overrides [certify] sample_time; constant reference only")
     parser.add_argument("--report", metavar="HTML", default=None,
                         help="write one self-contained HTML page (set-up, hypotheses, rates, robustness, mu(T) "
                              "and envelope figures, how to re-check) for every model certified; no external "
@@ -48,6 +52,12 @@ def run(args: argparse.Namespace) -> int:
     for png in pngs:
         check_output_path(png, "--pe-curve")
     opts = [options_from_spec(s) for s in specs]  # validate every [certify] before any work
+    if args.sample_time is not None:
+        from dataclasses import replace
+
+        from formation_verify.certification.pipeline import sample_time_option
+        H = sample_time_option(args.sample_time, "--sample-time")
+        opts = [replace(o, sample_time=H) for o in opts]
     want_curve = args.pe_curve is not None or args.report is not None
     certs = [certify(s, o, necessity=args.necessity, pe_curve=want_curve)
              for s, o in zip(specs, opts)]
