@@ -14,8 +14,10 @@ import re
 from fractions import Fraction
 
 import pytest
+import sympy as sp
+from dataclasses import replace
 
-from formation_verify.certification import Certificate, certify, recheck
+from formation_verify.certification import Certificate, certify, options_from_spec, recheck
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, SCHEMA, MalformedCertificate,
                                                         certificates_from_json, field_of, verdict_statements)
 from formation_verify.cli import main
@@ -50,8 +52,11 @@ def files():
     finally:
         routes.register(torus, before="pe-bound")
     assert {c.route for c in pe_bound.lyapunov.values()} >= {"pe-bound"}
+    one = _kin(robots=1)
+    sampled = certify(one, replace(options_from_spec(one), sample_time=sp.Rational(1, 10)))
+    assert sampled.sampled is not None and sampled.sampled.certificates
     out = {"kinematic": certify(paper_spec("kinematic")), "dynamic": certify(paper_spec("dynamic")),
-           "periodic": per, "pe-bound": pe_bound}
+           "periodic": per, "pe-bound": pe_bound, "sampled": sampled}
     for name, c in out.items():
         assert c.certified, (name, c.reason)
     return {name: json.loads(json.dumps(c.to_json())) for name, c in out.items()}
@@ -279,7 +284,7 @@ def _must_reject(fld, label):
     return True
 
 
-@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic", "pe-bound"])
+@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic", "pe-bound", "sampled"])
 def test_every_field_perturbed(files, name):
     data = files[name]
     undeclared, accepted = [], []
