@@ -405,3 +405,66 @@ def test_documented_functions_reject_bad_inputs(cmake_build):
     assert ds(gains=(12.0, 5.0, -10.0, 10.0)) == (nonpositive, [-7.0] * 5)
     assert ds(h=(math.nan,)) == (nonfinite, [-7.0] * 5)
     assert ds(state=(0.0, math.nan, 0.4, 1.0, 0.5)) == (nonfinite, [-7.0] * 5)
+
+
+# -- the certified sample time in the header (issue 9 item 6) -------------------------------------------------
+SAMPLED_CONFIG = ('model = "kinematic"\nrobots = 1\n[reference]\nv0 = "15"\nw0 = "3"\n[gains]\nc1 = 2\nc2 = 5\n'
+                  "[certify]\nsample_time = {H}\n")
+
+PRINT_CONSTANTS = r"""
+#include <stdio.h>
+#include "fv.h"
+int main(void) {
+  printf("%.17g %.17g %.17g\n", FV_SAMPLE_TIME, FV_SAMPLED_RATE, FV_MAX_SAMPLE_TIME);
+  return 0;
+}
+"""
+
+
+def test_codegen_writes_the_certified_sample_time_and_rate(tmp_path, capsys):
+    from dataclasses import replace
+    from fractions import Fraction
+
+    from formation_verify.certification import certify, options_from_spec
+    from formation_verify.cli import main
+    from formation_verify.spec import load_spec
+
+    cfg = tmp_path / "k.toml"
+    cfg.write_text(SAMPLED_CONFIG.format(H="0.1"))
+    capsys.readouterr()
+    assert main(["codegen", str(cfg), "--out", str(tmp_path / "c")]) == 0
+    assert "certified: sample time 0.1 s" in capsys.readouterr().out
+    header = (tmp_path / "c" / "fv.h").read_text()
+    assert "#define FV_SAMPLE_TIME 0.1" in header and "zero-order hold" in header
+    spec = load_spec(cfg)
+    cert = certify(spec, options_from_spec(spec))
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc is not installed")
+    src = tmp_path / "c" / "print.c"
+    src.write_text(PRINT_CONSTANTS)
+    subprocess.run([gcc, *CFLAGS, str(src), "-o", str(tmp_path / "print")], check=True)
+    H, rate, Hmax = (float(x) for x in subprocess.run([str(tmp_path / "print")], capture_output=True, text=True,
+                                                       check=True).stdout.split())
+    assert H == 0.1
+    # the header never states more than the certificate: rate and limit rounded down, and close to it
+    assert rate <= cert.sampled.rate and rate > cert.sampled.rate - 1e-8
+    assert Fraction(Hmax) <= Fraction(cert.sampled.max_sample_time) and Hmax > cert.sampled.max_sample_time_float - 1e-8
+    # no sample time in the CONFIG: no constants
+    assert main(["codegen", "--out", str(tmp_path / "plain")]) == 0
+    assert "FV_SAMPLE_TIME" not in (tmp_path / "plain" / "fv.h").read_text()
+
+
+def test_codegen_refuses_a_sample_time_that_is_not_certified(tmp_path, capsys):
+    from formation_verify.cli import main
+
+    cfg = tmp_path / "k.toml"
+    cfg.write_text(SAMPLED_CONFIG.format(H="0.4"))  # above the linearized loop's limit of about 0.36 s
+    capsys.readouterr()
+    assert main(["codegen", str(cfg), "--out", str(tmp_path / "c")]) == 1
+    out = capsys.readouterr().out
+    assert "NOT CERTIFIED" in out and "0.4 s is not certified" in out and "max_sample_time" in out
+    assert not (tmp_path / "c").exists()
+    cfg.write_text(SAMPLED_CONFIG.format(H="-1"))
+    assert main(["codegen", str(cfg), "--out", str(tmp_path / "c")]) == 2
+    assert "certify.sample_time" in capsys.readouterr().err

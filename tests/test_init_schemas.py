@@ -17,7 +17,8 @@ from helpers import install_from_copy
 
 from formation_verify import schemas
 from formation_verify.certification import certify
-from formation_verify.certification.certificate import Certificate, LyapunovCertificate, RobotEnvelope
+from formation_verify.certification.certificate import (Certificate, LyapunovCertificate, RobotEnvelope,
+                                                        SampledCertificate, SampledLoop)
 from formation_verify.certification.pipeline import CERTIFY_KEYS
 from formation_verify.cli import build_parser, main
 from formation_verify.commands.init import template_text
@@ -182,6 +183,23 @@ def test_generated_certificates_validate(certificates):
         schemas.validate(cert, "certificate")
 
 
+def test_a_sampled_certificate_validates():
+    from dataclasses import replace
+
+    import sympy as sp
+
+    from formation_verify.certification import options_from_spec
+    spec = spec_from_dict({"model": "kinematic", "robots": 1, "reference": {"v0": "15", "w0": "3"},
+                           "gains": {"c1": 2, "c2": 5}})
+    cert = certify(spec, replace(options_from_spec(spec), sample_time=sp.Rational(1, 10)))
+    data = json.loads(json.dumps(cert.to_json()))
+    assert data["sampled"]["certificates"]
+    schemas.validate(data, "certificate")
+    data["sampled"]["limit"]["nominal-1"]["pieces"] = "16"
+    with pytest.raises(jsonschema.ValidationError):
+        schemas.validate(data, "certificate")
+
+
 def test_the_certificate_schema_names_exactly_the_fields_of_the_records():
     s = schemas.schema("certificate")
     fields = lambda cls: {f.name for f in dataclasses.fields(cls)}  # noqa: E731
@@ -191,6 +209,8 @@ def test_the_certificate_schema_names_exactly_the_fields_of_the_records():
     assert set(s["required"]) < set(s["properties"])
     assert set(s["$defs"]["lyapunov"]["properties"]) == fields(LyapunovCertificate)
     assert set(s["$defs"]["robot"]["properties"]) == fields(RobotEnvelope)
+    assert set(s["$defs"]["sampled"]["properties"]) == fields(SampledLoop)
+    assert set(s["$defs"]["sampledCertificate"]["properties"]) == fields(SampledCertificate)
 
 
 def _break(path: list, value, drop: bool = False):
