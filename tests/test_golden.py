@@ -33,9 +33,22 @@ def test_prove_claim_ids_and_verdicts_unchanged(current):
             assert verdict == want, f"{setup}: {cid} is {verdict}, was {want}"
 
 
+def _close(a, b) -> bool:
+    """Equal, with floats to 1e-8 relative: the solver-proposed rates are rounded down to RATE_DIGITS = 9
+    decimals, and their last digit flips with float noise (measured on main: 0.997501 under pytest,
+    0.997500999 from a script, for the same dynamic nominal certificate)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= 1e-8 * max(abs(b), 1)
+    return a == b
+
+
 @pytest.mark.slow
 def test_certify_rates_unchanged(current):
-    assert current["certify"] == GOLDEN["certify"]
+    assert _close(current["certify"], GOLDEN["certify"]), (current["certify"], GOLDEN["certify"])
 
 
 @pytest.mark.slow
