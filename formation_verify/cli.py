@@ -3,13 +3,15 @@
 Exit status: 0 done/certified, 1 refuted/inconclusive/not certified (with the reason),
 2 bad input (one line on stderr, never a traceback), 3 internal error (any other exception
 escaping a command: one line naming it; the global ``--debug`` flag prints the traceback),
-130 interrupted.
+130 interrupted (Ctrl-C), 143 terminated (SIGTERM): both unwind like an interruption, so that
+temporary output folders are removed and no output is partially overwritten.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import importlib.util
+import signal
 import sys
 import traceback
 from typing import Sequence
@@ -17,7 +19,7 @@ from typing import Sequence
 from formation_verify import __version__
 from formation_verify.errors import SpecError
 
-__all__ = ["main", "COMMANDS", "EXIT_INTERNAL", "internal_error_line"]
+__all__ = ["main", "COMMANDS", "EXIT_INTERNAL", "EXIT_TERMINATED", "Terminated", "internal_error_line"]
 
 # Subcommand modules under formation_verify/commands/, in the order --help lists them.
 # Each has HELP, add_arguments(parser) and run(args) -> int; a name whose module is not
@@ -72,6 +74,25 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
 
 #: Exit status of an internal error (an exception that is neither bad input nor an interruption).
 EXIT_INTERNAL = 3
+#: Exit status after SIGTERM (128 + 15, the shell's convention).
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM, so that a `kill` (or a job scheduler's time limit) unwinds
+    through the same ``finally``/``except KeyboardInterrupt`` clean-up paths as Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def _install_sigterm_handler() -> None:
+    """SIGTERM -> :class:`Terminated`; only possible from the main thread (not when embedded in a worker)."""
+    try:
+        signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # pragma: no cover - not the main thread of the main interpreter
+        pass
 
 
 def internal_error_line(err: BaseException) -> str:
@@ -86,6 +107,7 @@ def internal_error_line(err: BaseException) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in argv
+    _install_sigterm_handler()
     try:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
@@ -100,6 +122,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into e.g. `head`
         sys.stderr.close()
         return 1
+    except Terminated:
+        print("formation-verify: terminated", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:  # pragma: no cover
         print("formation-verify: interrupted", file=sys.stderr)
         return 130

@@ -179,7 +179,7 @@ def _is_complete(out: Path, reference: Path) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("existing", [False, True], ids=["new-out", "force-over-existing"])
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM], ids=["SIGKILL", "SIGINT", "SIGTERM"])
 def test_killed_run_leaves_out_as_it_was(tmp_path, warm, sig, existing):
     env, complete = warm
     parent = tmp_path / "runs"
@@ -200,13 +200,15 @@ def test_killed_run_leaves_out_as_it_was(tmp_path, warm, sig, existing):
     after = _snapshot(out)
     if sig == signal.SIGKILL:
         assert proc.returncode == -signal.SIGKILL
-    else:
+    elif sig == signal.SIGINT:
         assert proc.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
+    else:
+        assert proc.returncode == 143 and "terminated" in err and "Traceback" not in err, err
     assert after == before or _is_complete(out, complete), "the output folder is neither as it was nor complete"
     assert after == before, "killed 0.5 s into a run of several seconds, the folder must still be the old one"
     leftovers = _hidden_leftovers(parent, "D")
-    if sig == signal.SIGINT:
-        assert leftovers == [], "an interrupted run must delete its temporary folder"
+    if sig in (signal.SIGINT, signal.SIGTERM):
+        assert leftovers == [], "an interrupted or terminated run must delete its temporary folder"
     else:
         assert all(name.startswith(".D.tmp-") for name in leftovers)
     visible = sorted(p.name for p in parent.iterdir() if not p.name.startswith("."))
