@@ -6,7 +6,8 @@ import sympy as sp
 from formation_verify.bounds import superlinear_witness, theta_check, trig_lemmas
 from formation_verify.symbolic.cascade import (deviation_rows, f2_rows, g_rows, growth_majorant, pair_f1,
                                                pair_f2_rows, pair_g_rows)
-from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, all_positive, identical, independent_of
+from formation_verify.claims import (INCONCLUSIVE, REFUTED, VERIFIED, Check, all_positive, identical, independent_of,
+                                     one_line)
 from formation_verify.certification.reference import persistently_exciting, sup_bound
 from formation_verify.proof import all_hold, class_note, first_failing_class
 from formation_verify.symbolic.stacked import robot
@@ -192,7 +193,7 @@ def growth_check(stack, gains_of) -> tuple[Check, sp.Expr | None, sp.Expr | None
         i, j = gm.failed
         row = sp.expand(deviation_rows(stack, i)[j].xreplace(gains([i])))
         k = (i - 1) * len(stack.x1(i)) + j  # the row's index among all robots' rows, robot by robot
-        out, th1, th2 = (Check(INCONCLUSIVE, f"row {k} of g has a factor outside the bound table: {sp.sstr(row)}"),
+        out, th1, th2 = (Check(INCONCLUSIVE, f"row {k} of g has a factor outside the bound table: {one_line(row)}"),
                          None, None)
     else:
         out, th1, th2 = theta_check(gm.total)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import sympy as sp
 
-from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz
+from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check, claim, hurwitz, one_line
 from formation_verify.proof import all_hold
 from formation_verify.symbolic import pair
 from formation_verify.symbolic.cascade import f1_rows, f2_rows
@@ -43,7 +43,7 @@ def _linear_matrix(rows, state, *, label: str) -> tuple[Check, sp.Matrix | None]
     J = sp.Matrix(rows).jacobian(list(state))
     if any(J.has(s) for s in state) or sp.expand(sp.Matrix(rows) - J * sp.Matrix(state)) != sp.zeros(len(rows), 1):
         return Check(REFUTED, f"{label}: the rows are not linear in {[str(s) for s in state]}: {list(rows)}"), None
-    return Check(VERIFIED, f"{label}: linear, matrix {sp.sstr(J)}"), J
+    return Check(VERIFIED, f"{label}: linear, matrix {one_line(J)}"), J
 
 
 def claims(ctx, earlier=None) -> list:
@@ -72,7 +72,7 @@ def claims(ctx, earlier=None) -> list:
         rows = [r.xreplace(gains) for r in f1_rows(stack, i)]
         lin, J = _linear_matrix(rows, stack.x1(i), label=f"f1 of robot {i}")
         if J is not None and (J.diff(PAIR.w0).has(PAIR.w0) or J.free_symbols - {PAIR.w0}):
-            lin = Check(REFUTED, f"f1 of robot {i} is not affine in w_0 with constant coefficients: {sp.sstr(J)}")
+            lin = Check(REFUTED, f"f1 of robot {i} is not affine in w_0 with constant coefficients: {one_line(J)}")
         lin2, J2 = _linear_matrix([r.xreplace(gains) for r in f2_rows(stack, i)], stack.x2(i),
                                   label=f"f2 of robot {i}")
         f2 = lin2 if J2 is None else all_hold([lin2, hurwitz(J2, label=f"f2 of robot {i}")],

@@ -8,7 +8,7 @@ from __future__ import annotations
 import sympy as sp
 
 from formation_verify.claims import (CONDITIONAL, REFUTED, VERIFIED, Check, claim, hurwitz, identical,
-                                     negative_definite, negative_semidefinite, positive_definite)
+                                     negative_definite, negative_semidefinite, one_line, positive_definite)
 from formation_verify.models import DYNAMIC, KINEMATIC
 from formation_verify.proof import all_hold
 from formation_verify.symbolic.symbols import PAIR as P
@@ -47,7 +47,7 @@ def _dynamic_printed() -> Check:
     Ps = Pm.subs(sol[0])
     M = sp.simplify(A.T * Ps + Ps * A)
     if M[0, 0] == 0:
-        return Check(REFUTED, f"P B = C forces P = {sp.sstr(Ps)} (w_0 != 0), and then A^T P + P A = {sp.sstr(M)} "
+        return Check(REFUTED, f"P B = C forces P = {one_line(Ps)} (w_0 != 0), and then A^T P + P A = {one_line(M)} "
                               "has (1,1) entry 0: never negative definite", residual=M)
     return negative_definite(M, label="A^T P + P A")
 
