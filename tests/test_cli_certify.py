@@ -90,7 +90,9 @@ def test_check_rejects_tampering(tmp_path, capsys):
 ])
 def test_not_certified_exit_1(tmp_path, capsys, body, code, word):
     assert main(["certify", write(tmp_path, body)]) == code
-    assert word in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert word in out
+    assert "None" not in out, "a refused set-up must not print placeholders such as 'mu = None'"
 
 
 def test_bad_input_exit_2(tmp_path, capsys):

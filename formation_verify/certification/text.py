@@ -14,10 +14,14 @@ def render(cert: Certificate) -> str:
     for h in cert.hypotheses:
         lines.append(f"  [{h.verdict:>12}] {h.name} {h.equations}: {h.evidence}")
     if cert.bounds:
-        lines.append("bounds (19): " + ", ".join(f"sup|{k}| <= {v}" for k, v in cert.bounds.items()))
-    if cert.pe:
+        lines.append("bounds (19): " + ", ".join(f"sup|{k}| <= {v}" if v is not None else f"sup|{k}| not bounded"
+                                                 for k, v in cert.bounds.items()))
+    if cert.pe and cert.pe.get("mu") is not None:
         lines.append(f"PE (11): mu = {cert.pe.get('mu')}, T = {cert.pe.get('T')} "
                      f"({'exact' if cert.pe.get('exact') else 'lower bound'}, {cert.pe.get('method')})")
+    elif cert.pe:  # no constants were established (e.g. a refused reference): say so, never "mu = None"
+        lines.append("PE (11): no constants (mu, T) established"
+                     + (f" ({cert.pe['method']})" if cert.pe.get("method") else " (see the PE hypothesis above)"))
     if cert.closed_loop_rate is not None:
         lines.append(f"rates: nominal {cert.nominal_rate:.6g}, heading {cert.heading_rate:.6g}, "
                      f"closed loop {cert.closed_loop_rate:.6g} (route {cert.route})")
