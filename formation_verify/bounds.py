@@ -22,16 +22,29 @@ import sympy as sp
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 
 __all__ = ["S", "R", "B_MU", "majorize", "growth_bound", "theta_check", "superlinear_witness", "trig_lemmas",
-           "monotone_nonnegative", "enclosure"]
+           "monotone_nonnegative", "enclosure", "ACCUMBOUNDS_UNSOUND"]
 
 S = sp.Symbol("s", nonnegative=True)      # |x2|
 R = sp.Symbol("r", nonnegative=True)      # |x1|
 B_MU = sp.Symbol("b_mu", nonnegative=True)  # the bound of (19)
 
 
+#: Functions on which sympy's AccumBounds arithmetic is not a sound enclosure: it evaluates
+#: floor(t) - floor(t/2) over [0, oo) to the number 0, for instance. :func:`enclosure` refuses them;
+#: the piecewise enclosure of ``certification.reference`` handles them.
+ACCUMBOUNDS_UNSOUND = (sp.floor, sp.ceiling, sp.frac, sp.sign, sp.Heaviside, sp.Min, sp.Max, sp.Abs, sp.Piecewise,
+                       sp.DiracDelta, sp.Derivative, sp.Subs)
+
+
 def enclosure(expr: sp.Expr, x: sp.Symbol, lo=-sp.oo, hi=sp.oo):
-    """Interval enclosure of expr for x in [lo, hi] (sympy AccumBounds: sound, maybe loose)."""
-    val = sp.sympify(expr).subs(x, sp.AccumBounds(lo, hi))
+    """Interval enclosure of expr for x in [lo, hi] (sympy AccumBounds: sound, maybe loose), or None.
+
+    None when ``expr`` contains a function of :data:`ACCUMBOUNDS_UNSOUND` (no enclosure is claimed).
+    """
+    expr = sp.sympify(expr)
+    if expr.has(*ACCUMBOUNDS_UNSOUND):
+        return None
+    val = expr.subs(x, sp.AccumBounds(lo, hi))
     if isinstance(val, sp.AccumBounds):
         return val.min, val.max
     if val.is_number:

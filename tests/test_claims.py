@@ -172,3 +172,18 @@ def test_growth_check_carries_theta1_theta2_and_a_stable_superlinear_flag():
         GrowthCheck(REFUTED, "refuted with constants", theta1=sp.Integer(1), theta2=sp.Integer(1))
     with pytest.raises(ValueError, match="cannot be superlinear"):
         GrowthCheck(VERIFIED, "both", theta1=sp.Integer(1), theta2=sp.Integer(1), superlinear=True)
+
+
+def test_enclosure_refuses_functions_accumbounds_mishandles():
+    """sympy evaluates floor(t) - floor(t/2) over [0, oo) to the number 0 (it grows like t/2): the
+    generic enclosure must claim nothing there, and still enclose elementary expressions."""
+    import sympy as sp
+
+    from formation_verify.bounds import enclosure
+    t = sp.Symbol("t")
+    assert sp.sympify(sp.floor(t) - sp.floor(t / 2)).subs(t, sp.AccumBounds(0, sp.oo)) == 0  # the sympy fault
+    for bad in (sp.floor(t) - sp.floor(t / 2), sp.ceiling(t) - t, sp.Abs(sp.sin(t)), sp.sign(sp.sin(t)),
+                sp.Max(sp.sin(t), 0), sp.frac(t)):
+        assert enclosure(bad, t, 0, sp.oo) is None, bad
+    lo, hi = enclosure(1 - sp.cos(t), t, 0, sp.oo)
+    assert lo == 0 and hi == 2

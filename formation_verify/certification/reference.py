@@ -32,7 +32,7 @@ import flint
 import sympy as sp
 
 from formation_verify.arith import arb_eval, ball_bounds, rational_down
-from formation_verify.bounds import enclosure
+from formation_verify.bounds import ACCUMBOUNDS_UNSOUND, enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import MU_CURVE_FRACTIONS, TORUS_BUDGET, TORUS_MU_FRACTIONS, TRIG_MAX_FREQUENCIES
 
@@ -75,8 +75,7 @@ def sup_bound(expr: sp.Expr, t: sp.Symbol, *, label: str) -> tuple[Check, sp.Exp
 
 
 #: functions that sympy's AccumBounds enclosure does not handle soundly: the piecewise enclosure decides
-_PIECEWISE = (sp.floor, sp.ceiling, sp.sign, sp.Heaviside, sp.Min, sp.Max, sp.Abs, sp.Piecewise, sp.DiracDelta,
-              sp.Derivative, sp.Subs)
+_PIECEWISE = ACCUMBOUNDS_UNSOUND
 
 
 def _unbounded_or(chk: Check, expr: sp.Expr, t: sp.Symbol, label: str) -> tuple[Check, None]:
