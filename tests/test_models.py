@@ -125,6 +125,9 @@ def test_toy_model_prove_simulate_certify_end_to_end(toy):
     cert = fv.certify(spec, necessity=False)
     assert cert.certified, cert.reason
     assert recheck(cert).ok
+    # hypotheses cite the toy model's own equation labels, not the paper's (20)/(32)
+    labels = {h.name: h.equations for h in cert.hypotheses}
+    assert labels["interconnection bound"] == "(toy-20), (38)", labels
     # the certified rate is not above the true decay rate of the linearized nominal subsystem
     A = np.array([[-4.0, 3.0 - 1.0], [-3.0, 0.0]])      # [[-k_x, w0 - k_y], [-w0, 0]]
     assert 0 < cert.nominal_rate <= -np.linalg.eigvals(A).real.max() + 1e-12

@@ -179,7 +179,8 @@ def _work_budget(spec: Spec) -> Certificate | None:
     why = (f"work budget: {why} (defaults.MIN_CERTIFY_FREQUENCY, MAX_CERTIFY_FREQUENCY); certificates for "
            "such references are not attempted")
     # the step not attempted is the subsystem certificate (HYPOTHESIS_IDS is certificate.py's registry)
-    hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable", "(20)/(32)", Check(INCONCLUSIVE, why))
+    hyp = _hyp("nominal-lyapunov", "nominal subsystem exponentially stable",
+               get_model(spec.model).equations.get("nominal", "(nominal)"), Check(INCONCLUSIVE, why))
     return _not_certified(spec, [hyp], why)
 
 
@@ -280,7 +281,9 @@ def _premises(spec: Spec) -> _Premises:
         return fail(f"{why}: {pe.check.evidence}", pe=pe_json, bounds=bounds)
     # 5. interconnection structure
     chk, om_expr, nu_expr = interconnection_structure(model)
-    hyps.append(_hyp("interconnection", "interconnection bound", "(20)/(32), (38)", chk))
+    # the model's own label of its nominal subsystem ((20) kinematic, (32) dynamic, a user's own), and (38)
+    hyps.append(_hyp("interconnection", "interconnection bound",
+                     f"{declared.equations.get('nominal', '(nominal)')}, (38)", chk))
     if not chk.holds:
         return fail("interconnection structure", pe=pe_json, bounds=bounds)
     om, nu = {}, {}
