@@ -217,7 +217,8 @@ class SampledConstants:
         s = cert.sampled
         if not cert.certified or s is None or not s.certificates:
             raise ValueError("the certificate does not certify a sample time")
-        gains = ", ".join(f"{k} = {'/'.join(dict.fromkeys(v))}" for k, v in cert.gains.items())
+        gains = ", ".join(f"{k} = {v[0]}" if len(set(v)) == 1 else f"{k} = [{', '.join(v)}]"
+                          for k, v in cert.gains.items())
         return cls(cert.model, s.sample_time, float(s.rate), s.max_sample_time, gains)
 
 
