@@ -1,34 +1,37 @@
-"""Benchmark: this toolkit's simulation vs a plain scipy ``solve_ivp`` baseline, in one process.
+"""Benchmark: the documented simulation defaults vs a vectorized scipy ``solve_ivp`` RK45 baseline, in one process.
 
-Run with ``python benchmarks/bench_simulate.py [--quick]``.  For the paper scenario
-(5 robots, kinematic, triangle -> line at 70 s, 120 s) and chains of 100 and 1000
-robots (120 s, :func:`formation_verify.scenarios.chain`) it times
+Run with ``python benchmarks/bench_simulate.py [--sizes 100,1000] [--repeat 5]``.  For the paper
+scenario (5 robots, kinematic, triangle -> line at 70 s, 120 s) and chains of n robots (120 s)
+it times, side by side in one process:
 
-* the toolkit: :func:`formation_verify.simulation.simulate` (compiled DOP853: fixed step
-  for the paper scenario, error-controlled ``dop853-adaptive`` for the chains;
-  compilation is timed separately - it is cached on disk and paid once);
-* the baseline: ``scipy.integrate.solve_ivp(method="RK45", rtol=1e-8, atol=1e-10)``
-  with the vectorized numpy right-hand side :func:`numpy_rhs`;
+* the toolkit, exactly as the README shows it: ``fv.simulate(fv.scenarios.chain(n))`` (the
+  default: adaptive DOP853 in error coordinates, rtol 1e-8, atol 1e-10, outputs every 0.05 s)
+  and ``fv.simulate(fv.scenarios.paper("kinematic"))`` (the default: fixed-step DOP853,
+  0.05 s), plus the paper scenario on the adaptive error-coordinate path; the timed call
+  includes reading ``traj.states`` (the quantity the baseline produces; the other arrays of a
+  trajectory are built on first access).  Compilation is timed separately (cached on disk,
+  paid once);
+* the baseline, named: ``scipy.integrate.solve_ivp(method="RK45", rtol=1e-8, atol=1e-10)``
+  with the vectorized numpy right-hand side :func:`numpy_rhs` (a hand-written copy of (1)+(15)
+  for the benchmark only), on the same output grid (``t_eval``);
 
-compares both with a tight reference (``solve_ivp`` DOP853, rtol = atol = 1e-13, on
-the same numpy right-hand side) on the toolkit's output grid, prints the errors, and
-prints the speed ratio.  The toolkit's step (paper) or tolerance (chains) is the
-loosest of a few candidates whose error does not exceed the baseline's (matched accuracy).  Last, it
-times a Monte Carlo of 1000 initial conditions of the paper scenario.
+and states the accuracy of each as the max state error against a tight reference (``solve_ivp``
+DOP853, rtol = atol = 1e-13, same numpy right-hand side, same grid).  A ratio is reported as
+"matched" only when the toolkit's error does not exceed the baseline's.
 """
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import time
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from formation_verify import scenarios
+import formation_verify as fv
 from formation_verify.defaults import GRID_TOL
-from formation_verify.simulation import monte_carlo, simulate
 
 
 def numpy_rhs(offsets: np.ndarray, c1: np.ndarray, c2: np.ndarray, v0: float, w0: float):
@@ -56,7 +59,7 @@ def numpy_rhs(offsets: np.ndarray, c1: np.ndarray, c2: np.ndarray, v0: float, w0
     return rhs
 
 
-def scipy_run(sc: scenarios.Scenario, t_eval: np.ndarray, method: str, rtol: float, atol: float) -> np.ndarray:
+def scipy_run(sc: fv.scenarios.Scenario, t_eval: np.ndarray, method: str, rtol: float, atol: float) -> np.ndarray:
     """Integrate a kinematic chain scenario with solve_ivp, one segment per schedule phase."""
     c1, c2 = sc.spec.gains.floats("c1"), sc.spec.gains.floats("c2")
     z = np.concatenate([sc.r0_pose, np.asarray(sc.initial_poses, float).ravel()])
@@ -86,77 +89,74 @@ def timed(fn, repeat: int):
     return statistics.median(times), result
 
 
-def bench_case(label: str, sc: scenarios.Scenario, steps: list, output_step: float, repeat: int) -> dict:
-    """``steps``: fixed steps [s], or (rtol, atol) pairs for ``sc.method == "dop853-adaptive"``
-    (largest step = ``output_step``); the first candidate at least as accurate as the baseline wins."""
-    grid = np.arange(int(round(sc.duration / output_step)) + 1) * output_step
+def bench_case(label: str, toolkit: dict, baseline_sc: fv.scenarios.Scenario, repeat: int) -> list[dict]:
+    """``toolkit``: name -> Scenario run by ``fv.simulate`` (timed with reading ``traj.states``); the
+    baseline integrates ``baseline_sc`` on the same output grid; both against the tight reference."""
+    sc = baseline_sc
+    grid = np.arange(int(round(sc.duration / sc.output_step)) + 1) * sc.output_step
     t0 = time.perf_counter()
     ref = scipy_run(sc, grid, "DOP853", 1e-13, 1e-13)
     t_ref = time.perf_counter() - t0
-    t_base, base = timed(lambda: scipy_run(sc, grid, "RK45", 1e-8, 1e-10), max(1, repeat // 2))
-    err_base = float(np.max(np.abs(base - ref)))
-    chosen = None
-    adaptive = sc.method == "dop853-adaptive"
-    for h in steps:
-        run_sc = (sc.with_options(step=output_step, output_step=output_step, rtol=h[0], atol=h[1]) if adaptive
-                  else sc.with_options(step=h, output_step=output_step))
+    rows = []
+    for name, run_sc in toolkit.items():
         t0 = time.perf_counter()
-        simulate(run_sc, progress=False)  # compile (or load from the disk cache) and warm up
+        fv.simulate(run_sc, progress=False).states  # compile (or load from the disk cache) and warm up
         t_first = time.perf_counter() - t0
-        t_tool, traj = timed(lambda: simulate(run_sc, progress=False), repeat)
+
+        def run():
+            traj = fv.simulate(run_sc, progress=False)
+            traj.states  # the quantity compared with the baseline (built on first access)
+            return traj
+        t_base_a, base = timed(lambda: scipy_run(sc, grid, "RK45", 1e-8, 1e-10), max(1, repeat // 2))
+        t_tool, traj = timed(run, repeat)
+        t_base_b, _ = timed(lambda: scipy_run(sc, grid, "RK45", 1e-8, 1e-10), max(1, repeat // 2))
+        t_base = statistics.median([t_base_a, t_base_b])  # before and after: load drift shows in both
+        err_base = float(np.max(np.abs(base - ref)))
         err_tool = float(np.max(np.abs(toolkit_states(traj) - ref)))
-        what = (f"adaptive rtol {h[0]:g} atol {h[1]:g} ({traj.integrator['steps']} steps, "
-                f"{traj.integrator['rejected_steps']} rejected, {traj.integrator['rhs_evaluations']} RHS evaluations, "
-                f"{traj.integrator['interpolated_outputs']} outputs interpolated)" if adaptive else f"step {h:g} s")
-        print(f"  {label}: toolkit {what}: {t_tool * 1e3:9.1f} ms (first call incl. compile "
-              f"{t_first:.1f} s), max state error {err_tool:.2e}")
-        h = f"rtol {h[0]:g}" if adaptive else f"{h:g}"
-        chosen = (h, t_tool, err_tool)
-        if err_tool <= err_base:
-            break
-    h, t_tool, err_tool = chosen
-    matched = err_tool <= err_base
-    print(f"  {label}: baseline RK45 {t_base * 1e3:9.1f} ms, max state error {err_base:.2e} "
-          f"(reference DOP853 1e-13 took {t_ref:.1f} s)")
-    print(f"  {label}: ratio baseline/toolkit = {t_base / t_tool:.1f}x at step {h} "
-          + ("(toolkit at least as accurate)" if matched else "(ACCURACY NOT MATCHED: toolkit less accurate)"))
-    return {"label": label, "toolkit_s": t_tool, "baseline_s": t_base, "ratio": t_base / t_tool,
-            "toolkit_error": err_tool, "baseline_error": err_base, "step": h, "matched": matched}
-
-
-#: Candidate (rtol, atol) of the chains, loosest first; the first whose error does not exceed the
-#: baseline's is reported.  With dense output the steps are no longer cut at the output times, so
-#: a given tolerance gives larger steps and a larger global error than before: the ladder has
-#: intermediate rungs (5e-8, 3e-8) between the decades.
-CHAIN_TOLERANCES = [(1e-7, 1e-9), (5e-8, 5e-10), (3e-8, 3e-10), (1e-8, 1e-10), (1e-9, 1e-11)]
+        integ = traj.integrator
+        what = (f"{integ['method']}, {integ.get('coordinates', 'global')} coordinates, "
+                + (f"rtol {integ['rtol']:g} atol {integ['atol']:g}, largest step {integ['max_step']:g} s: "
+                   f"{integ['steps']} steps, {integ['rejected_steps']} rejected, {integ['rhs_evaluations']} RHS "
+                   f"evaluations" if "rtol" in integ else f"step {integ['step']:g} s"))
+        matched = err_tool <= err_base
+        print(f"  {label} [{name}]: toolkit ({what}) {t_tool * 1e3:9.1f} ms (first call incl. compile "
+              f"{t_first:.1f} s), max state error vs reference {err_tool:.2e}")
+        print(f"  {label} [{name}]: baseline scipy RK45 rtol 1e-8 atol 1e-10 (vectorized numpy RHS) "
+              f"{t_base * 1e3:9.1f} ms ({t_base_a * 1e3:.1f} before, {t_base_b * 1e3:.1f} after), "
+              f"max state error vs reference {err_base:.2e}   (reference DOP853 1e-13 took {t_ref:.1f} s)")
+        print(f"  {label} [{name}]: ratio baseline/toolkit = {t_base / t_tool:.1f}x "
+              + ("(matched: toolkit at least as accurate)" if matched else "(NOT MATCHED: toolkit less accurate)"))
+        rows.append({"label": f"{label} [{name}]", "toolkit_s": t_tool, "baseline_s": t_base,
+                     "ratio": t_base / t_tool, "toolkit_error": err_tool, "baseline_error": err_base,
+                     "matched": matched})
+    return rows
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="skip the 1000-robot chain, 200 Monte Carlo samples")
+    parser.add_argument("--sizes", default="100,1000", help="chain lengths, comma-separated (default 100,1000)")
+    parser.add_argument("--repeat", type=int, default=5, help="timed repetitions per case (median)")
+    parser.add_argument("--no-paper", action="store_true", help="skip the paper scenario")
     args = parser.parse_args()
+    print(f"load average before: {' '.join(f'{v:.2f}' for v in os.getloadavg())} on {os.cpu_count()} cores")
     results = []
-    print("paper scenario (5 robots, kinematic, 120 s):")
-    results.append(bench_case("paper", scenarios.paper("kinematic"), [0.1, 0.05, 0.025], 0.1, 7))
-    sizes = (100,) if args.quick else (100, 1000)
-    for n in sizes:
-        print(f"chain of {n} robots (kinematic, 120 s):")
-        results.append(bench_case(f"chain{n}", scenarios.chain(n), CHAIN_TOLERANCES, 0.5, 5))
-    samples = 200 if args.quick else 1000
-    sc = scenarios.paper("kinematic")
-    monte_carlo(sc, 4, 1, progress=False)  # compile
-    t0 = time.perf_counter()
-    mc = monte_carlo(sc, samples, 0, threads=2, progress=False)
-    t_mc = time.perf_counter() - t0
-    reached = np.isfinite(mc.formation_time).all(axis=1).mean()
-    print(f"Monte Carlo: {samples} initial conditions of the paper scenario in {t_mc:.1f} s "
-          f"(2 threads; triangle reached by {100 * reached:.0f}% of the samples)")
-    print("\nsummary:")
+    if not args.no_paper:
+        print("paper scenario (5 robots, kinematic, 120 s, outputs every 0.05 s):")
+        paper = fv.scenarios.paper("kinematic")
+        results += bench_case("paper", {"README default": paper,
+                                        "adaptive, error coordinates": paper.with_options(method="dop853-adaptive",
+                                                                                          step=None)},
+                              paper, args.repeat)
+    for n in [int(v) for v in args.sizes.split(",") if v]:
+        print(f"chain of {n} robots (kinematic, 120 s, outputs every 0.05 s):")
+        sc = fv.scenarios.chain(n)
+        results += bench_case(f"chain{n}", {"README default": sc}, sc, args.repeat)
+    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print("\nsummary (ratio = baseline time / toolkit time, same process, same output grid):")
     for r in results:
-        print(f"  {r['label']:9s} toolkit {r['toolkit_s'] * 1e3:9.1f} ms  baseline {r['baseline_s'] * 1e3:9.1f} ms"
-              f"  ratio {r['ratio']:6.1f}x  errors {r['toolkit_error']:.1e} / {r['baseline_error']:.1e}"
-              f"  step {r['step']}{'' if r['matched'] else '  (not matched)'}")
-    print(f"  monte carlo {samples}: {t_mc:.1f} s")
+        print(f"  {r['label']:38s} toolkit {r['toolkit_s'] * 1e3:8.1f} ms  baseline {r['baseline_s'] * 1e3:8.1f} ms"
+              f"  ratio {r['ratio']:6.1f}x  max state errors {r['toolkit_error']:.1e} / {r['baseline_error']:.1e}"
+              f"{'' if r['matched'] else '  (NOT matched)'}")
 
 
 if __name__ == "__main__":

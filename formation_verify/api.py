@@ -71,9 +71,12 @@ def as_scenario(setup: Any) -> Scenario:
     raise SpecError("setup", _what(setup))
 
 
-def simulate(setup: Any, *, estimate_error: bool = False, progress: bool | None = None) -> Trajectory:
-    """Simulate a set-up (path, Spec or Scenario): :func:`formation_verify.simulation.simulate`."""
-    return _simulate(as_scenario(setup), estimate_error=estimate_error, progress=progress)
+def simulate(setup: Any, *, estimate_error: bool = False, progress: bool | None = None, quantities: Any = None,
+             dtype: str = "float64", memory_budget: float | None = None) -> Trajectory:
+    """Simulate a set-up (path, Spec or Scenario): :func:`formation_verify.simulation.simulate`
+    (``quantities``, ``dtype`` and ``memory_budget`` as there)."""
+    return _simulate(as_scenario(setup), estimate_error=estimate_error, progress=progress, quantities=quantities,
+                     dtype=dtype, memory_budget=memory_budget)
 
 
 def certify(setup: Any, options: CertifyOptions | None = None, *, necessity: bool | None = None,

@@ -24,15 +24,37 @@ FOLD_ABOVE = 8
 CHAIN_BLOCK = 10
 #: Output times per call of the compiled observation of an adaptive run (bounds its memory).
 OBSERVE_CHUNK = 16
+#: Threads that reconstruct the global states of an error-coordinate run (blocks of output times in parallel;
+#: at most the machine's cores).
+SIMULATION_THREADS = 2
+#: Output times per call of the compiled reconstruction of global states from errors (error coordinates).
+RECONSTRUCT_WIDTH = 32
 #: Most integrator steps one scenario may ask for (``duration / step``).
 MAX_FIXED_STEPS = 5e7
 #: Most steps (accepted + rejected) of one call of the adaptive driver.
 MAX_ADAPTIVE_STEPS = 10_000_000
+#: Default step of the fixed-step methods [s] (``Scenario.step``).
+FIXED_STEP = 0.05
+#: Default largest step of the adaptive DOP853 [s], independent of the output spacing (the output times
+#: are interpolated by the dense output); in error coordinates the steps grow up to the stability limit
+#: of the converged error dynamics once the transient is over.
+ADAPTIVE_MAX_STEP = 5.0
+#: First trial step of the adaptive DOP853 [s] (at most the largest step; the controller adapts it at once).
+ADAPTIVE_FIRST_STEP = 0.01
+#: R0's own integration in error coordinates runs with rtol and atol divided by this (3 states: cheap, and
+#: every reconstructed pose inherits R0's error).
+REFERENCE_TOLERANCE_FACTOR = 100
 #: Default local error tolerances of the adaptive DOP853 (relative, absolute [m, rad]).
 ADAPTIVE_RTOL = 1e-8
 ADAPTIVE_ATOL = 1e-10
 #: The error estimate of an adaptive run repeats it with rtol and atol divided by this.
 ADAPTIVE_ESTIMATE_FACTOR = 1000
+#: Bytes a simulation may hold for its output (estimated before it starts; ``simulate --memory-budget`` and
+#: ``simulate(..., memory_budget=...)`` change it); a run that would need more, or more than the machine's
+#: available memory, is refused with exit 2 and the size it would need.
+SIMULATION_MEMORY_BUDGET = 4 * 2**30
+#: ``simulate`` draws no plots for more robots than this (one line per robot; a note says so).
+PLOT_MAX_ROBOTS = 500
 #: A robot is in formation when max(|e_x|, |e_y|, |e_th|) <= this [m, rad] (default).
 FORMATION_TOLERANCE = 0.05
 #: Steady-state errors are taken over the last this many seconds of each phase (default).

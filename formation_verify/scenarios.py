@@ -27,8 +27,8 @@ import numpy as np
 
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant
-from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_RTOL, FORMATION_TOLERANCE, GRID_TOL, MAX_DURATION,
-                                       MAX_FIXED_STEPS, MAX_INTEGER, STEADY_WINDOW)
+from formation_verify.defaults import (ADAPTIVE_ATOL, ADAPTIVE_MAX_STEP, ADAPTIVE_RTOL, FIXED_STEP, FORMATION_TOLERANCE,
+                                       GRID_TOL, MAX_DURATION, MAX_FIXED_STEPS, MAX_INTEGER, STEADY_WINDOW)
 from formation_verify.numeric.compose import disturbance_channels
 from formation_verify.numeric.model_view import model_names, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS
@@ -38,6 +38,7 @@ __all__ = [
     "PAPER_INITIAL_POSES",
     "PAPER_SWITCH_TIME",
     "DISTURBANCE_KINDS",
+    "COORDINATES",
     "Switch",
     "Disturbance",
     "PAPER_DISTURBANCE",
@@ -59,9 +60,14 @@ PAPER_INITIAL_POSES: tuple[tuple[float, float, float], ...] = (
 PAPER_SWITCH_TIME = 70.0
 #: Disturbance signal kinds.
 DISTURBANCE_KINDS = ("gaussian", "uniform", "constant")
+#: Coordinates an adaptive run integrates in: ``"errors"`` - the pair error dynamics (16)/(27) along the
+#: tree, R0 on its own, global poses reconstructed (:mod:`formation_verify.numeric.error_coordinates`);
+#: ``"global"`` - the closed loop (1)+(15) / (22)+(26) in global coordinates; ``"auto"`` - errors for an
+#: adaptive run without disturbances, else global.
+COORDINATES = ("auto", "global", "errors")
 
 _SIMULATION_KEYS = ("duration", "method", "step", "output_step", "rtol", "atol", "r0_pose", "initial_poses",
-                    "initial_velocities", "seed", "formation_tolerance", "steady_window")
+                    "initial_velocities", "seed", "formation_tolerance", "steady_window", "coordinates")
 _DISTURBANCE_KEYS = ("seed", "sample_time", "signals")
 _SIGNAL_KEYS = ("robot", "channel", "kind", "std", "bound", "value")
 _SCHEDULE_KEYS = ("switches",)
@@ -249,15 +255,20 @@ class Scenario:
     method : {"dop853", "rk4", "dop853-adaptive"}
         Explicit Runge-Kutta method (:data:`~formation_verify.numeric.RK_METHODS`):
         fixed step, or DOP853 with error control (:mod:`formation_verify.numeric.adaptive`).
-    step : float
-        Integrator step h [s]; for ``"dop853-adaptive"`` the largest step (and the first
-        trial step).
+    step : float, optional
+        Integrator step h [s]; for ``"dop853-adaptive"`` the largest step, independent of
+        ``output_step`` (the output times are interpolated by the dense output).  Default:
+        :data:`~formation_verify.defaults.FIXED_STEP` for the fixed-step methods,
+        :data:`~formation_verify.defaults.ADAPTIVE_MAX_STEP` for ``"dop853-adaptive"``.
     rtol, atol : float
         Relative and absolute local error tolerances of ``"dop853-adaptive"`` (unused
         by the fixed-step methods).
     output_step : float
-        Spacing of the stored samples [s]; a multiple of ``step``.  Switch times must
-        lie on this grid.
+        Spacing of the stored samples [s]; for the fixed-step methods a multiple of ``step``.
+        Switch times must lie on this grid.
+    coordinates : {"auto", "global", "errors"}
+        What an adaptive run integrates (:data:`COORDINATES`); the fixed-step methods always
+        integrate in global coordinates.
     formation_tolerance : float
         A robot "is in formation" when max(|e_x|, |e_y|, |e_th|) <= this (m, rad).
     steady_window : float
@@ -276,13 +287,14 @@ class Scenario:
     disturbance_sample_time: float = 0.01
     duration: float = 120.0
     method: str = "dop853"
-    step: float = 0.05
+    step: float | None = None
     output_step: float = 0.05
     rtol: float = ADAPTIVE_RTOL
     atol: float = ADAPTIVE_ATOL
     formation_tolerance: float = FORMATION_TOLERANCE
     steady_window: float = STEADY_WINDOW
     name: str = "scenario"
+    coordinates: str = "auto"
 
     def __post_init__(self) -> None:
         if not isinstance(self.spec, Spec):
@@ -302,9 +314,10 @@ class Scenario:
             raise SpecError(f"{S}.duration", f"{duration:g} s exceeds the limit of {MAX_DURATION:g} s")
         if self.method not in RK_METHODS:
             raise SpecError(f"{S}.method", f"expected one of {', '.join(RK_METHODS)}, got {self.method!r}")
-        step = _positive(self.step, f"{S}.step")
-        out = _positive(self.output_step, f"{S}.output_step")
         adaptive = self.method in ADAPTIVE_METHODS  # step = largest step; events are hit by segments
+        step = _positive((ADAPTIVE_MAX_STEP if adaptive else FIXED_STEP) if self.step is None else self.step,
+                         f"{S}.step")
+        out = _positive(self.output_step, f"{S}.output_step")
         if not adaptive and not _multiple(out, step):
             raise SpecError(f"{S}.output_step", f"{out:g} s is not a multiple of the step {step:g} s")
         if not _multiple(duration, out):
@@ -346,8 +359,22 @@ class Scenario:
         if self.disturbances and not adaptive and not _multiple(ts, step):
             raise SpecError("disturbance.sample_time", f"{ts:g} s is not a multiple of the step {step:g} s")
         object.__setattr__(self, "disturbance_sample_time", ts)
+        if self.coordinates not in COORDINATES:
+            raise SpecError(f"{S}.coordinates", f"expected one of {', '.join(COORDINATES)}, got {self.coordinates!r}")
+        if self.coordinates == "errors" and not adaptive:
+            raise SpecError(f"{S}.coordinates", f"error coordinates need method = \"dop853-adaptive\", got {self.method!r}")
+        if self.coordinates == "errors" and self.disturbances:
+            raise SpecError(f"{S}.coordinates", "error coordinates do not take disturbances (they act on global "
+                                                "poses); use coordinates = \"global\" or \"auto\"")
 
     # -- derived quantities --
+    @property
+    def integration_coordinates(self) -> str:
+        """``"errors"`` or ``"global"``: what the run integrates (``coordinates`` resolved, :data:`COORDINATES`)."""
+        if self.coordinates == "auto":
+            return "errors" if self.method in ADAPTIVE_METHODS and not self.disturbances else "global"
+        return self.coordinates
+
     @property
     def n(self) -> int:
         """Number of robots."""
@@ -384,7 +411,8 @@ class Scenario:
                             "signals": [{"robot": d.robot, "channel": d.channel, "kind": d.kind, "std": d.std,
                                          "bound": d.bound, "value": d.value} for d in self.disturbances]},
             "integrator": {"method": self.method, "step": self.step, "output_step": self.output_step,
-                           **({"rtol": self.rtol, "atol": self.atol} if self.method in ADAPTIVE_METHODS else {})},
+                           **({"rtol": self.rtol, "atol": self.atol, "coordinates": self.integration_coordinates}
+                              if self.method in ADAPTIVE_METHODS else {})},
             "formation_tolerance": self.formation_tolerance, "steady_window": self.steady_window,
         }
 
@@ -447,9 +475,12 @@ def chain(n: int, model: str = DEFAULT_MODEL, duration: float = 120.0, *, seed: 
 
     The paper's reference (15, 3) and gains (dynamic: c3 = 12 for R1 and 17 for the
     others, c4 = 5, c5 = c6 = 10, m = j = 1); no schedule switch, no disturbance.
-    Integrated with ``"dop853-adaptive"`` (rtol 1e-8, atol 1e-10, largest step 0.05 s):
-    a long chain has a short fast transient that a fixed step must resolve for the
-    whole run.
+    Integrated with ``"dop853-adaptive"`` in error coordinates (rtol
+    :data:`~formation_verify.defaults.ADAPTIVE_RTOL`, atol :data:`~formation_verify.defaults.ADAPTIVE_ATOL`,
+    largest step :data:`~formation_verify.defaults.ADAPTIVE_MAX_STEP`, outputs every 0.05 s from the
+    dense output): a long chain has a short fast transient that a fixed step must resolve for the
+    whole run, and once the errors have converged the error dynamics allow long steps while the
+    global poses keep turning with the reference.
     """
     n = _int(n, "robots", 1)
     base = paper_spec(model)
@@ -483,8 +514,9 @@ def scenario_from_spec(spec: Spec, *, name: str | None = None) -> Scenario:
     for key in ("duration", "step", "output_step", "rtol", "atol", "formation_tolerance", "steady_window"):
         if key in sim:
             kw[key] = _float(sim[key], f"simulation.{key}")
-    if "method" in sim:
-        kw["method"] = sim["method"] if isinstance(sim["method"], str) else repr(sim["method"])
+    for key in ("method", "coordinates"):
+        if key in sim:
+            kw[key] = sim[key] if isinstance(sim[key], str) else repr(sim[key])
     r0 = _rows([sim["r0_pose"]], 1, 3, "simulation.r0_pose")[0] if "r0_pose" in sim else (0.0, 0.0, 0.0)
     seed = _int(sim.get("seed", 0), "simulation.seed", 0)
     if "initial_poses" in sim:

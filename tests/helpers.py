@@ -40,3 +40,13 @@ def install_from_copy(root, tmp_path):
     subprocess.run([str(py), "-m", "pip", "install", "--no-deps", "-q", str(src)], check=True, capture_output=True)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     return venv, py, env
+
+
+def needs_compiler(test):
+    """Skip ``test`` (with the reason) where no C compiler is found (``$CC``, gcc or cc on PATH): it compiles C
+    itself (custom integrator coefficients, the build cache, the C export); simulations fall back without one."""
+    import pytest
+
+    from formation_verify.numeric.build import find_compiler
+    return pytest.mark.skipif(find_compiler() is None,
+                              reason="no C compiler ($CC, gcc or cc on PATH): this test compiles C")(test)

@@ -13,6 +13,7 @@ from formation_verify import numeric as N
 from formation_verify import scenarios as S
 from formation_verify.simulation import monte_carlo, simulate
 from formation_verify.simulation.run import _parameters, _segments, initial_state as _initial_state
+from helpers import needs_compiler
 
 
 def _rhs_numpy(sc):
@@ -71,6 +72,7 @@ def test_tighter_tolerance_is_more_accurate_and_takes_more_steps(chain20):
     assert tight.integrator["steps"] > loose.integrator["steps"]
 
 
+@needs_compiler
 def test_broken_error_estimator_is_detected(chain20):
     """Deliberately broken: the error forced to 0, so every step is accepted at the largest step."""
     sc, grid, ref = chain20
@@ -149,6 +151,7 @@ def _chain_rhs(sc):
     return N.formation_rhs(tuple(sc.spec.formation.leaders), "kinematic", v0=15, w0=3, disturbance=True).expand()
 
 
+@needs_compiler
 @pytest.mark.parametrize("rtol", [1e-6, 1e-9])
 def test_dense_output_matches_tight_reference_at_output_times(chain20, rtol):
     sc, grid, ref = chain20
@@ -165,6 +168,7 @@ def test_dense_output_matches_tight_reference_at_output_times(chain20, rtol):
     assert err < 20 * np.max(np.abs(X - ref)) + 10 * rtol
 
 
+@needs_compiler
 def test_broken_interpolant_is_detected(chain20):
     """Deliberately broken: one coefficient of DOP853's interpolant (D[0, 0]) off by 1 %."""
     sc, grid, ref = chain20
@@ -184,6 +188,7 @@ def test_broken_interpolant_is_detected(chain20):
     np.testing.assert_array_equal(Xg[:, -1], Xb[:, -1])
 
 
+@needs_compiler
 def test_events_end_a_step_exactly():
     """A run across a switch equals, bit for bit, two runs split at the switch: a step ends at the
     event and the integrator restarts there (only plain output times are interpolated)."""

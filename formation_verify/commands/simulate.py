@@ -128,6 +128,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="never show a progress bar")
     parser.add_argument("--estimate-error", action="store_true",
                         help="repeat with half the step and report the integration error estimate")
+    parser.add_argument("--quantities", default=None, metavar="LIST",
+                        help="comma-separated arrays to store in trajectory.npz, out of states, errors, commands, "
+                             "velocities, disturbance, offsets (default: all; errors are always needed)")
+    parser.add_argument("--float32", action="store_true",
+                        help="store the arrays as float32 (half the size; the integration is float64 either way)")
+    parser.add_argument("--memory-budget", type=float, default=None, metavar="GIB",
+                        help="refuse (exit 2) a run whose output would need more than GIB GiB (default: "
+                             "defaults.SIMULATION_MEMORY_BUDGET, 4 GiB), or more than the memory available now")
+    parser.add_argument("--no-compress", action="store_true",
+                        help="write trajectory.npz uncompressed (faster for large runs)")
 
 
 def scenario_from_args(args: argparse.Namespace):
@@ -162,21 +172,50 @@ def scenario_from_args(args: argparse.Namespace):
     return sc
 
 
+def _quantities(args: argparse.Namespace, plot: bool) -> tuple[str, ...] | None:
+    """The ``--quantities`` list, validated (errors always; the plots need states and velocities)."""
+    from formation_verify.simulation.trajectory import QUANTITIES
+    if args.quantities is None:
+        return None
+    names = tuple(q.strip() for q in args.quantities.split(",") if q.strip())
+    unknown = [q for q in names if q not in QUANTITIES]
+    if unknown:
+        raise SpecError("--quantities", f"unknown {', '.join(unknown)}; expected names out of {', '.join(QUANTITIES)}")
+    if "errors" not in names:
+        raise SpecError("--quantities", "must include errors (the summary is computed from them)")
+    missing = [q for q in ("states", "velocities") if q not in names]
+    if plot and missing:
+        raise SpecError("--quantities", f"the plots need {' and '.join(missing)}; add them or use --no-plots")
+    return names
+
+
 def run(args: argparse.Namespace) -> int:
+    from formation_verify.defaults import PLOT_MAX_ROBOTS
     from formation_verify.report import plots
-    from formation_verify.simulation import save_npz, save_summary, simulate, summarize
+    from formation_verify.simulation import check_memory, save_npz, save_summary, simulate, summarize
     scenario = scenario_from_args(args)
+    plot = not args.no_plots
+    if plot and scenario.n > PLOT_MAX_ROBOTS:
+        plot = False
+        sys.stderr.write(f"formation-verify: note: no plots for {scenario.n} robots (more than {PLOT_MAX_ROBOTS}; "
+                         f"they draw one line per robot); the data are in trajectory.npz\n")
+    quantities = _quantities(args, plot)
+    dtype = "float32" if args.float32 else "float64"
+    if args.memory_budget is not None and not (math.isfinite(args.memory_budget) and args.memory_budget > 0):
+        raise SpecError("--memory-budget", f"expected a positive number of GiB, got {args.memory_budget!r}")
+    budget = None if args.memory_budget is None else args.memory_budget * 2**30
+    check_memory(scenario, quantities, dtype, budget, estimate_error=args.estimate_error)  # before any work
     with atomic_output_dir(args.out, args.force) as tmp:
-        traj = simulate(scenario, estimate_error=args.estimate_error,
-                        progress=False if args.no_progress else None)
+        traj = simulate(scenario, estimate_error=args.estimate_error, progress=False if args.no_progress else None,
+                        quantities=quantities, dtype=dtype, memory_budget=budget)
         summary = summarize(traj)
-        save_npz(traj, tmp / "trajectory.npz")
+        save_npz(traj, tmp / "trajectory.npz", compress=not args.no_compress)
         save_summary(summary, tmp / "summary.json", tmp / "summary.csv")
-        if not args.no_plots:
+        if plot:
             plots.plot_overview(traj, tmp / "errors.png", title=scenario.name)
             split = scenario.switches[0].time if scenario.switches else None
             plots.plot_paths(traj, tmp / "paths.png", split=split)
-    _print_summary(summary, args.out, plots=not args.no_plots)
+    _print_summary(summary, args.out, plots=plot)
     return 0
 
 
@@ -198,7 +237,8 @@ def _print_summary(summary: dict, out: str, *, plots: bool = True) -> None:
         lines.append("  robot  steady |e_x|    |e_y|      |e_th|     peak |v|   peak |w|")
         for r in summary["robots"]:
             ss = r["steady_state_error"][-1]
+            pv = r.get("peak_velocity", {"v": math.nan, "w": math.nan})
             lines.append(f"  R{r['robot']:<5d} {ss['x']:.3e}  {ss['y']:.3e}  {ss['th']:.3e}  "
-                         f"{r['peak_velocity']['v']:8.3f}   {r['peak_velocity']['w']:8.3f}")
+                         f"{pv['v']:8.3f}   {pv['w']:8.3f}")
     lines.append(f"  wrote {out}/trajectory.npz, summary.json, summary.csv" + (", errors.png and paths.png" if plots else ""))
     sys.stdout.write("\n".join(lines) + "\n")

@@ -31,6 +31,7 @@ output (3 extra stages per step that contains an output time; SciPy's interpolan
 from __future__ import annotations
 
 import ctypes
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -38,16 +39,19 @@ from typing import Any, Sequence
 
 import casadi as ca
 import numpy as np
+from scipy.integrate import solve_ivp
 
 from formation_verify.defaults import EXPAND_UP_TO, MAX_ADAPTIVE_STEPS
 from formation_verify.errors import FormationVerifyError
 from formation_verify.expr import parse_expression
-from formation_verify.numeric.build import c_source, default_flags, generate_c, shared_library
+from formation_verify.numeric.build import (NoCompilerError, c_source, default_flags, generate_c, note_no_compiler,
+                                            shared_library)
 from formation_verify.numeric.compose import ModelLike, formation_rhs
 from formation_verify.numeric.model_view import NumericModel, numeric_model
 from formation_verify.numeric.runge_kutta import method_coefficients
 
-__all__ = ["DRIVER_FILE", "AdaptiveKernel", "compile_adaptive", "closed_loop_kernel", "STATUS", "STATS_NAMES"]
+__all__ = ["DRIVER_FILE", "AdaptiveKernel", "ScipyKernel", "compile_adaptive", "adaptive_kernel", "closed_loop_kernel",
+           "STATUS", "STATS_NAMES"]
 
 #: The driver's C source, a file of the package (``formation_verify/numeric/c/``).
 DRIVER_FILE = "adaptive_driver.c"
@@ -131,6 +135,79 @@ class AdaptiveKernel:
         return (X.T if out is None else out), h.value, dict(zip(STATS_NAMES, map(float, stats)))
 
 
+class ScipyKernel:
+    """:class:`AdaptiveKernel` without a C compiler: scipy's ``DOP853`` on CasADi's own evaluation of the rhs.
+
+    Same method (DOP853 with its embedded error estimate and 7th-order dense output), same
+    tolerances, largest step and events (a restart at every change of the parameters or the
+    disturbance and at the end; other output times from the dense output); scipy's step-size
+    controller instead of the C driver's (the same Hairer-Norsett-Wanner controller in scipy's
+    implementation), so results agree to the tolerances, not bit for bit.  ``rejected_steps``
+    is reported as -1 (scipy does not count them)."""
+
+    def __init__(self, rhs: ca.Function):
+        self.rhs = rhs
+        self.nx, self.npar, self.nd = rhs.numel_in(1), rhs.numel_in(2), rhs.numel_in(3)
+        self.dense = True
+
+    def run(self, t0: float, x0: np.ndarray, seg_end: np.ndarray, seg_p: np.ndarray, seg_d: np.ndarray,
+            seg_rec: np.ndarray, P: np.ndarray, D: np.ndarray, *, rtol: float, atol: float, h0: float,
+            hmax: float, max_steps: int = MAX_ADAPTIVE_STEPS, dense: bool | None = None, out: np.ndarray | None = None
+            ) -> tuple[np.ndarray, float, dict[str, float]]:
+        """As :meth:`AdaptiveKernel.run`."""
+        seg_end = np.asarray(seg_end, float)
+        seg_p, seg_d, seg_rec = (np.asarray(a, np.int64) for a in (seg_p, seg_d, seg_rec))
+        S = len(seg_end)
+        event = np.ones(S, dtype=bool)
+        event[:-1] = (seg_p[1:] != seg_p[:-1]) | (seg_d[1:] != seg_d[:-1])
+        R = int(np.count_nonzero(seg_rec))
+        X = np.zeros((self.nx, R)) if out is None else out
+        t, x, col, h = float(t0), np.asarray(x0, float).copy(), 0, float(h0)
+        stats = dict.fromkeys(STATS_NAMES, 0.0)
+        stats["min_step"], stats["rejected_steps"] = math.inf, -1.0
+        s = 0
+        for e in np.flatnonzero(event):
+            p = np.asarray(P[:, seg_p[s]], float)
+            d = np.asarray(D[:, seg_d[s]], float) if self.nd else np.zeros(0)
+            tend = float(seg_end[e])
+            rec_t = seg_end[s:e + 1][seg_rec[s:e + 1] != 0]
+            if tend > t:
+                f = self.rhs
+                sol = solve_ivp(lambda tt, xx: np.asarray(f(tt, xx, p, d)[0] if f.n_out() > 1 else f(tt, xx, p, d),
+                                                          float).ravel(),
+                                (t, tend), x, method="DOP853", rtol=rtol, atol=atol, max_step=hmax,
+                                first_step=min(h, hmax, tend - t), dense_output=True)
+                if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
+                    raise FormationVerifyError(f"adaptive integration failed: {sol.message}")
+                steps = np.diff(sol.sol.ts)
+                stats["accepted_steps"] += len(steps)
+                stats["rhs_evaluations"] += sol.nfev
+                stats["min_step"] = min(stats["min_step"], float(steps.min()))
+                stats["max_step_taken"] = max(stats["max_step_taken"], float(steps.max()))
+                stats["last_step"] = h = float(steps[-1])
+                if len(rec_t):
+                    X[:, col:col + len(rec_t)] = sol.sol(rec_t)
+                    X[:, col + len(rec_t) - 1] = sol.y[:, -1] if rec_t[-1] == tend else X[:, col + len(rec_t) - 1]
+                    stats["interpolated_outputs"] += len(rec_t) - int(rec_t[-1] == tend)
+                x, t = sol.y[:, -1].copy(), tend
+            elif len(rec_t):
+                X[:, col:col + len(rec_t)] = x[:, None]
+            col += len(rec_t)
+            stats["segments"] += e + 1 - s
+            s = e + 1
+        return X, h, stats
+
+
+def adaptive_kernel(rhs: ca.Function, method: str = "dop853-adaptive") -> "AdaptiveKernel | ScipyKernel":
+    """:func:`compile_adaptive` of ``rhs``, or without a C compiler (and no cached library) a
+    :class:`ScipyKernel` on CasADi's evaluation of ``rhs`` (one note on stderr)."""
+    try:
+        return compile_adaptive(rhs, method=method)
+    except NoCompilerError:
+        note_no_compiler()
+        return ScipyKernel(rhs)
+
+
 _LOADED: dict[str, AdaptiveKernel] = {}
 
 
@@ -183,4 +260,6 @@ def _closed_loop_kernel(leaders: tuple[int, ...], model: NumericModel, v0: str, 
     rhs = formation_rhs(leaders, model, v0=v0e, w0=w0e, disturbance=True, controls=False)
     if len(leaders) <= expand_up_to:
         rhs = rhs.expand()
-    return compile_adaptive(rhs, method=method, **({} if flags is None else {"flags": flags}))
+    if flags is None:
+        return adaptive_kernel(rhs, method)
+    return compile_adaptive(rhs, method=method, flags=flags)

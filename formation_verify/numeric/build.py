@@ -58,7 +58,38 @@ from formation_verify import __version__
 from formation_verify.errors import FormationVerifyError, SpecError
 
 __all__ = ["cache_dir", "cache_problem", "abi_key", "library_suffix", "verify_library", "default_flags", "c_source",
-           "generate_c", "shared_library", "CompiledFunction", "compile_function"]
+           "generate_c", "shared_library", "CompiledFunction", "compile_function", "NoCompilerError", "find_compiler",
+           "note_no_compiler", "EvaluatedFunction", "NO_COMPILER_NOTE"]
+
+#: The one line printed on stderr (once per process) when a run falls back to CasADi's own evaluation.
+NO_COMPILER_NOTE = ("formation-verify: note: no C compiler found (gcc/cc on PATH, or $CC); simulating with "
+                    "CasADi's own evaluation and scipy's DOP853 instead of compiled code (same equations, slower)")
+_NOTED: list[bool] = []
+
+
+class NoCompilerError(SpecError):
+    """No C compiler: neither ``$CC`` (when set) nor ``gcc``/``cc`` on PATH is an executable (key ``CC``)."""
+
+    def __init__(self) -> None:
+        cc = os.environ.get("CC")
+        super().__init__("CC", f"$CC = {cc!r} is not an executable C compiler" if cc else
+                         "no C compiler (gcc/cc) found; install gcc or set CC to a C compiler")
+
+
+def find_compiler() -> str | None:
+    """The C compiler to use: ``$CC`` if set (a name on PATH or a path; ``None`` if it is not executable),
+    else ``gcc`` or ``cc`` on PATH, else ``None``."""
+    cc = os.environ.get("CC")
+    if cc:
+        return shutil.which(cc)
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def note_no_compiler() -> None:
+    """Print :data:`NO_COMPILER_NOTE` on stderr, once per process."""
+    if not _NOTED:
+        _NOTED.append(True)
+        print(NO_COMPILER_NOTE, file=sys.stderr)
 
 #: Options of CasADi's C code generator for every compiled artefact.
 _CODEGEN_OPTIONS = {"casadi_real": "double", "casadi_int": "long long int"}
@@ -248,8 +279,8 @@ def shared_library(stem: str, sources: Sequence[tuple[str, str]], flags: Sequenc
 
     Raises
     ------
-    SpecError
-        When no C compiler is found (key ``CC``).
+    NoCompilerError
+        When the library is not cached and no C compiler is found (:func:`find_compiler`; key ``CC``).
     FormationVerifyError
         When compilation fails.
     """
@@ -259,9 +290,9 @@ def shared_library(stem: str, sources: Sequence[tuple[str, str]], flags: Sequenc
     library = cache / f"{stem}_{key}{library_suffix()}"
     if verify_library(library):
         return library, key
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    cc = find_compiler()
     if cc is None:
-        raise SpecError("CC", "no C compiler (gcc/cc) found; install gcc or set CC to a C compiler")
+        raise NoCompilerError()
     tmp = Path(tempfile.mkdtemp(prefix="formation-verify-build-"))
     keep = False
     try:
@@ -353,18 +384,40 @@ class CompiledFunction:
 
 
 
+class EvaluatedFunction:
+    """A CasADi Function evaluated by CasADi itself, with the call interface of :class:`CompiledFunction`.
+
+    What :func:`compile_function` returns when no C compiler is found (slower, same numbers up
+    to rounding).  ``external`` is the Function itself (``map(..., "thread", k)`` works on it)."""
+
+    def __init__(self, function: ca.Function):
+        self.function = self.external = function
+        self.library = None
+
+    def __call__(self, *args: Any) -> list[Any]:
+        """Evaluate on array-likes of the input shapes; returns a list of (Fortran-ordered) output arrays."""
+        if len(args) != self.function.n_in():
+            raise TypeError(f"{self.function.name()} takes {self.function.n_in()} inputs, got {len(args)}")
+        ins = [ca.DM(np.asarray(a, dtype=float).reshape(self.function.size_in(k), order="F"))
+               for k, a in enumerate(args)]
+        return [np.asfortranarray(np.array(o, dtype=float).reshape(self.function.size_out(k)))
+                for k, o in enumerate(self.function.call(ins))]
+
+
 _COMPILED: dict[str, CompiledFunction] = {}
 
 
-def compile_function(function: ca.Function, *, flags: Sequence[str] = ("-O2",)) -> CompiledFunction:
+def compile_function(function: ca.Function, *, flags: Sequence[str] = ("-O2",)) -> CompiledFunction | EvaluatedFunction:
     """Generate C for ``function`` (CasADi's code generator), compile it with gcc, load it.
 
     Cached by :func:`shared_library` (and in memory); non-dense outputs are densified first.
+    Without a C compiler (and no cached library) the Function is evaluated by CasADi instead
+    (:class:`EvaluatedFunction`, one note on stderr: :func:`note_no_compiler`).
 
     Raises
     ------
     FormationVerifyError
-        When no C compiler is found or compilation fails.
+        When compilation fails.
     """
     if not all(function.sparsity_out(i).is_dense() for i in range(function.n_out())):
         ins = [ca.MX.sym(function.name_in(i), function.sparsity_in(i)) for i in range(function.n_in())]
@@ -375,7 +428,11 @@ def compile_function(function: ca.Function, *, flags: Sequence[str] = ("-O2",)) 
     key = hashlib.sha256((source + " ".join(flags)).encode()).hexdigest()[:24]
     if key in _COMPILED:
         return _COMPILED[key]
-    library, _ = shared_library(name, [(f"{name}.c", source)], flags)
+    try:
+        library, _ = shared_library(name, [(f"{name}.c", source)], flags)
+    except NoCompilerError:
+        note_no_compiler()
+        return EvaluatedFunction(function)
     compiled = CompiledFunction(function, library)
     _COMPILED[key] = compiled
     return compiled

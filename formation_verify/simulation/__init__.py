@@ -10,10 +10,13 @@ from __future__ import annotations
 
 from formation_verify.simulation.io import NPZ_LAYOUT, save_npz, save_summary, summary_rows
 from formation_verify.simulation.monte_carlo import MonteCarloResult, monte_carlo
-from formation_verify.simulation.run import disturbance_samples, simulate
-from formation_verify.simulation.trajectory import Trajectory, formation_times, summarize
+from formation_verify.simulation.run import (available_memory, check_memory, disturbance_samples, memory_estimate,
+                                             simulate)
+from formation_verify.simulation.trajectory import (DTYPES, QUANTITIES, QuantityNotStored, Trajectory, formation_times,
+                                                    summarize)
 
 __all__ = [
     "Trajectory", "MonteCarloResult", "simulate", "monte_carlo", "disturbance_samples", "formation_times",
-    "summarize", "NPZ_LAYOUT", "save_npz", "summary_rows", "save_summary",
+    "summarize", "NPZ_LAYOUT", "save_npz", "summary_rows", "save_summary", "memory_estimate", "check_memory",
+    "available_memory", "QUANTITIES", "DTYPES", "QuantityNotStored",
 ]

@@ -29,14 +29,14 @@ NPZ_LAYOUT = {
 }
 
 
-def save_npz(traj: Trajectory, path: Any) -> None:
-    """Write the trajectory as a compressed npz with the arrays of :data:`NPZ_LAYOUT`."""
+def save_npz(traj: Trajectory, path: Any, *, compress: bool = True) -> None:
+    """Write the trajectory as an npz (compressed unless ``compress`` is false) with the arrays of
+    :data:`NPZ_LAYOUT` that the trajectory stores (``traj.stored``), in its dtype."""
     model = traj.scenario.model
-    np.savez_compressed(path, t=traj.t, states=traj.states, errors=traj.errors, commands=traj.commands,
-                        velocities=traj.velocities, disturbance=traj.disturbance, offsets=traj.offsets,
-                        leaders=np.array(traj.scenario.spec.formation.leaders),
-                        state_names=np.array(state_names(model)),
-                        channels=np.array(disturbance_channels(model)), model=np.array(model))
+    arrays = {q: getattr(traj, q) for q in traj.stored}
+    (np.savez_compressed if compress else np.savez)(
+        path, t=traj.t, **arrays, leaders=np.array(traj.scenario.spec.formation.leaders),
+        state_names=np.array(state_names(model)), channels=np.array(disturbance_channels(model)), model=np.array(model))
 
 
 def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
@@ -48,7 +48,7 @@ def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
                    "formation_time": r["formation_time"][k]}
             row.update({f"peak_e_{c}": v for c, v in r["peak_error"].items()})
             row.update({f"steady_e_{c}": v for c, v in r["steady_state_error"][k].items()})
-            row.update({f"peak_{c}": v for c, v in r["peak_velocity"].items()})
+            row.update({f"peak_{c}": v for c, v in r.get("peak_velocity", {}).items()})
             row.update({f"peak_{c}": v for c, v in r.get("peak_force", {}).items()})
             rows.append(row)
     return rows

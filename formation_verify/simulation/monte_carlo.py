@@ -14,7 +14,7 @@ from formation_verify.numeric.model_view import numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS
 from formation_verify.scenarios import Scenario
 from formation_verify.simulation.run import (fixed_step_kernel, initial_state, progress_bar, record_columns,
-                                             record_grid, run_adaptive)
+                                             record_grid, run_adaptive_observed)
 from formation_verify.simulation.trajectory import formation_times, split_observations
 
 __all__ = ["MonteCarloResult", "monte_carlo"]
@@ -139,7 +139,7 @@ def _monte_carlo_adaptive(sc: Scenario, poses: np.ndarray, threads: int, progres
     tolerances and largest step as :func:`simulate`) per sample, ``threads`` samples at a time
     (the compiled code releases the GIL).  Returns the observations (N, ny, T) and final states."""
     def one(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        Z, Y, _, _ = run_adaptive(sc, initial_state(sc, pose), progress=False)
+        Z, Y, _, _ = run_adaptive_observed(sc, initial_state(sc, pose), progress=False)
         return Y, Z[1:, -1]
 
     first = one(poses[0])  # compiles (or loads) the kernels once, before the threads start

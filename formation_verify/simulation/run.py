@@ -19,8 +19,10 @@ with the tolerances divided by :data:`~formation_verify.defaults.ADAPTIVE_ESTIMA
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from typing import Any
 
@@ -28,22 +30,26 @@ import casadi as ca
 import numpy as np
 from tqdm import tqdm
 
-from formation_verify.defaults import (ADAPTIVE_ESTIMATE_FACTOR, EXPAND_UP_TO, GRID_TOL, OBSERVE_CHUNK,
-                                       OUTPUT_GRID_TOL)
+from formation_verify.defaults import (ADAPTIVE_ESTIMATE_FACTOR, ADAPTIVE_FIRST_STEP, EXPAND_UP_TO, GRID_TOL, OBSERVE_CHUNK,
+                                       OUTPUT_GRID_TOL, RECONSTRUCT_WIDTH, REFERENCE_TOLERANCE_FACTOR,
+                                       SIMULATION_MEMORY_BUDGET, SIMULATION_THREADS)
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_expression
-from formation_verify.numeric.adaptive import closed_loop_kernel
+from formation_verify.numeric.adaptive import adaptive_kernel, closed_loop_kernel
 from formation_verify.numeric.build import CompiledFunction, compile_function, default_flags
 from formation_verify.numeric.compose import (disturbance_channels, formation_observation, formation_outputs,
                                               formation_rhs, parameter_names, state_names)
+from formation_verify.numeric.error_coordinates import (error_state_size, errors_from_formation, formation_error_rhs,
+                                                        formation_from_errors, formation_from_errors_wide,
+                                                        reference_rhs)
 from formation_verify.numeric.model_view import NumericModel, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS, runge_kutta_step
 from formation_verify.numeric.translate import to_casadi
 from formation_verify.scenarios import Scenario
-from formation_verify.simulation.trajectory import Trajectory, split_observations
+from formation_verify.simulation.trajectory import DTYPES, QUANTITIES, Trajectory, split_observations
 from formation_verify.symbolic.symbols import t as T_SYMBOL
 
-__all__ = ["simulate", "disturbance_samples", "initial_state"]
+__all__ = ["simulate", "disturbance_samples", "initial_state", "memory_estimate", "check_memory", "available_memory"]
 
 
 def _velocities(m: NumericModel, x: Any, u: Any, n: int) -> Any:
@@ -312,7 +318,7 @@ def run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = 
     Z = np.empty((z0.size, M + 1), order="F")  # [t; x] at the output times; the driver writes into it
     Z[0] = tgrid
     Z[1:, 0] = z0[1:]
-    t, x, h, col = 0.0, z0[1:].copy(), sc.step, 1
+    t, x, h, col = 0.0, z0[1:].copy(), min(sc.step, ADAPTIVE_FIRST_STEP), 1
     stats: dict[str, float] = {}
     with progress_bar(J, progress, sc.name) as bar:
         for a, b in zip(bounds[:-1], bounds[1:]):
@@ -322,15 +328,7 @@ def run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = 
             X, h, st = kernel.run(t, x, seg_end[a:b], seg_p[a:b], seg_d[a:b], rec[a:b], P, D, rtol=rtol, atol=atol,
                                   h0=h, hmax=sc.step, out=Z[1:, col:col + R])
             col += R
-            for key, v in st.items():
-                if key in ("min_step",):
-                    stats[key] = min(stats.get(key, math.inf), v)
-                elif key in ("max_step_taken",):
-                    stats[key] = max(stats.get(key, 0.0), v)
-                elif key == "last_step":
-                    stats[key] = v
-                else:
-                    stats[key] = stats.get(key, 0.0) + v
+            _add_stats(stats, st)
             t = float(seg_end[b - 1])
             x = X[:, -1] if X.shape[1] else x
             bar.update(1)
@@ -346,41 +344,219 @@ def run_adaptive(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = 
 
 
 
-def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool | None = None) -> Trajectory:
-    """Integrate a scenario: the closed loop (1)+(15) or (22)+(26) in global coordinates.
+def _add_stats(stats: dict[str, float], st: dict[str, float]) -> None:
+    """Accumulate one driver call's statistics into ``stats``."""
+    for key, v in st.items():
+        if key == "min_step":
+            stats[key] = min(stats.get(key, math.inf), v)
+        elif key == "max_step_taken":
+            stats[key] = max(stats.get(key, 0.0), v)
+        elif key == "last_step":
+            stats[key] = v
+        else:
+            stats[key] = stats.get(key, 0.0) + v
+
+
+# -- adaptive integration in error coordinates ---------------------------------------------------
+@lru_cache(maxsize=32)
+def _error_kernels(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: str, method: str) -> tuple[Any, Any]:
+    """The adaptive kernels of the robots' errors (:func:`~formation_verify.numeric.error_coordinates.formation_error_rhs`)
+    and of R0's pose (:func:`~formation_verify.numeric.error_coordinates.reference_rhs`)."""
+    v0e, w0e = parse_expression(v0, key="reference.v0"), parse_expression(w0, key="reference.w0")
+    rhs = formation_error_rhs(leaders, model, v0=v0e, w0=w0e)
+    if len(leaders) <= EXPAND_UP_TO:
+        rhs = rhs.expand()
+    return adaptive_kernel(rhs, method), adaptive_kernel(reference_rhs(v0=v0e, w0=w0e).expand(), method)
+
+
+@lru_cache(maxsize=32)
+def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int) -> Any:
+    """:func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide`, compiled."""
+    return compile_function(formation_from_errors_wide(leaders, model, width), flags=default_flags())
+
+
+def _from_errors(scenario: Scenario, R0: np.ndarray, V: np.ndarray, E: np.ndarray, phase: np.ndarray, P: np.ndarray,
+                 out: np.ndarray) -> None:
+    """Global states (into ``out``, nx x T) from R0's poses, the reference velocities and the errors at T times,
+    column k with the parameters ``P[:, phase[k]]``; one compiled call per phase and block of
+    :data:`~formation_verify.defaults.RECONSTRUCT_WIDTH` times."""
+    model = numeric_model(scenario.model)
+    n, ne, ns = scenario.n, error_state_size(model), len(state_names(model))
+    T = E.shape[1]
+    C = max(1, min(RECONSTRUCT_WIDTH, T))
+    rec = _reconstructor(tuple(scenario.spec.formation.leaders), model, C)
+    out[:3] = R0
+
+    def block(k: int, cols: np.ndarray) -> None:
+        lo, hi = int(cols[0]), int(cols[-1]) + 1
+        p = np.asfortranarray(P[:, k])
+        if hi - lo == C:  # contiguous columns: views, no copies
+            out[3:, lo:hi] = rec(R0[:, lo:hi], V[:, lo:hi], E[:, lo:hi], p)[0]
+        else:
+            sel = np.concatenate([cols, np.full(C - len(cols), cols[-1])])
+            out[3:, cols] = rec(R0[:, sel], V[:, sel], E[:, sel], p)[0][:, :len(cols)]
+
+    jobs = []
+    for k in np.unique(phase):
+        idx = np.flatnonzero(phase == k)  # contiguous: phases are intervals of output times
+        starts = list(range(0, len(idx), C))
+        if len(idx) >= C and len(idx) % C:  # the last block ends at the phase's end (overlapping the previous)
+            starts[-1] = len(idx) - C
+        jobs += [(k, idx[a:a + C]) for a in starts]
+    threads = min(SIMULATION_THREADS, os.cpu_count() or 1, len(jobs))
+    if threads > 1:  # the compiled calls release the GIL; the blocks write disjoint columns
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            list(pool.map(lambda job: block(*job), jobs))
+    else:
+        for job in jobs:
+            block(*job)
+
+
+def run_error_coordinates(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = None,
+                          rtol: float | None = None, atol: float | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, dict[str, float], tuple[np.ndarray, np.ndarray]]:
+    """:func:`run_adaptive` in error coordinates (:mod:`formation_verify.numeric.error_coordinates`).
+
+    The robots' errors are integrated by the adaptive DOP853 (pair error dynamics (16)/(27) along the
+    tree, driven by v0(t), w0(t)), R0's pose on its own with rtol and atol divided by
+    :data:`~formation_verify.defaults.REFERENCE_TOLERANCE_FACTOR`; both interpolate the output times
+    with the dense output.  At a schedule switch the global state is reconstructed and its errors
+    with the new offsets are the restart state.  The global states at the output times are
+    reconstructed algebraically (the inverse of (13)/(2), (24)).  Returns as :func:`run_adaptive`,
+    with the integrated errors (error state, robot-major; n_e n x (M+1)) in place of the observations."""
+    sc = scenario
+    rtol = sc.rtol if rtol is None else rtol
+    atol = sc.atol if atol is None else atol
+    ref = sc.spec.reference
+    leaders = tuple(sc.spec.formation.leaders)
+    model = numeric_model(sc.model)
+    kernel, ref_kernel = _error_kernels(leaders, model, ref.v0, ref.w0, sc.method)
+    M = int(round(sc.duration / sc.output_step))
+    tgrid = np.arange(M + 1) * sc.output_step
+    P = np.asfortranarray(np.column_stack(_parameters(sc)))
+    tol = GRID_TOL * max(1.0, sc.duration)
+    phase = np.zeros(M + 1, dtype=int)  # right-continuous: the sample at a switch uses the new offsets
+    for k, sw in enumerate(sc.switches, start=1):
+        phase[tgrid >= sw.time - tol] = k
+    cut = [0] + [int(round(sw.time / sc.output_step)) for sw in sc.switches] + [M]
+    hmax, h0 = sc.step, min(sc.step, ADAPTIVE_FIRST_STEP)
+    none = np.zeros((1, 1), order="F")
+    ones = np.ones(M, dtype=np.int64)
+    zeros = np.zeros(M, dtype=np.int64)
+    # R0 alone
+    R0 = np.empty((3, M + 1), order="F")
+    R0[:, 0] = z0[1:4]
+    _, _, ref_stats = ref_kernel.run(0.0, z0[1:4], tgrid[1:], zeros, zeros, ones, np.zeros((0, 1), order="F"), none,
+                                     rtol=rtol / REFERENCE_TOLERANCE_FACTOR, atol=atol / REFERENCE_TOLERANCE_FACTOR,
+                                     h0=h0, hmax=hmax, out=R0[:, 1:])
+    V = np.asfortranarray(np.array(_reference_function(sc).map(M + 1)(tgrid[None, :])))
+    # the robots' errors, phase by phase
+    n, ne = sc.n, error_state_size(model)
+    E = np.empty((ne * n, M + 1), order="F")
+    to_errors = errors_from_formation(leaders, model)
+    from_errors = formation_from_errors(leaders, model)
+    e = np.array(to_errors(z0[1:], V[:, 0], P[:, 0])).ravel()
+    E[:, 0] = e
+    integrated = np.zeros(M + 1, dtype=int)  # the phase whose offsets each column of E refers to
+    stats: dict[str, float] = {}
+    h = h0
+    restarts = []  # (column of a switch, the errors there with the new offsets)
+    with progress_bar(len(cut) - 1, progress, sc.name) as bar:
+        for k, (a, b) in enumerate(zip(cut[:-1], cut[1:])):
+            if b > a:
+                _, h, st = kernel.run(float(tgrid[a]), e, tgrid[a + 1:b + 1], zeros[a:b], zeros[a:b], ones[a:b],
+                                      P[:, k:k + 1], none, rtol=rtol, atol=atol, h0=h, hmax=hmax, out=E[:, a + 1:b + 1])
+                _add_stats(stats, st)
+                integrated[a + 1:b + 1] = k
+            if k + 1 < len(cut) - 1:  # a switch at tgrid[b]: restart from the errors with the new offsets
+                xg = from_errors(R0[:, b], V[:, b], E[:, b], P[:, k])
+                e = np.array(to_errors(ca.vertcat(xg), V[:, b], P[:, k + 1])).ravel()
+                restarts.append((b, e))
+            bar.update(1)
+    # the drivers refuse a non-finite step (a rejection, then a step-size underflow), so a finished run is
+    # finite; the last column is checked as a guard
+    if not (np.all(np.isfinite(E[:, -1])) and np.all(np.isfinite(R0[:, -1]))):
+        raise SpecError("simulation", "the simulation diverged (non-finite state)")
+    Z = np.empty((1 + 3 + len(state_names(model)) * n, M + 1), order="F")
+    Z[0] = tgrid
+    _from_errors(sc, R0, V, E, integrated, P, Z[1:])
+    for b, e in restarts:  # right-continuous: the errors at a switch are those with the new offsets
+        E[:, b] = e
+    stats["reference_steps"] = ref_stats["accepted_steps"]
+    return Z, E, stats, (P, phase)
+
+
+def run_adaptive_observed(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = None,
+                          rtol: float | None = None, atol: float | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, dict[str, float], tuple[np.ndarray, np.ndarray]]:
+    """The adaptive run :func:`simulate` makes (:func:`run_error_coordinates` or :func:`run_adaptive`, by the
+    scenario's ``integration_coordinates``), with the observations: returns as :func:`run_adaptive`."""
+    if scenario.integration_coordinates != "errors":
+        return run_adaptive(scenario, z0, progress=progress, rtol=rtol, atol=atol)
+    Z, _, stats, (P, phase) = run_error_coordinates(scenario, z0, progress=progress, rtol=rtol, atol=atol)
+    return Z, _observe(scenario, Z, phase, P), stats, (P, phase)
+
+
+def _check_quantities(quantities: Any, dtype: Any) -> tuple[tuple[str, ...], str]:
+    if quantities is None:
+        quantities = QUANTITIES
+    if isinstance(quantities, str) or not all(isinstance(q, str) for q in quantities):
+        raise SpecError("quantities", f"expected a sequence of names out of {', '.join(QUANTITIES)}")
+    unknown = [q for q in quantities if q not in QUANTITIES]
+    if unknown:
+        raise SpecError("quantities", f"unknown {', '.join(map(repr, unknown))}; expected names out of "
+                                      f"{', '.join(QUANTITIES)}")
+    if dtype not in DTYPES:
+        raise SpecError("dtype", f"expected one of {', '.join(DTYPES)}, got {dtype!r}")
+    return tuple(q for q in QUANTITIES if q in quantities), str(dtype)
+
+
+def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool | None = None,
+             quantities: Any = None, dtype: str = "float64", memory_budget: float | None = None) -> Trajectory:
+    """Integrate a scenario: the closed loop (1)+(15) or (22)+(26), in global or error coordinates.
 
     Parameters
     ----------
     scenario : Scenario
     estimate_error : bool
-        Also run with half the step and store the Richardson error estimate.
+        Also run with half the step (adaptive: tolerances / 1000) and store the error estimate.
     progress : bool, optional
         Show a tqdm progress bar (default: when stderr is a terminal).
+    quantities : sequence of str, optional
+        The arrays to store (:data:`~formation_verify.simulation.trajectory.QUANTITIES`; default all);
+        errors are always needed by the summary.
+    dtype : {"float64", "float32"}
+        Element type of the stored arrays (the integration is in float64 either way).
+    memory_budget : float, optional
+        Bytes the run may hold (default :data:`~formation_verify.defaults.SIMULATION_MEMORY_BUDGET`); a
+        run whose estimate (:func:`memory_estimate`) exceeds it or the machine's available memory is
+        refused before it starts (SpecError, key ``memory``).
 
     Returns
     -------
     Trajectory
+        Its arrays are built on first access (see :class:`Trajectory`).
     """
     if not isinstance(scenario, Scenario):
         raise SpecError("scenario", f"expected a Scenario, got a {type(scenario).__name__}")
+    quantities, dtype = _check_quantities(quantities, dtype)
+    check_memory(scenario, quantities, dtype, memory_budget, estimate_error=estimate_error)
     start = time.perf_counter()
     z0 = initial_state(scenario)
     adaptive = scenario.method in ADAPTIVE_METHODS
+    in_errors = adaptive and scenario.integration_coordinates == "errors"
+    run_any = run_error_coordinates if in_errors else run_adaptive
+    Y = E = None
     if adaptive:
-        Z, Y, stats, P_out = run_adaptive(scenario, z0, progress=progress)
+        Z, out2, stats, P_out = run_any(scenario, z0, progress=progress)
+        E, Y = (out2, None) if in_errors else (None, out2)
     else:
         Z, Y = run_fixed_step(scenario, scenario.output_step, z0, progress=progress)
     wall = time.perf_counter() - start
     n, model = scenario.n, scenario.model
     k = len(state_names(model))
-    t = np.arange(Z.shape[1]) * scenario.output_step
-    robots = Z[4:].T.reshape(len(t), n, k)
-    r0 = Z[1:4].T
-    if numeric_model(model).velocity_states:  # R0 moves with the reference velocities
-        ref = np.array(_reference_function(scenario).map(len(t))(t[None, :])).T
-        r0 = np.column_stack([r0, ref])
-    states = np.concatenate([r0[:, None, :], robots], axis=1)
-    errors, commands, velocities = split_observations(scenario, Y)
+    T = Z.shape[1]
+    t = np.arange(T) * scenario.output_step
     integ: dict[str, Any] = {"method": scenario.method, "order": RK_METHODS[scenario.method],
                              "step": scenario.step, "output_step": scenario.output_step,
                              "steps": int(round(scenario.duration / scenario.step)), "wall_time": wall}
@@ -394,28 +570,144 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
                                        "scale atol + rtol max(|x|, |x_next|); steps end exactly at every switch "
                                        "and disturbance sample (restart there); other output times are "
                                        "interpolated with DOP853's 7th-order dense output"})
+        integ["coordinates"] = scenario.integration_coordinates
+        if in_errors:
+            integ["reference_steps"] = int(stats["reference_steps"])
+            integ["error_control"] += ("; in error coordinates: the robots' errors (16)/(27) with these tolerances, "
+                                       f"R0's pose on its own with rtol and atol / {REFERENCE_TOLERANCE_FACTOR}, "
+                                       "global poses reconstructed from them by the inverse of (13)/(2)")
+    P_phase, phase = P_out if adaptive else (None, None)
+    if adaptive:
+        observe = _lazy(lambda: _observe(scenario, Z, phase, P_phase))
+    else:
+        observe = lambda: Y  # noqa: E731
     if estimate_error and adaptive:
-        Z2, Y2, _, _ = run_adaptive(scenario, z0, progress=progress, rtol=scenario.rtol / ADAPTIVE_ESTIMATE_FACTOR,
+        Z2, out2b, _, _ = run_any(scenario, z0, progress=progress, rtol=scenario.rtol / ADAPTIVE_ESTIMATE_FACTOR,
                                   atol=scenario.atol / ADAPTIVE_ESTIMATE_FACTOR)
         integ["error_estimate_states"] = float(np.max(np.abs(Z2[1:] - Z[1:])))
-        integ["error_estimate_errors"] = float(np.max(np.abs(Y2[:3 * n] - Y[:3 * n])))
+        e1 = E if in_errors else Y[:3 * n]
+        e2 = out2b if in_errors else out2b[:3 * n]
+        integ["error_estimate_errors"] = float(np.max(np.abs(e2 - e1)))
         integ["error_estimate_method"] = f"difference to a run with rtol and atol / {ADAPTIVE_ESTIMATE_FACTOR}"
+        del Z2, out2b, e2
     elif estimate_error:
         Z2, Y2 = run_fixed_step(scenario, scenario.output_step, z0, progress=progress, h=scenario.step / 2)
         factor = 2 ** integ["order"] / (2 ** integ["order"] - 1)
         integ["error_estimate_states"] = float(np.max(np.abs(Z2[1:] - Z[1:])) * factor)
         integ["error_estimate_errors"] = float(np.max(np.abs(Y2[:3 * n] - Y[:3 * n])) * factor)
+        del Z2, Y2
+
+    def states() -> np.ndarray:
+        X = Z[1:].T  # (T, nx), a view
+        if not numeric_model(model).velocity_states:  # R0's pose and the robots' poses: (T, n+1, 3), a view
+            return X.reshape(T, n + 1, k)
+        out = np.empty((T, n + 1, k), dtype)
+        out[:, 0, :3] = X[:, :3]  # R0 moves with the reference velocities
+        out[:, 0, 3:] = np.array(_reference_function(scenario).map(T)(t[None, :])).T
+        out[:, 1:] = X[:, 3:].reshape(T, n, k)
+        return out
+
+    def errors() -> np.ndarray:
+        if E is not None:  # the integrated errors, (T, n, 3) view
+            return E.T.reshape(T, n, -1)[:, :, :3]
+        return split_observations(scenario, observe())[0]
+
     npar = len(parameter_names(model))
-    if adaptive:
-        P_phase, phase = P_out
-        offsets = P_phase.T.reshape(P_phase.shape[1], n, npar)[:, :, 0:3][phase]
-    else:
-        P = record_columns(scenario, scenario.output_step, 1, len(t))[0]
-        offsets = P.T.reshape(len(t), n, npar)[:, :, 0:3]
-    dist = np.zeros((len(t), n, len(disturbance_channels(model))))
-    if scenario.disturbances:
-        index = np.floor(t / scenario.disturbance_sample_time + GRID_TOL).astype(int)
-        dist = disturbance_samples(scenario, int(index.max()) + 1)[index]
-    return Trajectory(t, states, errors, commands, velocities, dist, offsets, scenario, integ)
+
+    def offsets() -> np.ndarray:
+        if adaptive:
+            return P_phase.T.reshape(P_phase.shape[1], n, npar)[:, :, 0:3][phase]
+        P = record_columns(scenario, scenario.output_step, 1, T)[0]
+        return P.T.reshape(T, n, npar)[:, :, 0:3]
+
+    def disturbance() -> np.ndarray:
+        dist = np.zeros((T, n, len(disturbance_channels(model))), dtype)
+        if scenario.disturbances:
+            index = np.floor(t / scenario.disturbance_sample_time + GRID_TOL).astype(int)
+            dist[:] = disturbance_samples(scenario, int(index.max()) + 1)[index]
+        return dist
+
+    makers = {"states": states, "errors": errors, "commands": lambda: split_observations(scenario, observe())[1],
+              "velocities": lambda: split_observations(scenario, observe())[2], "disturbance": disturbance,
+              "offsets": offsets}
+    return Trajectory(t, scenario, integ, {q: makers[q] for q in quantities}, dtype)
 
 
+def _lazy(fn: Any) -> Any:
+    """``fn`` evaluated once, on the first call (its result kept)."""
+    box: list[Any] = []
+
+    def get() -> Any:
+        if not box:
+            box.append(fn())
+        return box[0]
+    return get
+
+
+def memory_estimate(scenario: Scenario, quantities: Any = None, dtype: str = "float64", *,
+                    estimate_error: bool = False) -> int:
+    """Bytes a run of ``scenario`` holds at its peak (an estimate, before it starts).
+
+    The integrator's float64 output at the T = duration / output_step + 1 output times - the
+    global state [t; x] (and in error coordinates the errors) - plus the observation (errors,
+    controls, velocities, 7n per time, float64) when commands or velocities are stored or the
+    run is in global coordinates, plus each stored quantity (:data:`QUANTITIES`) in ``dtype``
+    where it is not a view of the integrator's output, plus a second integration's output with
+    ``estimate_error``.
+    """
+    quantities, dtype = _check_quantities(quantities, dtype)
+    n, m = scenario.n, numeric_model(scenario.model)
+    T = int(round(scenario.duration / scenario.output_step)) + 1
+    k, nc, ne = len(m.plant_state), len(disturbance_channels(m)), len(m.error_state)
+    f64, item = 8, np.dtype(dtype).itemsize
+    nz = 1 + 3 + k * n
+    in_errors = scenario.method in ADAPTIVE_METHODS and scenario.integration_coordinates == "errors"
+    work = nz + (ne * n if in_errors else 0)
+    if not in_errors or {"commands", "velocities"} & set(quantities):
+        work += 7 * n
+    per_time = {"states": (n + 1) * k, "errors": 3 * n, "commands": 2 * n, "velocities": 2 * n,
+                "disturbance": nc * n, "offsets": 3 * n}
+    views = {"errors"} if in_errors else set()
+    if not m.velocity_states:
+        views.add("states")
+    stored = sum(per_time[q] for q in quantities if q not in views or dtype != "float64")
+    total = T * (work * f64 + stored * item)
+    if estimate_error:
+        total += T * work * f64
+    return int(total)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory the system can give this process now (``MemAvailable`` of ``/proc/meminfo``,
+    else free pages by ``os.sysconf``), or ``None`` where neither exists."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_memory(scenario: Scenario, quantities: Any = None, dtype: str = "float64", budget: float | None = None,
+                 *, estimate_error: bool = False) -> int:
+    """Refuse a run whose :func:`memory_estimate` exceeds ``budget`` (default
+    :data:`~formation_verify.defaults.SIMULATION_MEMORY_BUDGET`) or the available memory
+    (:func:`available_memory`): SpecError (key ``memory``, exit 2) naming both sizes.  Returns the estimate."""
+    need = memory_estimate(scenario, quantities, dtype, estimate_error=estimate_error)
+    budget = SIMULATION_MEMORY_BUDGET if budget is None else float(budget)
+    gib = lambda b: f"{b / 2**30:.2f} GiB"  # noqa: E731
+    hint = ("store fewer quantities (--quantities), float32 (--float32), a larger output step, a shorter duration "
+            "or fewer robots")
+    if need > budget:
+        raise SpecError("memory", f"the run would need about {gib(need)} for its output, more than the budget of "
+                                  f"{gib(budget)} (--memory-budget); {hint}")
+    free = available_memory()
+    if free is not None and need > free:
+        raise SpecError("memory", f"the run would need about {gib(need)} for its output, more than the "
+                                  f"{gib(free)} of memory available now; {hint}")
+    return need

@@ -12,12 +12,29 @@ from formation_verify.numeric.compose import disturbance_channels
 from formation_verify.numeric.model_view import numeric_model
 from formation_verify.scenarios import Scenario
 
-__all__ = ["Trajectory", "split_observations", "formation_times", "summarize"]
+__all__ = ["Trajectory", "QUANTITIES", "DTYPES", "QuantityNotStored", "split_observations", "formation_times",
+           "summarize"]
 
 
-@dataclass(frozen=True)
+#: The arrays a :class:`Trajectory` can hold, in the order of :data:`~formation_verify.simulation.io.NPZ_LAYOUT`.
+QUANTITIES: tuple[str, ...] = ("states", "errors", "commands", "velocities", "disturbance", "offsets")
+#: Element types a trajectory may be stored in (``simulate(..., dtype=...)``).
+DTYPES: tuple[str, ...] = ("float64", "float32")
+
+
+class QuantityNotStored(AttributeError):
+    """A :class:`Trajectory` array that the run was asked not to store (``simulate(quantities=...)``)."""
+
+
+@dataclass(frozen=True, eq=False)
 class Trajectory:
     """A simulated run, time on the first axis of every array.
+
+    The arrays are built on first access from what the integration produced (the stored
+    states and errors are views of the integrator's output, no copy; the commands and
+    velocities are evaluated from the states when first read) and then kept; only the
+    ``quantities`` the run was asked for exist (reading another raises
+    :class:`QuantityNotStored`), in ``dtype`` (float64, or float32 on request).
 
     Attributes
     ----------
@@ -28,9 +45,10 @@ class Trajectory:
         (:func:`~formation_verify.numeric.compose.state_names`): kinematic k = 3 (x, y, th),
         dynamic k = 5 (x, y, th, v, w), R0's v, w being v0(t), w0(t).
     errors : ndarray, shape (T, n, 3)
-        (e_x, e_y, e_th) of each robot, eqs. (13) rotated by (2), computed from
-        ``states`` by :func:`~formation_verify.numeric.functions.pair_error_function` with the
-        offsets active at each time (the schedule is right-continuous).
+        (e_x, e_y, e_th) of each robot, eqs. (13) rotated by (2), with the offsets active at
+        each time (the schedule is right-continuous): computed from ``states`` by
+        :func:`~formation_verify.numeric.functions.pair_error_function`, or in error
+        coordinates the integrated errors themselves.
     commands : ndarray, shape (T, n, 2)
         Controller outputs: (v, w) of (15) (kinematic) or (u1, u2) of (26) (dynamic).
     velocities : ndarray, shape (T, n, 2)
@@ -44,22 +62,63 @@ class Trajectory:
     integrator : dict
         ``method``, ``order``, ``step``, ``output_step``, ``steps``, ``wall_time`` [s] and,
         when estimated, ``error_estimate_states`` / ``error_estimate_errors`` (max abs).
+    sources : dict
+        Quantity name -> its array, or a function of no argument computing it (replaced by
+        the array on first access).
+    dtype : str
+        ``"float64"`` or ``"float32"`` (:data:`DTYPES`).
     """
 
     t: np.ndarray
-    states: np.ndarray
-    errors: np.ndarray
-    commands: np.ndarray
-    velocities: np.ndarray
-    disturbance: np.ndarray
-    offsets: np.ndarray
     scenario: Scenario = field(repr=False)
     integrator: Mapping[str, Any] = field(default_factory=dict)
+    sources: dict = field(default_factory=dict, repr=False)
+    dtype: str = "float64"
+
+    def _get(self, name: str) -> np.ndarray:
+        if name not in self.sources:
+            raise QuantityNotStored(f"this trajectory does not store {name!r} (stored: "
+                                    f"{', '.join(self.stored) or 'none'}); simulate with quantities including it")
+        value = self.sources[name]
+        if callable(value):
+            value = np.asarray(value()).astype(self.dtype, copy=False)
+            value.flags.writeable = False
+            self.sources[name] = value
+        return value
+
+    @property
+    def stored(self) -> tuple[str, ...]:
+        """The quantities this trajectory holds (:data:`QUANTITIES`)."""
+        return tuple(q for q in QUANTITIES if q in self.sources)
+
+    @property
+    def states(self) -> np.ndarray:
+        return self._get("states")
+
+    @property
+    def errors(self) -> np.ndarray:
+        return self._get("errors")
+
+    @property
+    def commands(self) -> np.ndarray:
+        return self._get("commands")
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self._get("velocities")
+
+    @property
+    def disturbance(self) -> np.ndarray:
+        return self._get("disturbance")
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return self._get("offsets")
 
     @property
     def n(self) -> int:
         """Number of robots."""
-        return self.errors.shape[1]
+        return self.scenario.n
 
     def __repr__(self) -> str:
         sc = self.scenario
@@ -168,7 +227,8 @@ def summarize(traj: Trajectory) -> dict[str, Any]:
       ``steady_window`` seconds of the phase;
     * ``peak_velocity``: max |v|, |w| of :attr:`Trajectory.velocities`;
       a model with velocity states (whose commands are not velocities, e.g. the forces
-      of (26)) also ``peak_force`` (max |u1|, |u2|).
+      of (26)) also ``peak_force`` (max |u1|, |u2|); each only when the trajectory stores
+      those quantities (``errors`` it must store).
     """
     sc = traj.scenario
     model = numeric_model(sc.model)
@@ -182,8 +242,9 @@ def summarize(traj: Trajectory) -> dict[str, Any]:
         phases.append({"start": start, "end": end, "formation_time": ft, "steady": steady})
     robots = []
     peak = np.max(np.abs(traj.errors), axis=0)
-    peak_vel = np.max(np.abs(traj.velocities), axis=0)
-    peak_u = np.max(np.abs(traj.commands), axis=0)
+    stored = traj.stored
+    peak_vel = np.max(np.abs(traj.velocities), axis=0) if "velocities" in stored else None
+    peak_u = np.max(np.abs(traj.commands), axis=0) if "commands" in stored and model.velocity_states else None
     nan = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
     for i in range(traj.n):
         row: dict[str, Any] = {
@@ -191,9 +252,10 @@ def summarize(traj: Trajectory) -> dict[str, Any]:
             "formation_time": [nan(p["formation_time"][i]) for p in phases],
             "peak_error": dict(zip(("x", "y", "th"), map(float, peak[i]))),
             "steady_state_error": [dict(zip(("x", "y", "th"), map(float, p["steady"][i]))) for p in phases],
-            "peak_velocity": dict(zip(("v", "w"), map(float, peak_vel[i]))),
         }
-        if model.velocity_states:  # the commands are not the velocities: report them too
+        if peak_vel is not None:
+            row["peak_velocity"] = dict(zip(("v", "w"), map(float, peak_vel[i])))
+        if peak_u is not None:  # the commands are not the velocities: report them too
             row["peak_force"] = dict(zip(model.input_names, map(float, peak_u[i])))
         robots.append(row)
     all_ft = [p["formation_time"] for p in phases]
