@@ -85,9 +85,8 @@ def test_after_the_switch_the_errors_follow_16_with_the_new_offsets(kin):
 
 def test_cross_check_rejects_a_wrong_schedule(kin):
     """Deliberately broken: errors observed with the triangle offsets after the switch do not solve (16)."""
-    from dataclasses import replace
     sc = kin.scenario
-    wrong = replace(kin, errors=simulate(sc.with_options(switches=())).errors)
+    wrong = kin.with_arrays(errors=simulate(sc.with_options(switches=())).errors)
     direct, simulated = _direct_errors(wrong, 70.0, 75.0, sc.phases()[1][2])
     # the unswitched run is at rest in the triangle, so it cannot match the switched dynamics' transient
     direct_switched, _ = _direct_errors(kin, 70.0, 75.0, sc.phases()[1][2])

@@ -86,6 +86,13 @@ class Trajectory:
             self.sources[name] = value
         return value
 
+    def with_arrays(self, **arrays: np.ndarray) -> "Trajectory":
+        """A copy with some arrays (names of :data:`QUANTITIES`) replaced (e.g. deliberately broken ones in tests)."""
+        unknown = [k for k in arrays if k not in QUANTITIES]
+        if unknown:
+            raise ValueError(f"unknown trajectory arrays {unknown}; expected names out of {', '.join(QUANTITIES)}")
+        return Trajectory(self.t, self.scenario, self.integrator, {**self.sources, **arrays}, self.dtype)
+
     @property
     def stored(self) -> tuple[str, ...]:
         """The quantities this trajectory holds (:data:`QUANTITIES`)."""
