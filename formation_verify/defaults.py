@@ -53,6 +53,9 @@ ADAPTIVE_ESTIMATE_FACTOR = 1000
 #: ``simulate(..., memory_budget=...)`` change it); a run that would need more, or more than the machine's
 #: available memory, is refused with exit 2 and the size it would need.
 SIMULATION_MEMORY_BUDGET = 4 * 2**30
+#: Deflate level of the trajectory npz written by ``simulate`` (1 = fastest; zlib's default 6 compresses the
+#: float data little better and several times slower).
+NPZ_COMPRESSION_LEVEL = 1
 #: ``simulate`` draws no plots for more robots than this (one line per robot; a note says so).
 PLOT_MAX_ROBOTS = 500
 #: A robot is in formation when max(|e_x|, |e_y|, |e_th|) <= this [m, rad] (default).

@@ -3,10 +3,12 @@ from __future__ import annotations
 
 import csv
 import json
+import zipfile
 from typing import Any, Mapping
 
 import numpy as np
 
+from formation_verify.defaults import NPZ_COMPRESSION_LEVEL
 from formation_verify.numeric.compose import disturbance_channels, state_names
 from formation_verify.simulation.trajectory import Trajectory
 
@@ -30,13 +32,24 @@ NPZ_LAYOUT = {
 
 
 def save_npz(traj: Trajectory, path: Any, *, compress: bool = True) -> None:
-    """Write the trajectory as an npz (compressed unless ``compress`` is false) with the arrays of
-    :data:`NPZ_LAYOUT` that the trajectory stores (``traj.stored``), in its dtype."""
+    """Write the trajectory as an npz with the arrays of :data:`NPZ_LAYOUT` that the trajectory stores
+    (``traj.stored``), in its dtype; read it with ``numpy.load``.
+
+    Compressed (deflate at :data:`~formation_verify.defaults.NPZ_COMPRESSION_LEVEL`, fast: a
+    10 000-robot run's output is compressed several times faster than at zlib's default level, for a
+    slightly larger file) unless ``compress`` is false.  Each array is streamed into the archive
+    (``numpy.lib.format.write_array``), so no second copy of it is made in memory."""
     model = traj.scenario.model
-    arrays = {q: getattr(traj, q) for q in traj.stored}
-    (np.savez_compressed if compress else np.savez)(
-        path, t=traj.t, **arrays, leaders=np.array(traj.scenario.spec.formation.leaders),
-        state_names=np.array(state_names(model)), channels=np.array(disturbance_channels(model)), model=np.array(model))
+    arrays: dict[str, Any] = {"t": traj.t}
+    arrays.update((q, getattr(traj, q)) for q in traj.stored)
+    arrays.update(leaders=np.array(traj.scenario.spec.formation.leaders), state_names=np.array(state_names(model)),
+                  channels=np.array(disturbance_channels(model)), model=np.array(model))
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    level = NPZ_COMPRESSION_LEVEL if compress else None
+    with zipfile.ZipFile(path, "w", compression=method, compresslevel=level, allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(arr), allow_pickle=False)
 
 
 def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
