@@ -150,3 +150,22 @@ TORUS_JUMP_SHARE = 0.3
 TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
 #: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
 TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
+
+# -- converging route (w0 -> w_inf as t -> oo, e.g. 2 - exp(-t); issue 9) -------------------------------
+#: Join times T [s] tried by the converging route, in order (rational: the segment width T / N is exact).
+CONVERGING_JOINS = (2, 4, 8, 16, 32)
+#: The route accepts w0 when its enclosure on [CONVERGING_JOINS[-1], oo) is at most this wide [rad/s]
+#: (and less than half as wide as on [CONVERGING_JOINS[0], oo): a settling, not an oscillating, signal).
+CONVERGING_WIDTH = 0.05
+#: The first join time whose tail rate reaches this fraction of -alpha(A(w_inf)) is used.
+CONVERGING_TARGET = 0.99
+#: Segments per second of [0, T] tried by the converging route, in order.
+CONVERGING_STEPS = (64, 256)
+#: (g, q) tried by the converging proposal: P on [0, T] is generated for lam (1 + g) with residual q p_min(P_inf) I.
+CONVERGING_MARGINS = ((0.02, 1.0), (0.05, 1.0), (0.1, 4.0))
+
+# -- tightness labels (issue 9) ---------------------------------------------------------------------------
+#: A subsystem certificate whose rate is below this fraction of the numerical estimate of the true rate
+#: (spectral abscissa, Floquet multipliers, QR Lyapunov exponent, the limit's spectral abscissa) is
+#: labelled conservative in the text and in the JSON (``tightness``, informational).
+CONSERVATIVE_FRACTION = 0.5

@@ -359,14 +359,16 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    tightness: Mapping[str, Any] | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
                      "margins", "composition", "gains"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        if self.necessity is not None:
-            object.__setattr__(self, "necessity", freeze(self.necessity))
+        for name in ("necessity", "tightness"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, freeze(getattr(self, name)))
 
     def __repr__(self) -> str:
         head = f"Certificate({self.model}, {self.robots} robot(s), w0 = {self.reference.get('w0')}"
@@ -422,7 +424,8 @@ class Certificate:
         kwargs.setdefault("reason", None)  # a certified file has none (no null in a file)
         try:
             _typed(data.get("certified"), (bool,), "certified")
-            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains"):
+            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
+                      "tightness"):
                 if k in data:
                     _typed(data[k], (dict,), k)
             for k in ("hypotheses", "per_robot"):
@@ -553,6 +556,8 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # measured tightness (certified rate / numeric estimate, the "conservative" label): a simulation, not a proof
+    "tightness": _INFO,
 }
 
 

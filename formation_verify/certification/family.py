@@ -10,8 +10,11 @@ subsystem state, checks that the rows are linear in the state and affine in the 
 robot's nominal subsystem has the same ``w_0(t)`` (at x2 = 0 every ``w_k`` equals ``w_0``), so
 robots with equal gains share one certificate.
 
-Independent numeric ground truths, used to bracket the solver and by the tests (never as a
-proof): :func:`spectral_rate` (constant w) and :func:`floquet_rate` (periodic w).
+Independent numeric ground truths, used to bracket the solver, to label tightness and by the
+tests (never as a proof): :func:`spectral_rate` (constant w), :func:`floquet_rate` (periodic w),
+:func:`torus_lyapunov_rate` (two-frequency quasi-periodic w, QR Lyapunov exponent) and
+:func:`rate_estimate`, which picks one of them for a reference (the limit's spectral rate for a
+settling reference such as ``2 - exp(-t)``).
 """
 from __future__ import annotations
 
@@ -23,14 +26,16 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from formation_verify.defaults import FLOQUET_RTOL
-from formation_verify.expr import parse_constant
+from formation_verify.certification.reference import period_of, settling_limit, trig_terms
+from formation_verify.defaults import FLOQUET_RTOL, TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES, TORUS_STEP
+from formation_verify.expr import T, parse_constant
 from formation_verify.models import get_model
 from formation_verify.symbolic.cascade import f1_rows, f2_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["SUBSYSTEMS", "Family", "family", "spectral_rate", "floquet_rate"]
+__all__ = ["SUBSYSTEMS", "Family", "family", "spectral_rate", "floquet_rate", "rk4", "torus_lyapunov_rate", "RateEstimate",
+           "rate_estimate"]
 
 #: The two subsystems of the cascade split (4): x1 (``"nominal"``) and x2 (``"heading"``).
 SUBSYSTEMS = ("nominal", "heading")
@@ -155,3 +160,87 @@ def floquet_rate(fam: Family, w0: Callable[[float], float], period: float, *, rt
     sol = solve_ivp(rhs, (0.0, period), np.eye(n).ravel(), rtol=rtol, atol=rtol * 1e-2, method="DOP853")
     mono = sol.y[:, -1].reshape(n, n)
     return float(-np.log(np.max(np.abs(np.linalg.eigvals(mono)))) / period)
+
+
+def rk4(f: Callable, y: np.ndarray, t0: float, t1: float, steps: int) -> np.ndarray:
+    """Classical Runge-Kutta with ``steps`` fixed steps from t0 to t1 (float stage of the torus route and estimates)."""
+    h = (t1 - t0) / steps
+    t = t0
+    for _ in range(steps):
+        k1 = f(t, y)
+        k2 = f(t + h / 2, y + h / 2 * k1)
+        k3 = f(t + h / 2, y + h / 2 * k2)
+        k4 = f(t + h, y + h * k3)
+        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += h
+    return y
+
+
+_TORUS_CACHE: dict = {}
+
+
+def torus_lyapunov_rate(fam: Family, c0: float, om1: float, r1: float, om2: float, r2: float, *,
+                        horizon: float = TORUS_ESTIMATE_HORIZON, phases: int = TORUS_ESTIMATE_PHASES,
+                        step: float = TORUS_STEP) -> float:
+    """Top Lyapunov exponent (as a decay rate) of ``x' = A(c0 + r1 sin(om1 t) + r2 sin(om2 t + phi)) x`` (numeric).
+
+    QR re-orthonormalisation (RK4, step ``step``) over ``horizon`` seconds for ``phases``
+    phases phi; the slowest phase's rate.  Memoized (the torus route and the tightness label ask twice).
+    """
+    key = (fam.model, fam.subsystem, tuple(sorted((k, str(v)) for k, v in fam.gains.items())),
+           c0, om1, r1, om2, r2, horizon, phases, step)
+    if key in _TORUS_CACHE:
+        return _TORUS_CACHE[key]
+    n = fam.size
+    A0, A1 = fam.A0f, fam.A1f
+    ph = np.linspace(0.0, 2 * np.pi, phases, endpoint=False)
+
+    def f(t, X):
+        w = (c0 + r1 * np.sin(om1 * t) + r2 * np.sin(ph + om2 * t))[:, None, None]
+        return (A0 + w * A1) @ X
+
+    X = np.broadcast_to(np.eye(n), (phases, n, n)).copy()
+    acc = np.zeros((phases, n))
+    chunk, t = 2.0, 0.0
+    while t < horizon:
+        X = rk4(f, X, t, t + chunk, max(1, int(round(chunk / step))))
+        q, r = np.linalg.qr(X)
+        acc += np.log(np.abs(np.diagonal(r, axis1=1, axis2=2)))
+        X = q
+        t += chunk
+    out = float(-np.max(acc / t))
+    _TORUS_CACHE[key] = out
+    return out
+
+
+@dataclass(frozen=True)
+class RateEstimate:
+    """A numeric estimate of the true uniform decay rate of ``x' = A(w_0(t)) x`` and how it was obtained."""
+
+    rate: float
+    method: str
+
+
+def rate_estimate(fam: Family, w0: sp.Expr) -> RateEstimate | None:
+    """The numeric ground truth for the tightness label (never a proof), or None when there is none.
+
+    Constant ``A`` (or constant ``w_0``): ``-alpha(A)``; periodic ``w_0``: the Floquet rate; a settling
+    ``w_0 -> w_inf`` (:func:`~formation_verify.certification.reference.settling_limit`): ``-alpha(A(w_inf))``
+    (a slow start on a bounded interval does not change the uniform rate); a two-frequency
+    trigonometric polynomial: :func:`torus_lyapunov_rate`.
+    """
+    w0 = sp.sympify(w0)
+    if not fam.depends_on_w or not w0.has(T):
+        return RateEstimate(spectral_rate(fam.numeric(float(w0) if fam.depends_on_w else 0.0)), "spectral abscissa")
+    period = period_of(w0, T)
+    if period is not None:
+        return RateEstimate(floquet_rate(fam, sp.lambdify(T, w0, "math"), float(period)), "Floquet multipliers")
+    limit = settling_limit(w0, T)
+    if limit is not None:
+        return RateEstimate(spectral_rate(fam.numeric(limit)), f"spectral abscissa of the limit A({limit:.6g})")
+    trig = trig_terms(w0, T)
+    if trig is not None and len(trig[1]) == 2 and trig[0].is_real:
+        (o1, r1), (o2, r2) = trig[1]
+        return RateEstimate(torus_lyapunov_rate(fam, float(trig[0]), float(o1), float(r1), float(o2), float(r2)),
+                            f"QR Lyapunov exponent over {TORUS_ESTIMATE_HORIZON:g} s, {TORUS_ESTIMATE_PHASES} phases")
+    return None

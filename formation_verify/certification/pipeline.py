@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass, replace
 from fractions import Fraction
 from functools import lru_cache
-from typing import Any
+from typing import Any, Mapping
 
 import flint
 import sympy as sp
@@ -37,20 +37,21 @@ from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Cer
                                                         LyapunovCertificate, RobotEnvelope, useful_transient)
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
 from formation_verify.certification.falsify import necessity_demo
-from formation_verify.certification.family import family
+from formation_verify.certification.family import family, rate_estimate
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
-from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
+from formation_verify.defaults import CONSERVATIVE_FRACTION, MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
+from formation_verify.expr import parse_expression
 from formation_verify.models import get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data", "assemble",
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data", "assemble", "tightness",
            "lyapunov_hypothesis", "robustness_bounds"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
@@ -123,6 +124,8 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     """
     budget = _work_budget(spec)
     cert = _certify(spec, options) if budget is None else budget
+    if cert.lyapunov:
+        cert = cert.with_(tightness=tightness(cert.lyapunov))
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -131,6 +134,34 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
         cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
     return cert
+
+
+def tightness(lyap: Mapping[str, LyapunovCertificate]) -> dict[str, Any]:
+    """Measured tightness of every subsystem certificate (informational): its rate against a numeric estimate.
+
+    For each certificate id: the certified rate, the estimate of the true rate
+    (:func:`~formation_verify.certification.family.rate_estimate`), their ratio ``fraction`` and
+    ``conservative`` (the ratio is below :data:`~formation_verify.defaults.CONSERVATIVE_FRACTION`, or the
+    route is declared conservative).  A numeric label, never a proof: ``check`` does not recompute it
+    (``tightness`` is informational in :data:`~formation_verify.certification.certificate.SCHEMA`).
+    """
+    subs: dict[str, Any] = {}
+    for cid, c in lyap.items():
+        fam = family(c.model, c.subsystem, dict(c.gains))
+        est = rate_estimate(fam, parse_expression(c.w0, key=f"lyapunov.{cid}.w0"))
+        declared = bool(getattr(route_named(c.route), "conservative", False))
+        entry: dict[str, Any] = {"route": c.route, "rate": c.rate_float}
+        if est is not None and est.rate > 0:
+            frac = c.rate_float / est.rate
+            entry.update(estimate=est.rate, method=est.method, fraction=frac,
+                         conservative=declared or frac < CONSERVATIVE_FRACTION)
+        else:
+            entry.update(method="no numeric estimate for this reference", conservative=declared)
+        subs[cid] = entry
+    return {"threshold": CONSERVATIVE_FRACTION, "conservative": any(e["conservative"] for e in subs.values()),
+            "subsystems": subs,
+            "note": "certified rate / numeric estimate of the true rate (not a proof); conservative below the "
+                    "threshold (defaults.CONSERVATIVE_FRACTION)"}
 
 
 def _frequencies(w0: sp.Expr) -> list[sp.Expr]:

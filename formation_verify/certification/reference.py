@@ -34,11 +34,11 @@ import sympy as sp
 from formation_verify.arith import arb_eval, ball_bounds, rational_down
 from formation_verify.bounds import enclosure
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
-from formation_verify.defaults import MU_CURVE_FRACTIONS, TORUS_BUDGET, TORUS_MU_FRACTIONS, TRIG_MAX_FREQUENCIES
+from formation_verify.defaults import CONVERGING_JOINS, CONVERGING_WIDTH, MU_CURVE_FRACTIONS, TORUS_BUDGET, TORUS_MU_FRACTIONS, TRIG_MAX_FREQUENCIES
 
 __all__ = ["sup_bound", "interval_enclosure", "NoEnclosure", "persistently_exciting", "PEResult", "pe_constants", "growing_gaps", "period_integral",
            "mu_of_T", "mu_curve", "period_of", "trig_terms", "trig_pe",
-           "torus_window_bound", "window_bound_holds"]
+           "torus_window_bound", "window_bound_holds", "tail_enclosure", "settling_limit"]
 
 _TAU = sp.Symbol("tau", real=True)
 
@@ -104,6 +104,42 @@ def _piecewise_bound(expr: sp.Expr, t: sp.Symbol, label: str) -> tuple[Check, sp
         return Check(VERIFIED, f"|{label}| <= {b} for t >= 0 (interval enclosure [{lo}, {hi}]; abs, sign, floor, "
                                "min, max, Heaviside enclosed piece by piece)"), b
     return Check(INCONCLUSIVE, f"could not bound |{label}| over t >= 0: interval enclosure [{lo}, {hi}]"), None
+
+
+def tail_enclosure(expr: sp.Expr, t: sp.Symbol, start: object) -> tuple[sp.Expr, sp.Expr] | None:
+    """A finite rational enclosure ``[a, b]`` of ``expr`` for every t in ``[start, oo)``, or None.
+
+    :func:`interval_enclosure` on ``[start, oo]`` (sound interval arithmetic); None when it raises
+    :class:`NoEnclosure` or an endpoint is infinite.  ``2 - exp(-t)`` on ``[8, oo)`` gives
+    ``[2 - e^-8 (rounded down), 2]``: the tail of a converging reference (route ``converging``).
+    """
+    try:
+        lo, hi = interval_enclosure(expr, t, sp.sympify(start), sp.oo)
+    except NoEnclosure:
+        return None
+    if not (lo.is_finite and hi.is_finite):
+        return None
+    return lo, hi
+
+
+def settling_limit(expr: sp.Expr, t: sp.Symbol) -> float | None:
+    """Midpoint of the enclosure of ``expr`` on ``[T_last, oo)``, ``T_last`` the last of CONVERGING_JOINS, or None.
+
+    None unless that enclosure is narrower than :data:`~formation_verify.defaults.CONVERGING_WIDTH` and
+    less than half as wide as the one on ``[T_first, oo)`` (a settling, not an oscillating, signal:
+    ``2 - exp(-t)`` gives 2, ``2 + sin(t)/100`` None).  A float that aims the converging route's
+    search and the tightness estimate, never a proof.
+    """
+    expr = sp.sympify(expr)
+    if not expr.has(t):
+        return None
+    first, last = tail_enclosure(expr, t, CONVERGING_JOINS[0]), tail_enclosure(expr, t, CONVERGING_JOINS[-1])
+    if first is None or last is None:
+        return None
+    width = last[1] - last[0]
+    if width > CONVERGING_WIDTH or (width > 0 and 2 * width > first[1] - first[0]):
+        return None
+    return float((last[0] + last[1]) / 2)
 
 
 class NoEnclosure(ValueError):

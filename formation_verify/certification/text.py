@@ -24,6 +24,14 @@ def render(cert: Certificate) -> str:
         if cert.conservative:
             lines.append("CONSERVATIVE: route pe-bound (d) -- an explicit bound from the PE constants (mu, T) and "
                          "(19), valid but typically orders of magnitude below the true rate")
+        tight = cert.tightness or {}
+        for cid, e in dict(tight.get("subsystems", {})).items():
+            if "fraction" not in e:
+                continue
+            label = "CONSERVATIVE (measured)" if e["conservative"] else "tightness (measured)"
+            lines.append(f"{label}: {cid} route {e['route']} certifies {e['rate']:.6g} = {e['fraction']:.3g} of the "
+                         f"numeric estimate {e['estimate']:.6g} ({e['method']}; conservative below "
+                         f"{tight['threshold']:g}; not a proof)")
         if cert.certified:
             v = cert.verdict()
             lines.append(f"stability: {v['stability']}")

@@ -82,11 +82,11 @@ import sympy as sp
 
 from formation_verify.arith import (arb_eval, ball_bounds, parse_q, principal_minors_nonneg, q_str, qlin, qmat)
 from formation_verify.certification.certificate import LyapunovCertificate
-from formation_verify.certification.family import Family
+from formation_verify.certification.family import Family, rk4, torus_lyapunov_rate
 from formation_verify.certification.reference import period_of, trig_terms
 from formation_verify.certification.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
 from formation_verify.claims import Check
-from formation_verify.defaults import (TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES, TORUS_FRACTIONS, TORUS_GRIDS,
+from formation_verify.defaults import (TORUS_FRACTIONS, TORUS_GRIDS,
                                        TORUS_JUMP_SHARE, TORUS_OVERRATES, TORUS_STEP, TORUS_SUBSTEPS)
 from formation_verify.expr import T, parse_expression
 
@@ -132,41 +132,9 @@ def _W(s, phi, c0, o1, r1, o2, r2):
     return c0 + r1 * np.sin(o1 * s) + r2 * np.sin(phi + o2 * s)
 
 
-def _rk4(f, y, t0, t1, steps):
-    h = (t1 - t0) / steps
-    t = t0
-    for _ in range(steps):
-        k1 = f(t, y)
-        k2 = f(t + h / 2, y + h / 2 * k1)
-        k3 = f(t + h / 2, y + h / 2 * k2)
-        k4 = f(t + h, y + h * k3)
-        y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        t += h
-    return y
-
-
-def lyapunov_estimate(fam: Family, terms, *, horizon: float = TORUS_ESTIMATE_HORIZON,
-                      phases: int = TORUS_ESTIMATE_PHASES, step: float = TORUS_STEP) -> float:
-    """Numeric top Lyapunov exponent (as a decay rate) of ``x' = A(w_0) x``: QR along several phases (float)."""
-    c0, o1, r1, o2, r2 = _floats(terms)
-    n = fam.size
-    A0, A1 = fam.A0f, fam.A1f
-    ph = np.linspace(0.0, 2 * np.pi, phases, endpoint=False)
-
-    def f(t, X):
-        w = _W(t, ph, c0, o1, r1, o2, r2)[:, None, None]
-        return (A0 + w * A1) @ X
-
-    X = np.broadcast_to(np.eye(n), (phases, n, n)).copy()
-    acc = np.zeros((phases, n))
-    chunk, t = 2.0, 0.0
-    while t < horizon:
-        X = _rk4(f, X, t, t + chunk, max(1, int(round(chunk / step))))
-        q, r = np.linalg.qr(X)
-        acc += np.log(np.abs(np.diagonal(r, axis1=1, axis2=2)))
-        X = q
-        t += chunk
-    return float(-np.max(acc / t))  # the slowest phase's top exponent, as a decay rate
+def lyapunov_estimate(fam: Family, terms) -> float:
+    """Numeric top Lyapunov exponent (as a decay rate): :func:`~formation_verify.certification.family.torus_lyapunov_rate`."""
+    return torus_lyapunov_rate(fam, *_floats(terms))
 
 
 def proposal_nodes(fam: Family, terms, Ns: int, Nphi: int, lam_gen: float, horizon: float) -> np.ndarray:
@@ -187,7 +155,7 @@ def proposal_nodes(fam: Family, terms, Ns: int, Nphi: int, lam_gen: float, horiz
                                np.swapaxes(Phi, 1, 2) @ Phi], axis=1)
 
     y = np.concatenate([np.broadcast_to(eye, (Nphi, n, n)), np.zeros((Nphi, n, n))], axis=1)
-    y = _rk4(fwd, y, 0.0, horizon, max(1, int(horizon / TORUS_STEP)))
+    y = rk4(fwd, y, 0.0, horizon, max(1, int(horizon / TORUS_STEP)))
     X = y[:, n:, :]
     X = 0.5 * (X + np.swapaxes(X, 1, 2))
 
@@ -200,7 +168,7 @@ def proposal_nodes(fam: Family, terms, Ns: int, Nphi: int, lam_gen: float, horiz
     nodes[Ns] = X
     P = X
     for a in range(Ns, 0, -1):
-        P = _rk4(bwd, P, a * h, (a - 1) * h, TORUS_SUBSTEPS)
+        P = rk4(bwd, P, a * h, (a - 1) * h, TORUS_SUBSTEPS)
         nodes[a - 1] = 0.5 * (P + np.swapaxes(P, 1, 2))
     return nodes
 
