@@ -138,10 +138,14 @@ MIN_CERTIFY_FREQUENCY = 0.05
 MAX_CERTIFY_FREQUENCY = 1000.0
 
 # -- torus route (quasi-periodic w0 with two frequencies; issue 9) -------------------------------------
-#: Grids (N_s along the flow, N_phi across it) tried by the torus route, in order.
-TORUS_GRIDS = ((512, 96),)
+#: Grids (N_s along the flow, N_phi across it) tried by the torus route at each fraction, in order (the same
+#: number of cells: the flow direction limits the dynamic model, the phi direction does not; measured).
+TORUS_GRIDS = ((512, 96), (1024, 48))
+#: A finer grid is tried at a fraction only when the coarser grid's float flow margin is below this (and the
+#: jump passed): refining the flow direction divides a positive margin by about 4 (measured, dynamic (32)).
+TORUS_REFINE_BELOW = 0.01
 #: Fractions of the numeric Lyapunov-exponent estimate tried by the torus route, in order.
-TORUS_FRACTIONS = (0.88, 0.8, 0.6, 0.4, 0.3, 0.2)
+TORUS_FRACTIONS = (0.88, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
 #: Over-rates g tried by the torus proposal: P is generated for lam + g (estimate - lam).
 TORUS_OVERRATES = (0.5, 0.15)
 #: Share of the over-rate spent on the jump margin (weight exp(2 kappa s), kappa = share * (lam_gen - lam)).

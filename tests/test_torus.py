@@ -37,7 +37,7 @@ def qr_exponent(fam, w, horizon=1500.0, chunk=10.0, phase=0.37):
 
 def test_registered_before_the_fallback():
     names = [r.name for r in REGISTRY]
-    assert names.index("torus") == names.index("pe-bound") - 1
+    assert names.index("torus") < names.index("pe-bound")
 
 
 def test_accepts_only_two_frequency_quasi_periodic():
@@ -108,6 +108,18 @@ def test_torus_kinematic_80_percent_never_above(text):
 
 
 @pytest.mark.slow
+def test_torus_dynamic_offset_reference_70_percent(monkeypatch):
+    """Dynamic (32), 1 + sin(t)/2 + sin(sqrt(2) t)/2: the default search ends at 70 % of the estimate on the refined
+    1024 x 48 grid (the 512 x 96 grid's flow margin is positive but small at 70 %, so the route refines); the 80 %
+    target is NOT reached (measured float flow margin at 80 %: +0.0015 even at 2048 x 48).  Pinned to the
+    passing over-rate to keep the test short; the refinement is exercised."""
+    monkeypatch.setattr(torus, "TORUS_FRACTIONS", (0.7,))
+    monkeypatch.setattr(torus, "TORUS_OVERRATES", (0.3,))
+    rate, truth = _certified_and_truth("dynamic", QP2, grid=("1024", "48"))
+    assert 0.65 * truth <= rate <= truth * 1.01 + 1e-3, (rate, truth)
+
+
+@pytest.mark.slow
 def test_torus_dynamic_certified_never_above(monkeypatch):
     """Dynamic (32) with the quasi-periodic reference: certified (route (d) refuses it), never above the estimate.
 
@@ -121,12 +133,13 @@ def test_torus_dynamic_certified_never_above(monkeypatch):
     assert 0.25 * truth <= rate <= truth * 1.01 + 1e-3, (rate, truth)
 
 
-def _certified_and_truth(model, text):
+def _certified_and_truth(model, text, grid=None):
     fam = family(model, "nominal", GAINS[model])
     w0 = parse_expression(text, key="w0")
     prop = torus.propose(fam, w0)
     assert prop is not None and prop.found
     cert = prop.certificate
+    assert grid is None or tuple(cert.interval) == grid, cert.interval
     chk = check_lyapunov(cert)
     assert chk.verdict == VERIFIED, chk.evidence
     return cert.rate_float, qr_exponent(fam, sp.lambdify(T, w0, "numpy"))

@@ -68,7 +68,11 @@ Proposal (float stage): the converse Lyapunov function at the rate ``lam_g = lam
 ``int_0^L e^{2 lam_g tau} Phi^T Phi`` from the phase ``(0, phi_j + rho)``, then integrated backward in s
 along each line ``phi_j`` (``P' = -(A + lam_g I)^T P - P (A + lam_g I) - I``); weighted by
 ``e^{2 kappa s}`` (kappa a share of ``lam_g - lam``) so that the jump has a margin; the vertex
-inequalities are evaluated in floats first.  The route withdraws when no fraction passes.
+inequalities are evaluated in floats first.  Fractions are tried in decreasing order; at each, the
+grids of :data:`~formation_verify.defaults.TORUS_GRIDS` in order, a finer one only when the coarser
+one's flow margin was positive but below :data:`~formation_verify.defaults.TORUS_REFINE_BELOW` (the
+flow-direction interpolation error is first order in the step, so halving it divides a positive
+margin by about 4).  The route withdraws when no fraction passes.
 """
 from __future__ import annotations
 
@@ -86,7 +90,7 @@ from formation_verify.certification.family import Family, rk4, torus_lyapunov_ra
 from formation_verify.certification.reference import period_of, trig_terms
 from formation_verify.certification.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
 from formation_verify.claims import Check
-from formation_verify.defaults import (TORUS_FRACTIONS, TORUS_GRIDS,
+from formation_verify.defaults import (TORUS_FRACTIONS, TORUS_GRIDS, TORUS_REFINE_BELOW,
                                        TORUS_JUMP_SHARE, TORUS_OVERRATES, TORUS_STEP, TORUS_SUBSTEPS)
 from formation_verify.expr import T, parse_expression
 
@@ -236,8 +240,9 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
     tries = 0
     if mu <= 0:
         return None
-    for Ns, Nphi in TORUS_GRIDS:
-        for frac in TORUS_FRACTIONS:
+    for frac in TORUS_FRACTIONS:
+        for Ns, Nphi in TORUS_GRIDS:
+            closest = np.inf
             for g in TORUS_OVERRATES:
                 lam = frac * mu
                 lam_gen = lam + g * (mu - lam)
@@ -255,6 +260,10 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
                     flat = [scale * P for P in nodes.reshape(-1, fam.size, fam.size)]
                     cert = round_nodes(fam, NAME, lam, flat, w0, (Ns, Nphi), 2 * sp.pi / terms[1][0][0])
                     return Proposal(NAME, cert, "optimal", tries)
+                if jump < 0:
+                    closest = min(closest, flow)
+            if closest > TORUS_REFINE_BELOW:
+                break  # a finer grid along the flow divides the flow margin by about 4: hopeless at this fraction
     return None
 
 
