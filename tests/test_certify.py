@@ -22,9 +22,8 @@ def without_torus():
     """Route (d) as it was before route (e) torus took the quasi-periodic references (issue 9)."""
     import formation_verify.certification.routes as routes
 
-    route = routes.unregister("torus")
-    yield
-    routes.register(route, before="pe-bound")
+    with routes.without("torus"):
+        yield
 
 
 @pytest.fixture(scope="module")

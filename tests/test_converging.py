@@ -158,11 +158,8 @@ def _one_robot(model, w0):
 
 def test_tightness_labels_the_interval_route_conservative(monkeypatch):
     """Without route (f), route (b) certifies 0.21 of the rate for 2 - exp(-t): labelled CONSERVATIVE in text and JSON."""
-    conv = routes.unregister("converging")
-    try:
+    with routes.without("converging"):
         cert = certify(_one_robot("kinematic", W))
-    finally:
-        routes.register(conv, before="pe-bound")
     assert cert.certified
     entry = cert.tightness["subsystems"]["nominal-1"]
     assert entry["route"] == "polytopic" and entry["fraction"] < CONSERVATIVE_FRACTION and entry["conservative"]

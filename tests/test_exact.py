@@ -98,11 +98,8 @@ def pe_bound_cert():
     import formation_verify.certification.routes as routes
 
     w0 = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
-    torus = routes.unregister("torus")  # route (d) as the fallback it is when route (e) does not apply
-    try:
+    with routes.without("torus"):  # route (d) as the fallback it is when route (e) does not apply
         cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5}, w0)
-    finally:
-        routes.register(torus, before="pe-bound")
     assert cert is not None and cert.route == "pe-bound", why
     return cert
 

@@ -46,11 +46,8 @@ def files():
     assert len(per.lyapunov["nominal-1"].nodes) == 512
     # route (d) as the fallback it is without route (e): a torus file (49k node matrices, its check
     # ~15 s) is far too large to re-check once per perturbed field; tests/test_torus.py breaks it instead
-    torus = routes.unregister("torus")
-    try:
+    with routes.without("torus"):
         pe_bound = certify(_kin(v0="1", w0="sin(t) + sin(sqrt(2)*t)"))
-    finally:
-        routes.register(torus, before="pe-bound")
     assert {c.route for c in pe_bound.lyapunov.values()} >= {"pe-bound"}
     one = _kin(robots=1)
     sampled = certify(one, replace(options_from_spec(one), sample_time=sp.Rational(1, 10)))

@@ -293,3 +293,20 @@ def test_no_branching_on_route_names_outside_the_route_modules():
             if pattern.search(line):
                 offenders.append(f"{path.relative_to(package)}:{k}: {line.strip()}")
     assert not offenders, offenders
+
+
+def test_without_restores_the_registry_exactly():
+    """Disabling a route for a block leaves REGISTRY as it was, in order, even if the block raises."""
+    before = routes.REGISTRY
+    with routes.without("torus", "scalar"):
+        assert route_named("torus") is None and route_named("scalar") is None
+        assert len(routes.REGISTRY) == len(before) - 2
+    assert routes.REGISTRY == before
+    with pytest.raises(RuntimeError):
+        with routes.without("torus"):
+            raise RuntimeError("boom")
+    assert routes.REGISTRY == before
+    with pytest.raises(KeyError):
+        with routes.without("torus", "no-such-route"):
+            pass
+    assert routes.REGISTRY == before

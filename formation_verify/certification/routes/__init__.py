@@ -27,7 +27,8 @@ by the certificate; no code outside the route modules branches on a route name.
 """
 from __future__ import annotations
 
-from typing import Any
+import contextlib
+from typing import Any, Iterator
 
 import sympy as sp
 
@@ -39,7 +40,7 @@ from formation_verify.certification.routes.base import Acceptance, Proposal, Rou
 from formation_verify.claims import Check
 from formation_verify.expr import parse_expression
 
-__all__ = ["REGISTRY", "Route", "Acceptance", "Proposal", "register", "unregister", "route_named",
+__all__ = ["REGISTRY", "Route", "Acceptance", "Proposal", "register", "unregister", "without", "route_named",
            "check_lyapunov"]
 
 #: The routes in preference order (like cvxpy's SOLVER_MAP): one line per route.
@@ -73,6 +74,21 @@ def unregister(name: str) -> Route:
         raise KeyError(f"no route {name!r}")
     REGISTRY = tuple(r for r in REGISTRY if r.name != name)
     return route
+
+
+@contextlib.contextmanager
+def without(*names: str) -> Iterator[None]:
+    """Within the block, the routes ``names`` are not registered; afterwards :data:`REGISTRY` is exactly
+    as it was (same routes, same order; re-registering "before" a neighbour would move a route when
+    routes are added later)."""
+    global REGISTRY
+    saved = REGISTRY
+    try:
+        for name in names:
+            unregister(name)
+        yield
+    finally:
+        REGISTRY = saved
 
 
 def route_named(name: Any) -> Route | None:
