@@ -66,8 +66,19 @@ RATE_DIGITS = 9
 LAMBDA_FRACTION = (95, 100)
 #: Relative slack when a saved certificate's float figures are compared with the recomputed ones.
 RECHECK_SLACK = 1e-12
-#: Relative widening of the float robustness bound (it is computed from exact data in floats).
-ROBUSTNESS_SLACK = 1e-12
+#: Robustness, method "impulse-l1" (constant w0; certification/robustness.py): the step D = 2^-p of the
+#: impulse-response grid is the largest with ||A||_F D <= ROBUSTNESS_STEP_SCALE (the interpolation
+#: remainder is about (||A||_F D)^2 / 12 of the bound) ...
+ROBUSTNESS_STEP_SCALE = 1 / 8
+#: ... the grid stops when the certified tail sqrt(kappa) |h_N| / l1 is below this fraction of int |h| / sqrt(m) ...
+ROBUSTNESS_TAIL_FRACTION = 1e-3
+#: ... or after this many steps (then the tail bound is simply larger) ...
+ROBUSTNESS_MAX_STEPS = 20000
+#: ... and the sup over output directions u uses the grid of side 2/g on the faces of [-1, 1]^m, g = this
+#: (a power of 2; the covering factor is 1 / (1 - (m - 1) / (2 g^2)): 1.002 for m = 2, 1.008 for m = 3).
+ROBUSTNESS_DIRECTION_GRID = 16
+#: Working precision [bits] of the ball arithmetic of that grid (53 bits lose the recursion to wrapping).
+ROBUSTNESS_PRECISION = 128
 #: Route (d): fraction lambda' / lambda of the transition-matrix rate used for the converse P (exact).
 PE_BOUND_FRACTION = (1, 2)
 #: Route (d): decimal digits of the free proof parameters delta, a (rounded down to rationals).
@@ -92,6 +103,24 @@ NECESSITY_DT = 0.1
 NECESSITY_CONVERGED = 1e-3
 #: Absolute and relative tolerances of the CVODES error simulation used by falsification.
 FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
+#: The falsification search built into certify (certification/falsify.py; issue 8 item 4): default budget [s]
+#: of `certify --search` (0: off) ...
+SEARCH_SECONDS = 4.0
+#: ... RK4 step [s] of its batched simulations (checked against CVODES in tests/test_search.py) ...
+SEARCH_STEP = 0.01
+#: ... horizons: this many time constants 1/lambda of the slowest certified rate (transient ratios: the
+#: ratio |e(t)| e^{lambda t} settles over the gap between lambda and the true rate) ...
+SEARCH_TRANSIENT_RATES = 10.0
+#: ... and of the slowest nominal rate (disturbance responses: the impulse response decays) ...
+SEARCH_DISTURBANCE_RATES = 12.0
+#: ... capped at [s] ...
+SEARCH_MAX_HORIZON = 30.0
+#: ... trajectories per batch, best starts kept per robot, share of the transient budget spent sampling ...
+SEARCH_BATCH = 64
+SEARCH_POOL = 4
+SEARCH_SAMPLE_SHARE = 0.3
+#: ... and the frequency grid [rad/s] of the sinusoidal and square-wave disturbances (beside the reference's).
+SEARCH_FREQUENCIES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 
 # -- certify: honest verdicts (issue 8) --
 #: Largest transient constant K reported as a certified transient bound [1] (|e_i(t)| <= K e^{-lambda t}

@@ -160,7 +160,7 @@ def test_relabelled_or_mistyped_entries_never_crash(files, edit, tmp_path, capsy
 
 def test_robustness_bound_and_disturbance_size(files):
     data = files["kinematic"]
-    assert data["robustness"]["ultimate_bounds"]["2"] > 0.5
+    assert data["robustness"]["ultimate_bounds"]["2"] > 0.1
     bad = copy.deepcopy(data)
     bad["robustness"]["ultimate_bounds"]["2"] = 0.001
     bad["per_robot"][1]["ultimate_bound"] = 0.001
@@ -169,6 +169,29 @@ def test_robustness_bound_and_disturbance_size(files):
     bad["robustness"]["bound"] = 5.0
     assert outcome(bad) == "rejected"
     assert "ultimate" in recheck(Certificate.from_json(bad)).reason
+
+
+@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic"])
+def test_tight_robustness_bound_edited(files, name):
+    """The tight bound (impulse-l1 for a constant w0, lyapunov for the periodic one) is recomputed by `check`:
+    1 % below it is rejected, 1 % above (weaker) accepted; the method, channel and an unaffected robot's 0 too."""
+    data = files[name]
+    rb = data["robustness"]
+    q = str(rb["robot"])
+    assert rb["method"][q] == ("lyapunov" if name == "periodic" else "impulse-l1")
+    for factor, want in ((0.99, "rejected"), (1.01, "valid")):
+        bad = copy.deepcopy(data)
+        bad["robustness"]["ultimate_bounds"][q] = rb["ultimate_bounds"][q] * factor
+        bad["per_robot"][int(q) - 1]["ultimate_bound"] = rb["ultimate_bounds"][q] * factor
+        assert outcome(bad) == want, factor
+    for path, value in ((("robustness", "method", q), "lyapunov" if name != "periodic" else "impulse-l1"),
+                        (("robustness", "channel"), "angular velocity"),
+                        (("robustness", "method", "1"), "impulse-l1")):
+        bad = copy.deepcopy(data)
+        _set(bad, path, value)
+        assert outcome(bad) == "rejected", path
+    if data["robots"] > 2:  # robot 1 is not a follower of q = 2: its ultimate bound is recomputed as 0
+        assert rb["ultimate_bounds"]["1"] == 0.0
 
 
 def test_weaker_statements_are_accepted(files):
@@ -213,7 +236,7 @@ def _pattern(path):
     """The schema-like pattern of a concrete path (indices and map keys of id-keyed tables as *)."""
     out = []
     for k, p in enumerate(path):
-        if isinstance(p, int) or (k > 0 and path[k - 1] in ("lyapunov", "om", "nu", "ultimate_bounds")):
+        if isinstance(p, int) or (k > 0 and path[k - 1] in ("lyapunov", "om", "nu", "ultimate_bounds", "method")):
             out.append("*")
         else:
             out.append(str(p))

@@ -359,14 +359,16 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    search: Mapping[str, Any] | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
                      "margins", "composition", "gains"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        if self.necessity is not None:
-            object.__setattr__(self, "necessity", freeze(self.necessity))
+        for name in ("necessity", "search"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, freeze(getattr(self, name)))
 
     def __repr__(self) -> str:
         head = f"Certificate({self.model}, {self.robots} robot(s), w0 = {self.reference.get('w0')}"
@@ -547,12 +549,14 @@ SCHEMA: dict[str, Field] = {
     # ... and what that check does not read: the proof's intermediate transition bound (lambda, k), labels
     **{f"lyapunov.*.pe_bound.{k}": _INFO for k in ("lambda", "k", "pe_method", "theorem")},
     "robustness.robot": _IN, "robustness.bound": _IN_LO, "robustness.ultimate_bounds.*": _RE_UP,
-    "robustness.note": _INFO,
+    "robustness.channel": _RE, "robustness.method.*": _RE, "robustness.note": _INFO,
     "margins.target_rate": _IN_LO, "margins.rate_margin": _RE_LO,
     "composition.bv0": _RE_UP, "composition.om.*": _RE_UP, "composition.nu.*": _RE_UP,
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # the falsification search beside the bounds (certify --search): simulations, not proofs
+    "search": _INFO,
 }
 
 

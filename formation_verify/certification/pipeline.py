@@ -36,10 +36,10 @@ from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
                                                         LyapunovCertificate, RobotEnvelope, useful_transient)
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
-from formation_verify.certification.falsify import necessity_demo
+from formation_verify.certification.falsify import falsification_search, necessity_demo
 from formation_verify.certification.family import family
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
-from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
+from formation_verify.certification.robustness import CHANNEL, RobustBound, ultimate_bounds
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
@@ -54,17 +54,23 @@ __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe
            "lyapunov_hypothesis", "robustness_bounds"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
-CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound")
+CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "search", "search_seed")
 
 
 @dataclass(frozen=True)
 class CertifyOptions:
-    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound)."""
+    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), search budget and seed.
+
+    ``search``: seconds of the falsification search (:func:`~formation_verify.certification.falsify.falsification_search`)
+    run beside the certificate; None leaves it to the caller (``certify --search``; the API: off).
+    """
 
     ball_radius: sp.Rational = sp.Integer(1)
     target_rate: sp.Rational = sp.Integer(0)
     disturbance_robot: int | None = 2
     disturbance_bound: sp.Rational = sp.Rational(1, 2)
+    search: float | None = None
+    search_seed: int = 0
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -101,6 +107,13 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["disturbance_robot"] = r
     elif spec.robots < 2:
         opts["disturbance_robot"] = None
+    if "search" in raw:
+        opts["search"] = float(_number(raw["search"], "certify.search", positive=False))
+    if "search_seed" in raw:
+        r = raw["search_seed"]
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise SpecError("certify.search_seed", f"expected a non-negative integer, got {r!r}")
+        opts["search_seed"] = r
     return CertifyOptions(**opts)
 
 
@@ -114,15 +127,21 @@ def _not_certified(spec: Spec, hyps: list, reason: str, **kw: Any) -> Certificat
 
 
 def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: bool | None = None,
-            pe_curve: bool = False) -> Certificate:
+            pe_curve: bool = False, search: float | None = None) -> Certificate:
     """Certify the closed loop of ``spec`` (see the module docstring); never raises for a failed hypothesis.
 
     ``necessity``: attach :func:`~formation_verify.certification.falsify.necessity_demo` (True: always;
     None: only when refusing because the reference is not PE; False: never).  ``pe_curve``:
-    attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
+    attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.  ``search``: seconds of
+    the falsification search beside a certified result (None: ``options.search``, else off),
+    attached as ``search`` (informational: its ``violations`` list any certified bound it broke).
     """
     budget = _work_budget(spec)
-    cert = _certify(spec, options) if budget is None else budget
+    opts = options or options_from_spec(spec)
+    cert = _certify(spec, opts) if budget is None else budget
+    seconds = search if search is not None else (opts.search or 0.0)
+    if seconds > 0 and cert.certified:
+        cert = cert.with_(search=falsification_search(spec, cert, seconds, seed=opts.search_seed).to_json())
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -302,15 +321,15 @@ def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
                                 f"k = {cert.overshoot:.4g}; exact re-check passed{note}"))
 
 
-def robustness_bounds(model: str, leaders: tuple[int, ...], nominal: dict, q: int | None,
-                      d: Any) -> dict[int, float]:
-    """Robot i -> ultimate bound of ``|x1_i|`` for ``|delta| <= d`` on robot q's velocity (pipeline and ``check``)."""
-    EF, EL = disturbance_gains(model)
-    out = {}
-    for i in sorted(nominal):
-        col = EF if i == q else (EL if q is not None and leaders[i - 1] == q else None)
-        out[i] = ultimate_bound(nominal[i], None if q is None else col, float(d))
-    return out
+def robustness_bounds(model: str, leaders: tuple[int, ...], nominal: dict, q: int | None, d: Any,
+                      w0: sp.Expr) -> dict[int, RobustBound]:
+    """Robot i -> ultimate bound of ``|x1_i|`` for ``|delta| <= d`` on robot q's velocity (pipeline and ``check``).
+
+    :func:`~formation_verify.certification.robustness.ultimate_bounds` (its soundness argument is
+    that module's docstring): the exact worst case of the linearized loop, bounded rigorously,
+    for constant ``w0``; from the nominal Lyapunov certificate otherwise.
+    """
+    return ultimate_bounds(model, leaders, nominal, q, d, w0)
 
 
 def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
@@ -367,7 +386,9 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
                             pre.om, pre.nu, pre.bv0, rho)
     # 8. robustness
     q = opts.disturbance_robot
-    ub = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound)
+    rb = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound,
+                           spec.reference.w0_expr)
+    ub = {i: b.bound for i, b in rb.items()}
     robots = []
     for e in env:
         i = e.robot
@@ -395,9 +416,12 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     if target > 0:
         hyps.append(_hyp("target-rate", "rate >= target", "[certify].target_rate",
                          Check(VERIFIED if certified else REFUTED, f"{cl:.6g} vs target {target:.6g}")))
-    robust = {"robot": q, "bound": float(opts.disturbance_bound),
+    robust = {"robot": q, "bound": float(opts.disturbance_bound), "channel": CHANNEL,
               "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
-              "note": "limsup of |x1_i| for |delta| <= bound on robot q's linear velocity; headings unaffected"}
+              "method": {str(i): b.method for i, b in rb.items()},
+              "note": "limsup of |x1_i| over every solution of the nonlinear loop (any initial error), and sup_t "
+                      "|x1_i(t)| from x1(0) = 0; impulse-l1: the exact worst case of the linearized loop, bounded "
+                      "above rigorously; lyapunov: from the nominal certificate; headings unaffected"}
     conservative = any(getattr(route_named(c.route), "conservative", False) for c in lyap.values())
     return Certificate(
         certified, model, n, spec.reference.as_dict(), reason, tuple(hyps), pre.pe, pre.bounds,

@@ -41,6 +41,7 @@ def render(cert: Certificate) -> str:
                          + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
         m = cert.margins
         lines.append(f"margins: closed-loop rate - target = {m.get('rate_margin', 0):.6g}")
+    lines += _search_lines(cert.search)
     nec = cert.necessity
     if nec:
         if "error" in nec:
@@ -55,3 +56,28 @@ def render(cert: Certificate) -> str:
         lines.append(f"mu(T) curve ({len(cert.pe['curve'])} points): {pts}, ...")
     lines.append("CERTIFIED" if cert.certified else f"NOT CERTIFIED: {cert.reason}")
     return "\n".join(lines) + "\n"
+
+
+def _search_lines(search) -> list[str]:
+    """The falsification search beside the certified values: "certified <= X, worst found Y"."""
+    if not search:
+        return []
+    lines = [f"search (simulation, not a proof; {search['seconds']:g} s, seed {search['seed']}, {search['simulator']}):"]
+    tr = search.get("transient")
+    if tr:
+        parts = []
+        for i, r in tr["robots"].items():
+            k = r.get("certified_K")
+            parts.append(f"R{i} certified K <= {k:.4g}, worst found {r['worst_ratio']:.4g}" if k is not None else
+                         f"R{i} {NO_USEFUL_TRANSIENT}, worst found {r['worst_ratio']:.4g}")
+        lines.append(f"  transient ratio max_t |e_i(t)| e^(lambda_i t) / |e_i(0)| ({tr['simulations']} simulations): "
+                     + "; ".join(parts))
+    dist = search.get("disturbance")
+    if dist:
+        parts = [f"R{i} certified <= {r['certified_ultimate_bound']:.4g} m, worst found {r['worst_response']:.4g} m"
+                 for i, r in dist["robots"].items()]
+        lines.append(f"  disturbance response max_t |x1_i(t)| from e(0) = 0 ({dist['simulations']} simulations): "
+                     + "; ".join(parts))
+    for v in search.get("violations", ()):
+        lines.append(f"  !!! VIOLATION (a bug): {v}")
+    return lines

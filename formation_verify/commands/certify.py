@@ -22,6 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pe-curve", metavar="PNG", default=None,
                         help="write the mu(T) curve of the reference as a PNG (and its data into the JSON); with "
                              "several models PNG-<model>.png")
+    parser.add_argument("--search", metavar="SECONDS", default=None,
+                        help="seconds of the falsification search run beside a certified result (simulations "
+                             "trying to exceed the certified K_i and ultimate bounds; seeded; 0: off); default: "
+                             "[certify].search of the config, else a few seconds. A found violation is printed "
+                             "loudly and exits 1")
     parser.add_argument("--report", metavar="HTML", default=None,
                         help="write one self-contained HTML page (set-up, hypotheses, rates, robustness, mu(T) "
                              "and envelope figures, how to re-check) for every model certified; no external "
@@ -48,12 +53,19 @@ def run(args: argparse.Namespace) -> int:
     for png in pngs:
         check_output_path(png, "--pe-curve")
     opts = [options_from_spec(s) for s in specs]  # validate every [certify] before any work
+    seconds = _search_seconds(args.search)
     want_curve = args.pe_curve is not None or args.report is not None
-    certs = [certify(s, o, necessity=args.necessity, pe_curve=want_curve)
+    certs = [certify(s, o, necessity=args.necessity, pe_curve=want_curve,
+                     search=seconds if seconds is not None else (o.search if o.search is not None
+                                                                 else _default_search()))
              for s, o in zip(specs, opts)]
     out = sys.stdout if args.json != "-" else sys.stderr
     for c in certs:
         out.write(render(c))
+    violations = [(c.model, v) for c in certs for v in (c.search or {}).get("violations", ())]
+    for model, v in violations:
+        sys.stderr.write(f"!!! FALSIFIED ({model}): {v}\n!!! a certified bound was exceeded by a simulation: this is "
+                         "a bug, please report it\n")
     if pngs:
         from formation_verify.report.plots import plot_mu_curve
         for c, png in zip(certs, pngs):
@@ -77,7 +89,30 @@ def run(args: argparse.Namespace) -> int:
         path = save_certificates(certs, args.json)
         what = " and ".join(f"{c.model} ({'certified' if c.certified else 'NOT certified'})" for c in certs)
         out.write(f"wrote {path}: {len(certs)} certificate(s): {what}\n")
-    return 0 if all(c.certified for c in certs) else 1
+    return 0 if all(c.certified for c in certs) and not violations else 1
+
+
+def _search_seconds(text: str | None) -> float | None:
+    """``--search SECONDS``: a non-negative number of seconds (exit 2 otherwise, before any work)."""
+    import math
+
+    from formation_verify.errors import SpecError
+
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise SpecError("--search", f"expected a number of seconds, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise SpecError("--search", f"expected a non-negative number of seconds, got {text!r}")
+    return value
+
+
+def _default_search() -> float:
+    from formation_verify.defaults import SEARCH_SECONDS
+
+    return SEARCH_SECONDS
 
 
 def _report_figures(spec, cert) -> list[tuple[str, bytes]]:

@@ -71,6 +71,9 @@ class Route:
     fallback: bool = False
     conservative: bool = False
     doc: str = ""
+    #: P(t) lies in the convex hull of the stored nodes for every t (one P, or linear/bilinear interpolation);
+    #: the robustness bound (certification/robustness.py) then maximizes over the nodes only.
+    hull_of_nodes: bool = False
 
 
 def fail(text: str) -> Check:

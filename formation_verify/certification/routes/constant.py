@@ -83,4 +83,4 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
               f"(exact, {1 if not fam.depends_on_w else 2} vertex LMI)")
 
 
-ROUTE = Route(NAME, "(a)", accepts, propose, check, doc=__doc__)
+ROUTE = Route(NAME, "(a)", accepts, propose, check, doc=__doc__, hull_of_nodes=True)

@@ -244,4 +244,4 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
               f"V' <= -2*{q_str(lam)} V (exact, {8 * N} vertex LMIs, w_0 enclosures in ball arithmetic)")
 
 
-ROUTE = Route(NAME, "(c)", accepts, propose, check, doc=__doc__)
+ROUTE = Route(NAME, "(c)", accepts, propose, check, doc=__doc__, hull_of_nodes=True)

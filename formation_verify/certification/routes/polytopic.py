@@ -96,4 +96,4 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     return ok(f"{fam.equation}: V = x^T P x, V' <= -2*{q_str(lam)} V for route {NAME} (exact, 2 vertex LMI)")
 
 
-ROUTE = Route(NAME, "(b)", accepts, propose, check, doc=__doc__)
+ROUTE = Route(NAME, "(b)", accepts, propose, check, doc=__doc__, hull_of_nodes=True)

@@ -461,4 +461,4 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
               f"Taylor form of w_0 per cell in ball arithmetic, {4 * Nphi} jump inequalities)")
 
 
-ROUTE = Route(NAME, "(e)", accepts, propose, check, doc=__doc__)
+ROUTE = Route(NAME, "(e)", accepts, propose, check, doc=__doc__, hull_of_nodes=True)
