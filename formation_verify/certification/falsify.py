@@ -22,7 +22,7 @@ from formation_verify.certification.certificate import Certificate
 from formation_verify.certification.robustness import disturbance_columns
 from formation_verify.defaults import (FALSIFY_ABSTOL, FALSIFY_RELTOL, NECESSITY_CONVERGED, NECESSITY_DT,
                                        NECESSITY_T_END, SEARCH_BATCH, SEARCH_DISTURBANCE_RATES,
-                                       SEARCH_FREQUENCIES, SEARCH_MAX_HORIZON, SEARCH_POOL, SEARCH_SAMPLE_SHARE,
+                                       SEARCH_FREQUENCIES, SEARCH_MAX_HORIZON, SEARCH_MAX_ROBOTS, SEARCH_POOL, SEARCH_SAMPLE_SHARE,
                                        SEARCH_STEP, SEARCH_TRANSIENT_RATES)
 from formation_verify.errors import FormationVerifyError
 from formation_verify.expr import T as t
@@ -198,6 +198,7 @@ class SearchReport:
     violations: tuple[str, ...]
     setup_seconds: float = 0.0
     compiled: bool = False
+    skipped: str | None = None
 
     def to_json(self) -> dict:
         out: dict[str, Any] = {"seconds": self.seconds, "setup_seconds": self.setup_seconds, "seed": self.seed,
@@ -206,6 +207,8 @@ class SearchReport:
                                "note": "falsification search by simulation (floating point, RK4): worst values "
                                        "found beside the certified ones; a search proves nothing, a violation is a "
                                        "bug", "violations": list(self.violations)}
+        if self.skipped:
+            out["skipped"] = self.skipped
         if self.transient is not None:
             out["transient"] = {
                 "simulations": self.transient.simulations,
@@ -525,8 +528,10 @@ def falsification_search(spec: Spec, cert: Certificate, seconds: float, *, seed:
     ratio above a stated K_i, or a response above a certified ultimate bound, is a violation
     (a bug: the bound is claimed for every such initial error and disturbance).
     """
-    if not cert.certified:
-        return SearchReport(0.0, seed, None, None, {}, {}, ())
+    if not cert.certified or spec.robots > SEARCH_MAX_ROBOTS:
+        return SearchReport(0.0, seed, None, None, {}, {}, (),
+                            skipped=None if not cert.certified else f"more than {SEARCH_MAX_ROBOTS} robots "
+                                                                    "(defaults.SEARCH_MAX_ROBOTS)")
     t_setup = time.monotonic()
     rates = {r.robot: r.closed_loop_rate for r in cert.per_robot}
     K = {r.robot: r.overshoot for r in cert.per_robot}

@@ -31,8 +31,8 @@ grid ``s_k = k D`` (D a power of 2, ``k <= N``); ``h_k`` enclosed in ball arithm
 ``h_{k+1} = e^{A D} h_k`` (the arb matrix exponential); on each step the interpolation error
 of ``f = u^T h`` gives ``int_{s_k}^{s_k+1} |f| <= D (|f(s_k)| + |f(s_k+1)|) / 2 +
 D^3 / 12 sup |f''|`` with ``|f''| <= |u| ||A||_F^2 e^{||A||_F D} |h_k|``; the tail
-``int_{ND}^oo |f| <= sqrt(kappa) |h_N| / l1``.  The sup over u: ``F(u) = D sum_k |u^T h_k|``
-is a seminorm, and the unit vectors ``v_j = p_j / |p_j|``, ``p_j`` on the faces of the cube
+``int_{ND}^oo |f| <= sqrt(kappa) |h_N| / l1``.  The sup over u: ``F(u) = D sum_k w_k |u^T h_k|``
+(the trapezoid weights: 1/2 at both ends) is a seminorm, and the unit vectors ``v_j = p_j / |p_j|``, ``p_j`` on the faces of the cube
 ``[-1, 1]^m`` on a grid of side ``2 / g``, satisfy: every unit u is within the chord
 ``ell = sqrt(m - 1) / g`` of some ``+-v_j`` (a point of the cube surface is within ``ell`` of a
 grid point, and normalizing vectors of norm >= 1 does not increase distances), so
@@ -163,7 +163,8 @@ def _face_directions(m: int, g: int) -> tuple[np.ndarray, float]:
 
 
 def _sum_abs_upper(P: np.ndarray, mid: np.ndarray, rad: np.ndarray) -> np.ndarray:
-    """For each row p of P: a float upper bound of ``sum_k |p . h_k|`` over all ``|h_k - mid_k| <= rad_k``.
+    """For each row p of P: a float upper bound of the trapezoid sum ``sum_k w_k |p . h_k|`` (``w = 1/2, 1, ..., 1,
+    1/2``) over all ``|h_k - mid_k| <= rad_k``.
 
     Standard floating-point error bounds (Higham, *Accuracy and Stability of Numerical
     Algorithms*, (3.5) and (4.4); any summation order, with or without FMA): a computed dot
@@ -178,7 +179,9 @@ def _sum_abs_upper(P: np.ndarray, mid: np.ndarray, rad: np.ndarray) -> np.ndarra
     gam = lambda k: k * u / (1 - k * u)  # noqa: E731
     dots = np.abs(P @ mid.T)
     err = 2.0 * (np.abs(P) @ (gam(m) * np.abs(mid) + rad).T)
-    total = np.sum(dots + err, axis=1)
+    terms = dots + err
+    terms[:, [0, -1]] *= 0.5  # the trapezoid weights 1/2 at both ends (exact in floats)
+    total = np.sum(terms, axis=1)
     grow = 1.0 + 2.0 * gam(2 * (n + 1) + 2)  # the sums above, and the additions dots + err
     return np.nextafter(np.nextafter(total * grow, np.inf), np.inf)
 

@@ -62,6 +62,8 @@ def _search_lines(search) -> list[str]:
     """The falsification search beside the certified values: "certified <= X, worst found Y"."""
     if not search:
         return []
+    if search.get("skipped"):
+        return [f"search: skipped: {search['skipped']}"]
     lines = [f"search (simulation, not a proof; {search['seconds']:g} s, seed {search['seed']}, {search['simulator']}):"]
     tr = search.get("transient")
     if tr:
