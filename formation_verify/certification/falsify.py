@@ -430,10 +430,11 @@ def worst_disturbance_responses(spec: Spec, q: int, d: float, robots: Sequence[i
                                 rate: float, seed: int = 0, simulator: "_Batch | None" = None) -> DisturbanceSearch:
     """Search for the worst ``max_t |x1_i(t)|`` from ``e(0) = 0`` under ``|delta| <= d`` on robot q's velocity.
 
-    Candidates (one batch): constant ``+-d``; bang-bang ``d sign(x_c)`` on every error
-    component of robot q and of each robot of ``robots``; sinusoids and square waves of
-    amplitude d at the reference's frequencies and a grid, 8 phases each.  Then, robot by
-    robot, the local optimizer: ``delta_k = d sign(dJ/d delta_k)`` with ``J = |x1_i(t*)|^2`` at
+    Candidates: constant ``+-d``; bang-bang ``d sign(x_c)`` on every error component of robot
+    q and of each robot of ``robots``; sinusoids and square waves of amplitude d at the
+    reference's frequencies and a grid, 8 phases each.  From the best so far, robot by robot,
+    the local optimizer (after the constant and bang-bang candidates, and again after each
+    batch of periodic ones that improves a robot): ``delta_k = d sign(dJ/d delta_k)`` with ``J = |x1_i(t*)|^2`` at
     the maximizing time ``t*`` (the exact maximizer for a linear loop, a fixed-point iteration of
     the maximum principle otherwise), repeated while it improves and time remains.
     ``rate`` (the slowest certified nominal rate) sets the horizon of a ``simulator`` built here.
@@ -443,6 +444,7 @@ def worst_disturbance_responses(spec: Spec, q: int, d: float, robots: Sequence[i
     x1_comps = [declared.error_state.index(s) for s in declared.x1]
     batch = simulator or search_simulator(spec, SEARCH_DISTURBANCE_RATES / max(rate, 1e-9))
     steps = batch.steps
+    robots = list(robots)
     start = time.monotonic()
     times = batch.times[:-1]
     rng = np.random.default_rng(seed)
@@ -466,8 +468,11 @@ def worst_disturbance_responses(spec: Spec, q: int, d: float, robots: Sequence[i
     best = {i: 0.0 for i in robots}
     kinds = {i: "none" for i in robots}
     bestD: dict[int, np.ndarray] = {i: np.zeros((n, steps)) for i in robots}
-    for lo in range(0, len(cands), SEARCH_BATCH):
-        chunk = cands[lo: lo + SEARCH_BATCH]
+    deadline = start + seconds
+    rows = lambda i: [(i - 1) * ns + c for c in x1_comps]  # noqa: E731
+    stalled: set[int] = set()
+
+    def evaluate(chunk) -> None:
         B = len(chunk)
         D = np.stack([c[1] if c[1] is not None else np.zeros((n, steps)) for c in chunk])
         C = np.stack([c[2] if c[2] is not None else np.zeros(n * ns) for c in chunk])
@@ -482,40 +487,55 @@ def worst_disturbance_responses(spec: Spec, q: int, d: float, robots: Sequence[i
                 v = float(nrm[b, :, i - 1].max())
                 if v > best[i]:
                     best[i], kinds[i] = v, c[0]
+                    stalled.discard(i)
                     if c[2] is None:
                         bestD[i] = D[b].copy()
                     else:  # the realized feedback signal, as an open-loop one
-                        Xr = X[b, :-1].reshape(steps, n, ns)
-                        sig = np.where(Xr.reshape(steps, n * ns) @ c[2] >= 0, 1.0, -1.0)
+                        Xr = X[b, :-1].reshape(steps, n * ns)
                         bestD[i] = np.zeros((n, steps))
-                        bestD[i][q - 1] = d * sig
-    deadline = start + seconds
-    turn = 0
-    rlist = list(robots)
-    stalled: set[int] = set()
-    rows = lambda i: [(i - 1) * ns + c for c in x1_comps]  # noqa: E731
-    while time.monotonic() < deadline and len(stalled) < len(rlist):
-        i = rlist[turn % len(rlist)]
-        turn += 1
-        if i in stalled:
-            continue
-        D = bestD[i]
-        nrm = _robot_norms(batch, batch.run(np.zeros((1, n * ns)), D[None]), x1_comps)[0, :, i - 1]
-        improved = False
-        for k in sorted({max(int(np.argmax(nrm)), 1), steps}):  # aim at the worst time so far, and at the end
-            if time.monotonic() > deadline:
-                break
-            W = np.zeros((n * ns, steps))
-            W[rows(i), k - 1] = 1.0
-            _, _, gD = batch.gradient(np.zeros(n * ns), D, W)
-            new = D.copy()
-            g = gD[q - 1]
-            new[q - 1] = np.where(g > 0, d, np.where(g < 0, -d, D[q - 1]))
-            v = float(_robot_norms(batch, batch.run(np.zeros((1, n * ns)), new[None]), x1_comps)[0, :, i - 1].max())
-            if v > best[i] * (1 + 1e-9):
-                best[i], kinds[i], bestD[i], improved = v, "local optimizer (sign of the gradient)", new, True
-        if not improved:
-            stalled.add(i)
+                        bestD[i][q - 1] = d * np.where(Xr @ c[2] >= 0, 1.0, -1.0)
+
+    def optimize() -> None:
+        turn = 0
+        while time.monotonic() < deadline and len(stalled) < len(robots):
+            i = robots[turn % len(robots)]
+            turn += 1
+            if i in stalled:
+                continue
+            D = bestD[i]
+            nrm = _robot_norms(batch, batch.run(np.zeros((1, n * ns)), D[None]), x1_comps)[0, :, i - 1]
+            improved = False
+            for k in sorted({max(int(np.argmax(nrm)), 1), steps}):  # aim at the worst time so far, and the end
+                if time.monotonic() > deadline:
+                    break
+                W = np.zeros((n * ns, steps))
+                W[rows(i), k - 1] = 1.0
+                _, _, gD = batch.gradient(np.zeros(n * ns), D, W)
+                new = D.copy()
+                g = gD[q - 1]
+                new[q - 1] = np.where(g > 0, d, np.where(g < 0, -d, D[q - 1]))
+                nrm_new = _robot_norms(batch, batch.run(np.zeros((1, n * ns)), new[None]), x1_comps)[0]
+                for j in robots:  # every robot is scored on every simulation
+                    v = float(nrm_new[:, j - 1].max())
+                    if v > best[j] * (1 + 1e-9):
+                        best[j], kinds[j], bestD[j] = v, "local optimizer (sign of the gradient)", new
+                        improved = improved or j == i
+                        if j != i:
+                            stalled.discard(j)
+            if not improved:
+                stalled.add(i)
+
+    # the cheap candidates (constant, bang-bang), the local optimizer from them, then the periodic signals (each
+    # improvement restarts the optimizer for that robot) while time remains
+    cheap = [c for c in cands if not c[0].startswith(("sin", "square"))]
+    rest = [c for c in cands if c[0].startswith(("sin", "square"))]
+    evaluate(cheap)
+    optimize()
+    for lo in range(0, len(rest), SEARCH_BATCH):
+        if time.monotonic() > deadline:
+            break
+        evaluate(rest[lo: lo + SEARCH_BATCH])
+        optimize()
     del rng
     return DisturbanceSearch(best, kinds, batch.count, time.monotonic() - start)
 
