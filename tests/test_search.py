@@ -185,7 +185,7 @@ def test_a_planted_violation_is_found():
 
 
 def test_cli_violation_is_loud_and_exits_1(monkeypatch, capsys):
-    """`certify --search`: a planted wrong bound (the robustness bounds replaced by a tenth) is printed loudly, exit 1."""
+    """`certify --search`: a planted wrong bound (the robustness bounds cut to a tenth): printed loudly, exit 1."""
     import formation_verify.certification.pipeline as pipeline
     from formation_verify.certification.robustness import RobustBound
 

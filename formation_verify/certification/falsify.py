@@ -22,7 +22,8 @@ from formation_verify.certification.certificate import Certificate
 from formation_verify.certification.robustness import disturbance_columns
 from formation_verify.defaults import (FALSIFY_ABSTOL, FALSIFY_RELTOL, NECESSITY_CONVERGED, NECESSITY_DT,
                                        NECESSITY_T_END, SEARCH_BATCH, SEARCH_DISTURBANCE_RATES,
-                                       SEARCH_FREQUENCIES, SEARCH_MAX_HORIZON, SEARCH_MAX_ROBOTS, SEARCH_POOL, SEARCH_SAMPLE_SHARE,
+                                       SEARCH_FREQUENCIES, SEARCH_MAX_HORIZON, SEARCH_MAX_ROBOTS, SEARCH_POOL,
+                                       SEARCH_SAMPLE_SHARE,
                                        SEARCH_STEP, SEARCH_TRANSIENT_RATES)
 from formation_verify.errors import FormationVerifyError
 from formation_verify.expr import T as t

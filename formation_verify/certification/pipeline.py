@@ -61,8 +61,8 @@ CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_
 class CertifyOptions:
     """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), search budget and seed.
 
-    ``search``: seconds of the falsification search (:func:`~formation_verify.certification.falsify.falsification_search`)
-    run beside the certificate; None leaves it to the caller (``certify --search``; the API: off).
+    ``search``: seconds of the falsification search run beside the certificate
+    (:func:`~formation_verify.certification.falsify.falsification_search`); None leaves it to the caller (``certify --search``; the API: off).
     """
 
     ball_radius: sp.Rational = sp.Integer(1)

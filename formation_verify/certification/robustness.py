@@ -32,14 +32,19 @@ grid ``s_k = k D`` (D a power of 2, ``k <= N``); ``h_k`` enclosed in ball arithm
 of ``f = u^T h`` gives ``int_{s_k}^{s_k+1} |f| <= D (|f(s_k)| + |f(s_k+1)|) / 2 +
 D^3 / 12 sup |f''|`` with ``|f''| <= |u| ||A||_F^2 e^{||A||_F D} |h_k|``; the tail
 ``int_{ND}^oo |f| <= sqrt(kappa) |h_N| / l1``.  The sup over u: ``F(u) = D sum_k w_k |u^T h_k|``
-(the trapezoid weights: 1/2 at both ends) is a seminorm, and the unit vectors ``v_j = p_j / |p_j|``, ``p_j`` on the faces of the cube
+(the trapezoid weights: 1/2 at both ends) is a seminorm, and the unit vectors
+``v_j = p_j / |p_j|``, ``p_j`` on the faces of the cube
 ``[-1, 1]^m`` on a grid of side ``2 / g``, satisfy: every unit u is within the chord
 ``ell = sqrt(m - 1) / g`` of some ``+-v_j`` (a point of the cube surface is within ``ell`` of a
 grid point, and normalizing vectors of norm >= 1 does not increase distances), so
 ``conv{+-v_j}`` contains the ball of radius ``c = 1 - ell^2 / 2`` (its support function is at
-least ``c`` in every direction), and ``sup_{|u|<=1} F(u) <= max_j F(v_j) / c``.  The per
-direction sums are evaluated in float interval arithmetic (each IEEE operation rounded outward
-by one ulp, the final sum by ``math.fsum`` and one ulp), everything else in ball arithmetic.
+least ``c`` in every direction), and ``sup_{|u|<=1} F(u) <= max_j F(v_j) / c`` (F is convex).
+Altogether ``J <= (max_j F(v_j) + R) / c + sqrt(kappa) |h_N| / l1`` with the interpolation
+remainder ``R = D^3 / 12 ||A||_F^2 e^{||A||_F D} sum_{k<N} |h_k|`` (``R |u|`` is a norm too).
+The per-direction sums ``F(p_j)`` are evaluated in floats with the standard a-priori rounding
+error bounds (:func:`_sum_abs_upper`), on float boxes around the balls ``h_k`` (exact
+endpoints widened by one ulp); everything else is ball arithmetic at
+:data:`~formation_verify.defaults.ROBUSTNESS_PRECISION` bits.
 
 ``"lyapunov"`` (any other ``w_0``, from the nominal certificate ``V = x^T P(t) x``): along the
 linear term ``V' <= -2 l1 V + 2 sqrt(V) sqrt(E^T P(t) E) d`` (Cauchy-Schwarz in the P inner

@@ -68,7 +68,8 @@ def _search_lines(search) -> list[str]:
         return []
     if search.get("skipped"):
         return [f"search: skipped: {search['skipped']}"]
-    lines = [f"search (simulation, not a proof; {search['seconds']:g} s, seed {search['seed']}, {search['simulator']}):"]
+    lines = [f"search (simulation, not a proof; {search['seconds']:g} s, seed {search['seed']}, "
+             f"{search['simulator']}):"]
     tr = search.get("transient")
     if tr:
         parts = []
