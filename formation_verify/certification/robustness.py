@@ -72,7 +72,7 @@ from formation_verify.certification.family import family
 from formation_verify.certification.routes import route_named
 from formation_verify.defaults import (ROBUSTNESS_DIRECTION_GRID, ROBUSTNESS_MAX_STEPS, ROBUSTNESS_PRECISION,
                                        ROBUSTNESS_STEP_SCALE, ROBUSTNESS_TAIL_FRACTION)
-from formation_verify.expr import T as t
+from formation_verify.expr import T as t, parse_constant
 from formation_verify.symbolic.pair import frame_rotation
 from formation_verify.symbolic.symbols import PAIR
 
@@ -192,10 +192,10 @@ def _sum_abs_upper(P: np.ndarray, mid: np.ndarray, rad: np.ndarray) -> np.ndarra
 
 
 @lru_cache(maxsize=64)
-def impulse_l1(A: tuple[tuple[str, ...], ...], E: tuple[str, ...], kappa: str, rate: str) -> tuple[float, float, int]:
+def impulse_l1(A: tuple[tuple, ...], E: tuple, kappa: str, rate: str) -> tuple[float, float, int]:
     """A rigorous upper bound of ``J = sup_{|u|=1} int_0^oo |u^T e^{A s} E| ds`` (module docstring).
 
-    ``A``, ``E``: exact entries (sympy text: rationals, or constants such as ``sqrt(2)``);
+    ``A``, ``E``: exact entries (sympy numbers, or constant text read by the whitelist parser);
     ``kappa = p_max / p_min`` and ``rate = l1`` of an exactly checked Lyapunov certificate of
     ``x' = A x`` (they bound the tail).  Returns ``(J_upper, horizon, steps)``.
     """
@@ -207,10 +207,11 @@ def impulse_l1(A: tuple[tuple[str, ...], ...], E: tuple[str, ...], kappa: str, r
         flint.ctx.prec = prec
 
 
-def _impulse_l1(A: tuple[tuple[str, ...], ...], E: tuple[str, ...], kappa: str, rate: str) -> tuple[float, float, int]:
+def _impulse_l1(A: tuple[tuple, ...], E: tuple, kappa: str, rate: str) -> tuple[float, float, int]:
     m = len(E)
-    Aa = flint.arb_mat([[arb_eval(sp.sympify(a), flint.arb(0), t) for a in row] for row in A])
-    Ea = flint.arb_mat([[arb_eval(sp.sympify(e), flint.arb(0), t)] for e in E])
+    exact = lambda v: v if isinstance(v, sp.Basic) else parse_constant(str(v), key="robustness")  # noqa: E731
+    Aa = flint.arb_mat([[arb_eval(exact(a), flint.arb(0), t) for a in row] for row in A])
+    Ea = flint.arb_mat([[arb_eval(exact(e), flint.arb(0), t)] for e in E])
     fro = sum((Aa[i, j] ** 2 for i in range(m) for j in range(m)), flint.arb(0)).sqrt()
     l1, kap = arb_of(parse_q(rate)), arb_of(parse_q(kappa))
     # step D = 2^-p with ||A||_F D <= ROBUSTNESS_STEP_SCALE (exact dyadic, so the horizon N D is exact)
@@ -287,8 +288,8 @@ def ultimate_bounds(model: str, leaders: Sequence[int], nominal: Mapping[int, Ly
         if not w0.has(t):
             fam = family(model, "nominal", dict(cert.gains))
             A = fam.A0 + w0 * fam.A1
-            J, _, _ = impulse_l1(tuple(tuple(sp.sstr(A[r, c]) for c in range(A.shape[1])) for r in range(A.shape[0])),
-                                 tuple(sp.sstr(e) for e in E), _ratio(cert.pmax, cert.pmin), cert.rate)
+            J, _, _ = impulse_l1(tuple(tuple(A[r, c] for c in range(A.shape[1])) for r in range(A.shape[0])),
+                                 tuple(E), _ratio(cert.pmax, cert.pmin), cert.rate)
             bound = flint.arb(flint.fmpq(*Fraction(J).as_integer_ratio())) * arb_of(flint.fmpq(int(d.p), int(d.q)))
             out[i] = RobustBound(i, IMPULSE_L1, _upper(bound))
         else:
