@@ -251,11 +251,13 @@ class _Batch:
         self.count = 0
         self.compiled = False
         try:  # one C call per batch of SEARCH_BATCH trajectories (numeric/build: gcc, cached on disk)
-            self._maps[SEARCH_BATCH] = compile_function(self.traj.map("fv_search_batch", "serial", SEARCH_BATCH,
-                                                                      [], []))
-            self.compiled = True
-        except FormationVerifyError:  # no C compiler: CasADi's virtual machine, same numbers, slower
-            pass
+            f = compile_function(self.traj.map("fv_search_batch", "serial", SEARCH_BATCH, [], []))
+            self._maps[SEARCH_BATCH] = f
+            # without a C compiler numeric/build returns the Function evaluated by CasADi (same call interface)
+            self.compiled = getattr(f, "library", None) is not None
+            self.batched = True
+        except FormationVerifyError:  # compilation failed: CasADi's virtual machine, same numbers, slower
+            self.batched = False
 
     def run(self, x0: np.ndarray, D: np.ndarray | None = None, C: np.ndarray | None = None,
             A: np.ndarray | None = None) -> np.ndarray:
@@ -266,7 +268,7 @@ class _Batch:
         C = np.zeros((B0, nx)) if C is None else C
         A = np.zeros((B0, n)) if A is None else A
         B = B0
-        if self.compiled:  # pad to the compiled batch size
+        if self.batched:  # pad to the compiled batch size
             B = -(-B0 // SEARCH_BATCH) * SEARCH_BATCH
             pad = B - B0
             x0p, D, C, A = (np.concatenate([v, np.zeros((pad,) + v.shape[1:])]) for v in (x0, D, C, A))
@@ -274,11 +276,11 @@ class _Batch:
             x0p = x0
             if B not in self._maps:
                 self._maps[B] = self.traj.map(B)
-        T = np.tile(self.times[:-1], SEARCH_BATCH if self.compiled else B)[None, :]
+        T = np.tile(self.times[:-1], SEARCH_BATCH if self.batched else B)[None, :]
         Dm = np.concatenate(list(D), axis=1)
         Cm = np.repeat(C.T, N, axis=1)
         Am = np.repeat(A.T, N, axis=1)
-        if self.compiled:
+        if self.batched:
             f, w = self._maps[SEARCH_BATCH], SEARCH_BATCH * N
             X = np.concatenate([np.asarray(f(x0p[b:b + SEARCH_BATCH].T, T, Dm[:, b * N:b * N + w],
                                              Cm[:, b * N:b * N + w], Am[:, b * N:b * N + w])[0])
