@@ -477,13 +477,14 @@ class Certificate:
     necessity: Mapping[str, Any] | None = None
     sampled: SampledLoop | None = None
     tightness: Mapping[str, Any] | None = None
+    search: Mapping[str, Any] | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
                      "margins", "composition", "gains"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        for name in ("necessity", "tightness"):
+        for name in ("necessity", "tightness", "search"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, freeze(getattr(self, name)))
 
@@ -669,7 +670,7 @@ SCHEMA: dict[str, Field] = {
     # ... and what that check does not read: the proof's intermediate transition bound (lambda, k), labels
     **{f"lyapunov.*.pe_bound.{k}": _INFO for k in ("lambda", "k", "pe_method", "theorem")},
     "robustness.robot": _IN, "robustness.bound": _IN_LO, "robustness.ultimate_bounds.*": _RE_UP,
-    "robustness.note": _INFO,
+    "robustness.channel": _RE, "robustness.method.*": _RE, "robustness.note": _INFO,
     "margins.target_rate": _IN_LO, "margins.rate_margin": _RE_LO,
     "composition.bv0": _RE_UP, "composition.om.*": _RE_UP, "composition.nu.*": _RE_UP,
     "composition.leaders.*": _IN,
@@ -687,6 +688,8 @@ SCHEMA: dict[str, Field] = {
        for k, sense in (("rate", "<="), ("pmin", "<="), ("pmax", ">="), ("gamma2", ">="))},
     # measured tightness (certified rate / numeric estimate, the "conservative" label): a simulation, not a proof
     "tightness": _INFO,
+    # the falsification search beside the bounds (certify --search): simulations, not proofs
+    "search": _INFO,
 }
 
 
