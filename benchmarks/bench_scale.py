@@ -11,8 +11,15 @@ largest (1 = linear; a fixed start-up cost makes it smaller). ``prove`` is also 
 per model through the library (``formation_verify.proofs.prove`` on a chain), with peak
 peak resident memory (and, with ``--tracemalloc``, the peak of traced Python allocations).
 
+``certify`` runs both models (its default) and writes the certificate file, whose size is
+printed; ``check`` then re-checks that file (a fresh ``certify`` run prepares it, untimed, if
+``certify`` was skipped with ``--only``).  ``simulate`` is measured through its CLI only (the
+``--robots N`` column layout lives in the command), writing into a temporary folder.
+
 The acceptance target of issue 14: at 10 000 robots each command under 60 s and 4 GB on the
-project's 2-core machine, growth from 1000 to 10 000 at most n log n.
+project's 2-core machine, growth from 1000 to 10 000 at most n log n.  The machine's load
+average is printed with every row: wall-clock times on a shared machine are not comparable
+across loads, CPU times (and their exponents) mostly are.
 """
 from __future__ import annotations
 
@@ -22,18 +29,38 @@ import math
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ("kinematic", "dynamic")
 
-# One entry per command: name -> function(n) giving the argv after ``python -m formation_verify``.
-# The CLI runs end to end, output discarded.
+
+def _cert_file(n: int, tmp: Path) -> Path:
+    return tmp / f"certificate-{n}.json"
+
+
+def _certify_argv(n: int, tmp: Path) -> list[str]:
+    return ["certify", "--robots", str(n), "--json", str(_cert_file(n, tmp))]
+
+
+# One entry per command: name -> function(n, tmp) giving the argv after ``python -m formation_verify``
+# (tmp: a temporary folder of this run).  The CLI runs end to end, output discarded.
 CLI: dict[str, object] = {
-    "prove --model all": lambda n: ["prove", "--robots", str(n), "--model", "all"],
-    # CERTIFY: add here, e.g. "certify --model all": lambda n: ["certify", "--robots", str(n)]
-    # SIMULATE: add here, e.g. "simulate": lambda n: ["simulate", "--robots", str(n), "--duration", "30"]
+    "prove --model all": lambda n, tmp: ["prove", "--robots", str(n), "--model", "all"],
+    "certify (both models)": _certify_argv,
+    "check (certify's file)": lambda n, tmp: ["check", str(_cert_file(n, tmp))],
+    "simulate --duration 30": lambda n, tmp: ["simulate", "--robots", str(n), "--duration", "30",
+                                              "--out", str(tmp / f"simulation-{n}"), "--force"],
+}
+#: name -> function(n, tmp): an untimed run that must exist before the entry (when its output is missing).
+PREPARE: dict[str, object] = {
+    "check (certify's file)": lambda n, tmp: None if _cert_file(n, tmp).exists() else _certify_argv(n, tmp),
+}
+#: name -> function(n, tmp): a file whose size is printed after the entry ran.
+OUTPUT: dict[str, object] = {
+    "certify (both models)": _cert_file,
 }
 
 # Library-level measurements, per model: name -> Python source run in a fresh process with ``n`` and
@@ -42,8 +69,11 @@ LIBRARY: dict[str, str] = {
     "prove": ("from formation_verify.spec import chain_spec\n"
               "from formation_verify.proofs import prove\n"
               "out = prove(chain_spec(n, model))\n"),
-    # CERTIFY: add here (certify(chain_spec(n, model)))
-    # SIMULATE: add here
+    "certify": ("from formation_verify.spec import chain_spec\n"
+                "from formation_verify.certification import certify\n"
+                "out = certify(chain_spec(n, model))\n"
+                "assert out.certified, out.reason\n"),
+    # simulate: measured through its CLI above (the --robots N column layout is the command's)
 }
 
 _CHILD = r"""
@@ -87,6 +117,14 @@ def run_library(code: str, n: int, model: str, traced: bool = False) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+def load_average() -> str:
+    """The 1-minute load average (what else ran on the shared cores), or '?' where unavailable."""
+    try:
+        return f"{os.getloadavg()[0]:.1f}"
+    except (OSError, AttributeError):
+        return "?"
+
+
 def exponent(n1: int, t1: float, n2: int, t2: float) -> float:
     return math.log(t2 / t1) / math.log(n2 / n1)
 
@@ -112,17 +150,11 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     sizes = sorted(args.sizes)
     print(f"{'measurement':<34s} {'robots':>7s} {'seconds':>9s} {'CPU s':>9s} {'peak MB':>9s}")
-    print("(growth exponents are of CPU time, which a loaded machine disturbs less than wall time)")
-    for name, make in CLI.items():
-        if args.only and not name.startswith(args.only):
-            continue
-        times = []
-        for n in sizes:
-            dt, cpu, mb, rc = run_cli(make(n))
-            times.append(cpu)
-            print(f"{'CLI ' + name:<34s} {n:>7d} {dt:>9.2f} {cpu:>9.2f} {mb:>9.0f}   exit {rc}")
-        if len(sizes) > 1:
-            print(f"  growth exponent {_growth(sizes, times)}")
+    print("(growth exponents are of CPU time, which a loaded machine disturbs less than wall time; "
+          "load = 1-minute load average before the run, on the machine's "
+          f"{os.cpu_count()} cores)")
+    with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmpdir:
+        _run_cli_entries(args, sizes, Path(tmpdir))
     for name, code in LIBRARY.items():
         if args.only and not name.startswith(args.only):
             continue
@@ -137,16 +169,38 @@ def main(argv=None) -> None:
                       f" {b['maxrss_mb']:>9.0f}   (baseline)")
             times = []
             for n in sizes:
+                load = load_average()
                 r = best(n)
                 times.append(r["cpu_seconds"])
                 traced = "" if r["traced_peak_mb"] is None else f"   traced peak {r['traced_peak_mb']:.0f} MB"
                 print(f"{name + ' (' + model + ')':<34s} {n:>7d} {r['seconds']:>9.2f} {r['cpu_seconds']:>9.2f}"
-                      f" {r['maxrss_mb']:>9.0f}{traced}")
+                      f" {r['maxrss_mb']:>9.0f}   load {load}{traced}", flush=True)
             if len(sizes) > 1:
                 print(f"  growth exponent {_growth(sizes, times)}")
                 marginal = [t - base for t in times] if base is not None else []
                 if marginal and min(marginal) > 0:
                     print(f"  growth exponent of t(n) - t({args.baseline}) {_growth(sizes, marginal)}")
+
+
+def _run_cli_entries(args, sizes: list[int], tmp: Path) -> None:
+    for name, make in CLI.items():
+        if args.only and not name.startswith(args.only):
+            continue
+        times = []
+        for n in sizes:
+            prepare = PREPARE.get(name, lambda n, tmp: None)(n, tmp)
+            if prepare is not None:
+                run_cli(prepare)
+            load = load_average()
+            dt, cpu, mb, rc = run_cli(make(n, tmp))
+            times.append(cpu)
+            extra = ""
+            if name in OUTPUT and OUTPUT[name](n, tmp).exists():
+                extra = f"   file {OUTPUT[name](n, tmp).stat().st_size / 2**20:.1f} MB"
+            print(f"{'CLI ' + name:<34s} {n:>7d} {dt:>9.2f} {cpu:>9.2f} {mb:>9.0f}   exit {rc}   load {load}{extra}",
+                  flush=True)
+        if len(sizes) > 1:
+            print(f"  growth exponent {_growth(sizes, times)}", flush=True)
 
 
 if __name__ == "__main__":

@@ -8,14 +8,15 @@ except :mod:`formation_verify.errors`.
   :func:`grid_down` / :func:`grid_up`, :func:`q_str` / :func:`parse_q` (the text form
   ``"p/q"`` of certificate files; floats are rejected);
 * balls: :func:`arb_eval` (enclosure of a sympy expression over a ball of ``t``),
-  :func:`ball_bounds` (exact rational endpoints), :func:`floor_q` / :func:`ceil_q`,
-  :func:`rational_upper`;
+  :func:`ball_bounds` (exact rational endpoints), :func:`float_upper` (a float above a ball, in
+  time independent of its magnitude), :func:`floor_q` / :func:`ceil_q`, :func:`rational_upper`;
 * exact definiteness of small symmetric rational matrices: :func:`principal_minors_nonneg`
   (PSD iff all principal minors are >= 0), :func:`leading_minors_pos` (Sylvester), and the
   few exact matrix operations the vertex LMIs need (:func:`qmat`, :func:`qmul`, :func:`qlin`, ...).
 """
 from __future__ import annotations
 
+import math
 from fractions import Fraction
 from itertools import combinations
 from typing import Any, Callable, Sequence
@@ -25,7 +26,7 @@ import sympy as sp
 
 __all__ = [
     "GRID_BITS", "GRID_SCALE", "to_rational", "rational_down", "rational_up", "grid_down", "grid_up",
-    "q_str", "pq", "parse_q", "q_of", "arb_of", "ball_bounds", "hull", "arb_eval", "floor_q", "ceil_q",
+    "q_str", "pq", "parse_q", "q_of", "arb_of", "ball_bounds", "float_upper", "hull", "arb_eval", "floor_q", "ceil_q",
     "rational_upper", "principal_minors_nonneg", "leading_minors_pos", "qmat", "qmul", "qlin", "qT", "qsym",
     "qneg", "qeye", "QMatrix",
 ]
@@ -120,6 +121,36 @@ def ball_bounds(x: flint.arb) -> tuple[flint.fmpq, flint.fmpq]:
     mid = flint.fmpq(int(m)) * (flint.fmpq(2) ** int(e)) if m else flint.fmpq(0)
     rad = flint.fmpq(int(r)) * (flint.fmpq(2) ** int(f)) if r else flint.fmpq(0)
     return mid - rad, mid + rad
+
+
+#: ``2**1024``: every finite float is below it (exact ball).
+_FLOAT_TOP = flint.arb(2) ** 1024
+#: ``2**-1022``: the smallest positive normal float (exact ball).
+_FLOAT_TINY = flint.arb(2) ** -1022
+
+
+def float_upper(x: flint.arb) -> float:
+    """A float ``>=`` every point of the ball ``x`` (``inf`` if ``x`` is not finite or exceeds every float).
+
+    The cost does not depend on the magnitude of ``x``: a ball of ``e^(10^6)`` is compared with
+    ``2**1024`` instead of being expanded into an exact rational of a million bits (what
+    :func:`ball_bounds` would do; measured, that made the cascade envelope of a 3000-robot chain
+    quadratic in the depth).  Inside the float range the upper endpoint (a dyadic number of at
+    most the working precision) is converted exactly, rounded to the nearest float and moved
+    one float up.
+    """
+    if not x.is_finite():
+        return math.inf
+    hi = x.upper()  # an exact point >= the ball (arb_get_ubound_arf, rounded up)
+    if hi >= _FLOAT_TOP:
+        return math.inf
+    if hi <= -_FLOAT_TOP:
+        return -1.7976931348623157e308  # the most negative float, above hi
+    if abs(hi) < _FLOAT_TINY:
+        return 2.0**-1022 if hi > 0 else 0.0
+    m, e = hi.mid().man_exp()
+    value = Fraction(int(m)) * Fraction(2) ** int(e)
+    return math.nextafter(float(value), math.inf)
 
 
 def hull(lo: flint.fmpq, hi: flint.fmpq) -> flint.arb:

@@ -110,12 +110,41 @@ def _positive_int(value: Any, key: str) -> int:
     return int(value)
 
 
+#: Values already read by :func:`_constant` (bounded: a set-up repeats a few values many times).
+_CONSTANTS: dict[tuple, sympy.Expr] = {}
+_CONSTANTS_MAX = 4096
+
+
+def _constant(value: Any, key: str) -> sympy.Expr:
+    """:func:`~formation_verify.expr.parse_constant`, memoized on the value (a 10 000-robot table repeats a few).
+
+    Only values whose parse depends on nothing but their type and text are memoized (``int``,
+    ``float`` by ``repr``, short ``str``, sympy numbers); only successful parses are stored, so
+    a rejected value is always reported under its own key.
+    """
+    kind = type(value)
+    if kind is float:
+        tag: tuple | None = (kind, repr(value))
+    elif kind is int or (kind is str and len(value) <= 64) or isinstance(value, sympy.Number):
+        tag = (kind, value)
+    else:
+        tag = None
+    if tag is not None:
+        hit = _CONSTANTS.get(tag)
+        if hit is not None:
+            return hit
+    number = parse_constant(value, key=key)
+    if tag is not None and len(_CONSTANTS) < _CONSTANTS_MAX:
+        _CONSTANTS[tag] = number
+    return number
+
+
 def _exact_gain(value: Any, key: str) -> sympy.Expr:
     """A gain as an exact rational (``2``, ``0.5``, ``"3/2"``); ``sqrt(2)``, ``exp(1)`` are refused.
 
     The certificates are re-checked in exact rational arithmetic, so gains must be rationals.
     """
-    number = parse_constant(value, key=key)
+    number = _constant(value, key)
     if not number.is_Rational:
         raise SpecError(key, f"expected an exact rational number (an integer, a decimal or a fraction such as "
                              f"\"3/2\"), got {_got(value) if not isinstance(value, sympy.Basic) else value}")
@@ -197,7 +226,7 @@ def _normalize_formation(leaders: Any, offsets: Any, key: str) -> tuple[tuple[in
         if not _is_list(row) or len(row) != 3:
             size = f"{len(row)} values" if _is_list(row) else _got(row)
             raise SpecError(f"{key}.offsets[{k}]", f"expected [dx, dy, dth], got {size}")
-        rows.append(tuple(parse_constant(v, key=f"{key}.offsets[{k}][{j}]") for j, v in enumerate(row)))
+        rows.append(tuple(_constant(v, f"{key}.offsets[{k}][{j}]") for j, v in enumerate(row)))
     return leaders, tuple(rows)  # type: ignore[return-value]
 
 

@@ -560,9 +560,19 @@ def field_of(path: tuple) -> Field | None:
     """The :class:`Field` of a leaf path (a tuple of keys and list indices), or None if undeclared.
 
     The most specific pattern wins (fewest ``*``); a pattern whose field is informational
-    also covers everything below it.
+    also covers everything below it.  A key that is no literal component of any pattern (a
+    robot number, a list index, a certificate id) can only be matched by ``*``, so it is looked
+    up as ``*``: the answer is the same, and the lookups of a 10 000-robot file are a few dozen
+    distinct ones instead of one scan of the schema per leaf.
     """
-    return _field_of(tuple(str(p) for p in path))
+    literals = _schema_literals()
+    return _field_of(tuple(p if p in literals else "*" for p in map(str, path)))
+
+
+@lru_cache(maxsize=1)
+def _schema_literals() -> frozenset[str]:
+    """Every non-``*`` component of a :data:`SCHEMA` pattern."""
+    return frozenset(c for pattern in SCHEMA for c in pattern.split(".") if c != "*")
 
 
 @lru_cache(maxsize=1 << 16)

@@ -33,7 +33,6 @@ in ball arithmetic (upper bounds).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
@@ -42,7 +41,7 @@ from typing import Any, Mapping
 import flint
 import sympy as sp
 
-from formation_verify.arith import arb_of, ball_bounds, parse_q, q_str
+from formation_verify.arith import arb_of, float_upper, parse_q, q_str
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
 from formation_verify.claims import REFUTED, VERIFIED, Check
@@ -102,13 +101,8 @@ class EnvelopeBound:
 
 
 def _upper(x: flint.arb) -> float:
-    """An upper bound of x as a float (inf when it overflows)."""
-    if not x.is_finite():
-        return math.inf
-    try:
-        return float(ball_bounds(x)[1]) * (1 + 2.0**-50)
-    except OverflowError:
-        return math.inf
+    """An upper bound of x as a float (inf when it overflows); :func:`~formation_verify.arith.float_upper`."""
+    return float_upper(x)
 
 
 def envelope_rate(l1: Any, l2: Any) -> flint.fmpq:

@@ -235,8 +235,11 @@ def _premises(spec: Spec) -> _Premises:
 
     # 1. gains (and physical parameters such as m, j): exact rationals, positive
     names = tuple(declared.gains) + tuple(declared.parameters)
+    # each distinct value is classified once (a 10 000-robot chain has a handful of distinct gains)
+    rational = _memo(lambda v: bool(sp.sympify(v).is_Rational))
+    positive = _memo(lambda v: bool(sp.sympify(v).is_positive))
     irrational = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
-                  if not sp.sympify(g.of(name, i)).is_Rational]
+                  if not rational(g.of(name, i))]
     if irrational:
         name, i, v = irrational[0]
         chk = Check(INCONCLUSIVE, f"gain {name} of robot {i} is {v}, not an exact rational (certificates hold "
@@ -244,7 +247,7 @@ def _premises(spec: Spec) -> _Premises:
         hyps.append(_hyp("gains-positive", "gains positive", prop, chk))
         return fail(f"gain not an exact rational: gains.{name}[{i - 1}] = {v}")
     bad = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
-           if not sp.sympify(g.of(name, i)).is_positive]
+           if not positive(g.of(name, i))]
     if bad:
         name, i, v = bad[0]
         chk = Check(REFUTED, f"gain {name} of robot {i} is {v} <= 0 ({prop} needs positive gains)")
@@ -284,11 +287,23 @@ def _premises(spec: Spec) -> _Premises:
     if not chk.holds:
         return fail("interconnection structure", pe=pe_json, bounds=bounds)
     om, nu = {}, {}
+    bound = _memo(lambda gains: tuple(rational_upper(e.xreplace(dict(zip(gain_symbols, gains))))
+                                      for e in (om_expr, nu_expr)))
+    gain_symbols = tuple(PAIR.gains[k] for k in declared.gains)
     for i in range(1, n + 1):
-        sub = {PAIR.gains[k]: g.of(k, i) for k in declared.gains}
-        om[i] = rational_upper(om_expr.xreplace(sub))
-        nu[i] = rational_upper(nu_expr.xreplace(sub))
+        om[i], nu[i] = bound(tuple(g.of(k, i) for k in declared.gains))
     return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]))
+
+
+def _memo(fn: Any) -> Any:
+    """``fn`` memoized on its (hashable, exact) argument: one evaluation per distinct gain value or gain set."""
+    seen: dict = {}
+
+    def call(arg: Any) -> Any:
+        if arg not in seen:
+            seen[arg] = fn(arg)
+        return seen[arg]
+    return call
 
 
 def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
@@ -326,11 +341,22 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
     lyap: dict[str, LyapunovCertificate] = {}
     ids: dict[tuple, str] = {}
     per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
+    # robots with the same exact gains have the same families, hence the same certificates: each
+    # distinct gain set is derived and decided once (equal gains, equal A(w), equal w0)
+    keys_of: dict[tuple, dict[str, tuple]] = {}
+    count: dict[str, int] = {}
     for i in range(1, n + 1):
-        gi = {name: g.of(name, i) for name in declared.gains}
+        raw = tuple(g.of(name, i) for name in declared.gains)
+        if raw in keys_of:
+            for subsystem, k in keys_of[raw].items():
+                per_id[subsystem][i] = ids[k]
+            continue
+        keys_of[raw] = {}
+        gi = dict(zip(declared.gains, raw))
         for subsystem in ("nominal", "heading"):
             fam = family(model, subsystem, gi)
             k = (subsystem, tuple(sorted(fam.gains.items())))
+            keys_of[raw][subsystem] = k
             if k not in ids:
                 sel = select_certificate(model, subsystem, gi, w0)
                 if sel.certificate is None:
@@ -339,7 +365,8 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
                     lead = "no certificate" if sel.outcome is Outcome.REFUSED else "solver could not certify"
                     return _not_certified(spec, hyps, f"{lead} {fam.equation} for robot {i}: {sel.reason}",
                                           pe=pre.pe, bounds=pre.bounds)
-                ids[k] = f"{subsystem}-{len([x for x in ids if x[0] == subsystem]) + 1}"
+                count[subsystem] = count.get(subsystem, 0) + 1
+                ids[k] = f"{subsystem}-{count[subsystem]}"
                 cert = sel.certificate
                 if not fam.depends_on_w and cert.w0 != sp.sstr(w0):
                     # selection shares w-independent certificates between references: state this file's w0

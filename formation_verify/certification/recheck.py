@@ -143,6 +143,7 @@ def _setup(cert: Certificate):
     names = tuple(declared.gains) + tuple(declared.parameters)
     if set(cert.gains) != set(names):
         raise _Rejected(f"gains: expected the keys {', '.join(names)}, got {', '.join(map(str, cert.gains))}")
+    exact: set[str] = set()  # gain texts already read as exact rationals (a chain repeats a few values)
     for k in names:
         row = cert.gains[k]
         if not isinstance(row, tuple) or len(row) != n:
@@ -150,10 +151,13 @@ def _setup(cert: Certificate):
         for i, v in enumerate(row):
             if not isinstance(v, str):
                 raise _Rejected(f"gains.{k}[{i}]: expected rational text, got {v!r:.40}")
+            if v in exact:
+                continue
             try:
                 parse_q(v)
             except (ValueError, ZeroDivisionError):
                 raise _Rejected(f"gains.{k}[{i}] = {v!r:.40} is not an exact rational") from None
+            exact.add(v)
     robots = [r.robot for r in cert.per_robot]
     if robots != list(range(1, n + 1)):
         raise _Rejected(f"per_robot: expected the robots 1..{n} once each, in order, got {robots[:12]}")
@@ -195,14 +199,22 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
     declared = get_model(model)
     lyap: dict[str, LyapunovCertificate] = {}
     per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
+    # (subsystem, certificate id, exact gains) already shown to belong together: every test below
+    # depends only on these (and on the file's model and w0), so a robot whose triple was checked
+    # for an earlier robot passes the same tests; each robot's own triple is still formed and checked
+    belongs: set[tuple] = set()
     for r in cert.per_robot:
         i = r.robot
-        gi = {k: spec.gains.of(k, i) for k in declared.gains}
+        raw = tuple(spec.gains.of(k, i) for k in declared.gains)
+        gi = dict(zip(declared.gains, raw))
         for subsystem in ("nominal", "heading"):
             cid = r[subsystem]
             lc = cert.lyapunov.get(cid)
             if lc is None:
                 raise _Rejected(f"robot {i}: {subsystem} certificate {cid!r:.40} is not in the file")
+            if (subsystem, cid, raw) in belongs:
+                per_id[subsystem][i] = cid
+                continue
             where = f"robot {i}: {subsystem} certificate {cid}"
             if lc.subsystem != subsystem:
                 raise _Rejected(f"{where} is a certificate of the {lc.subsystem!r:.20} subsystem")
@@ -237,6 +249,7 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
                 if not chk.holds:
                     raise _Rejected(f"{cid}: {chk.evidence}")
                 lyap[cid] = lc
+            belongs.add((subsystem, cid, raw))
             per_id[subsystem][i] = cid
     unused = [k for k in cert.lyapunov if k not in lyap]
     if unused:
