@@ -295,6 +295,17 @@ def _premises(spec: Spec) -> _Premises:
     return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]))
 
 
+def _ranges(robots: list[int]) -> str:
+    """Ascending robot numbers as runs, ``"1, 3-5, 9"`` (a 10 000-robot chain: ``"2-10000"``, not 50 kB)."""
+    runs: list[list[int]] = []
+    for r in robots:
+        if runs and r == runs[-1][1] + 1:
+            runs[-1][1] = r
+        else:
+            runs.append([r, r])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
 def _memo(fn: Any) -> Any:
     """``fn`` memoized on its (hashable, exact) argument: one evaluation per distinct gain value or gain set."""
     seen: dict = {}
@@ -411,7 +422,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     margins = {"target_rate": target, "rate_margin": cl - target}
     kpart = (f"max K = {worst.overshoot:.4g}" if worst is not None else
              f"{NO_USEFUL_TRANSIENT} (K > {TRANSIENT_K_MAX:g}) for robot(s) "
-             + ", ".join(str(r.robot) for r in robots if r.overshoot is None))
+             + _ranges([r.robot for r in robots if r.overshoot is None]))
     hyps.append(_hyp("cascade-envelope", "cascade envelope", "Theorem 6.1", Check(
         VERIFIED if finite else INCONCLUSIVE,
         f"|e_i(t)| <= K_i e^(-lambda_i (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= {opts.ball_radius}; "
