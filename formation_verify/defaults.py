@@ -64,6 +64,17 @@ EIGENVALUE_MARGIN = 1e-7
 RATE_DIGITS = 9
 #: Envelope rate lambda = min(l1, l2, LAMBDA_FRACTION max(l1, l2)) (exact rational, Theorem 6.1 made explicit).
 LAMBDA_FRACTION = (95, 100)
+#: Envelope comparison system (certification/envelope.py): time steps of the grid on [0, T_end] [1].
+ENVELOPE_STEPS = 256
+#: Envelope horizon T_end = ENVELOPE_HORIZON / min_i l2_i [1]: beyond it the upstream heading transients
+#: have decayed by e^-ENVELOPE_HORIZON and an analytic tail bound takes over.
+ENVELOPE_HORIZON = 12
+#: Candidate switch steps k0 (time k0 T_end / ENVELOPE_STEPS) from the non-expansive metric P0 to the
+#: nominal certificate's metric; every candidate is sound, the smallest K is kept.
+ENVELOPE_SWITCH_STEPS = (0, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96)
+#: Certified separation (certification/separation.py): candidate radii rho (4/5)^k, k = 0..SEPARATION_RADII,
+#: searched for the largest collision-free ball (bisection; every stated radius is verified directly).
+SEPARATION_RADII = 48
 #: Relative slack when a saved certificate's float figures are compared with the recomputed ones.
 RECHECK_SLACK = 1e-12
 #: Relative widening of the float robustness bound (it is computed from exact data in floats).

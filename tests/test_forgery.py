@@ -187,7 +187,7 @@ def test_weaker_statements_are_accepted(files):
 
 def test_not_useful_K_stated_as_a_number_is_rejected(files):
     data = files["dynamic"]
-    assert all(r["overshoot"] == NO_USEFUL_TRANSIENT for r in data["per_robot"])
+    assert data["per_robot"][4]["overshoot"] == NO_USEFUL_TRANSIENT
     bad = copy.deepcopy(data)
     bad["per_robot"][4].update(overshoot=10.0, log10_overshoot=1.0, x1_sup=10.0)
     assert outcome(bad) == "rejected"

@@ -359,6 +359,7 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    separation: Mapping[str, Any] | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
@@ -367,6 +368,8 @@ class Certificate:
             object.__setattr__(self, name, freeze(getattr(self, name)))
         if self.necessity is not None:
             object.__setattr__(self, "necessity", freeze(self.necessity))
+        if self.separation is not None:
+            object.__setattr__(self, "separation", freeze(self.separation))
 
     def __repr__(self) -> str:
         head = f"Certificate({self.model}, {self.robots} robot(s), w0 = {self.reference.get('w0')}"
@@ -422,7 +425,8 @@ class Certificate:
         kwargs.setdefault("reason", None)  # a certified file has none (no null in a file)
         try:
             _typed(data.get("certified"), (bool,), "certified")
-            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains"):
+            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
+                      "separation"):
                 if k in data:
                     _typed(data[k], (dict,), k)
             for k in ("hypotheses", "per_robot"):
@@ -553,6 +557,11 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # certified separation (certification/separation.py): the schedule is input, the rest recomputed
+    "separation.phases.*.start": _IN, "separation.phases.*.offsets.*.*": _IN,
+    "separation.phases.*.ball_radius": _RE_UP, "separation.phases.*.min_distance": _RE_LO,
+    "separation.phases.*.closest_pair.*": _RE, "separation.collision_free": _RE,
+    "separation.collision_free_radius": _RE_LO, "separation.first_phase_radius": _RE_LO, "separation.note": _INFO,
 }
 
 

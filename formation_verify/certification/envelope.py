@@ -1,35 +1,67 @@
-"""The cascade envelope: Theorem 6.1 made explicit, uniform on a ball, in ball arithmetic.
+"""The cascade envelope: a comparison system along the tree, solved on a time grid in ball arithmetic.
+
+Statement
+---------
+For every robot i and every initial error with ``max_j |e_j(t0)| <= rho`` (``ball_radius``)::
+
+    |e_i(t)| <= K_i e^{-lambda_i (t - t0)} |e_i(t0)|,     sup_t |x1_i(t)| <= M_i,
+
+with ``lambda_i = min(l1_i, l2_i, f max(l1_i, l2_i))`` (:func:`envelope_rate`, ``f`` =
+:data:`~formation_verify.defaults.LAMBDA_FRACTION`): the same rate as before, only K is new.
 
 Soundness
 ---------
-Let every robot's initial error satisfy ``|e_j(t0)| <= rho`` (``ball_radius``).  For robot i
-with leader L: heading ``|x2_i(t)| <= k2_i e^{-l2_i (t-t0)} |x2_i(t0)|`` (certificate of
-(17b)/(30), which are decoupled per robot); nominal certificate ``P_i(t)`` with rate ``l1_i``,
-``pmin_i I <= P_i <= pmax_i I``, ``kappa_i = pmax_i / pmin_i`` (any route: the argument uses
-only these bounds, not ``P >= I``).  The derived interconnection is (checked symbolically by
-:func:`interconnection_structure`)
-``g_i = (w_i - w_0) A1 x1_i + v_L h(e_ith)`` with ``|h(th)|^2 = 2 - 2 cos th <= th^2`` and
-``|A1 x1| <= |x1|``; along the tree ``|w_i - w_0| <= sum_{j in path(i)} om_j |x2_j|`` and
-``|v_L - v_0| <= sum_{j in path(L)} nu_j |x1_j|`` (``om, nu`` = gradient norms of the one-step
-recursions (15)/(24)).  With ``r = |x1_i|_{P_i(t)}`` (upper Dini derivative):
+Robot i with leader L.  Heading certificate (17b)/(30) (decoupled per robot):
+``|x2_i(s)| <= k2_i e^{-l2_i s} |x2_i(0)|``, ``k2 = sqrt(pmax/pmin)`` (s = t - t0).  The derived
+interconnection (checked symbolically by :func:`interconnection_structure`, (38)) is::
 
-    r' <= (-l1 + a(t)) r + b(t),  a(t) = sqrt(kappa_i) |w_i - w_0|,
-    b(t) = sqrt(pmax_i) (b_v0 + Vsum_L) k2_i e^{-l2_i t} |x2_i(t0)|,
+    x1_i' = (A0 + w0(t) A1) x1_i + delta_i(t) A1 x1_i + v_L(t) h(e_th,i),   |h| <= |e_th,i| <= |x2_i|,
 
-where ``Vsum_L = sum_{j in path(L)} nu_j M_j`` and ``M_j = sup_t |x1_j|`` (computed before, in
-tree order).  ``int a <= A_i = sqrt(kappa_i) sum_{j in path(i)} om_j k2_j rho / l2_j``.
-Comparison: ``r(t) <= e^{A_i} (e^{-l1 t} r(0) + beta_i |x2_i(0)| int_0^t e^{-l1 (t-s)} e^{-l2 s} ds)``,
-and for ``l <= min(l1, l2)``, ``l < max(l1, l2)`` the integral is ``<= e^{-l t} / (max - l)``.
-We take ``l = min(l1, l2, f max(l1, l2))`` with ``f`` = :data:`~formation_verify.defaults.LAMBDA_FRACTION`
-(0.95).  Then
+``delta_i = w_i - w_0 = sum_{j in path(i)} (w_j - w_{L_j})`` with ``|w_j - w_{L_j}| <= om_j |x2_j|``,
+so ``|delta_i(s)| <= d_i(s) := rho sum_{j in path(i)} om_j k2_j e^{-l2_j s}`` (decreasing);
+``v_L - v_0 = sum_{j in path(L)} y_j``, ``y_j = v_j - v_{L_j}``, ``|y_j| <= nu_j |x1_j|``.
 
-    |x1_i(t)| <= e^{-l t} (a |x1_i(0)| + b |x2_i(0)|),  a = e^{A_i} sqrt(kappa_i),
-    b = e^{A_i} beta_i / (sqrt(pmin_i) (max - l)),  |x2_i(t)| <= k2_i e^{-l t} |x2_i(0)|,
+Two metrics for ``z = x1_i``:
 
-so ``|e_i(t)| <= K_i e^{-l (t - t0)} |e_i(t0)|`` with ``K_i = sigma_max([[a, b], [0, k2_i]])``,
-and ``M_i = rho sqrt(a^2 + b^2)``.  K depends on rho (through ``A_i`` and ``M_j``), which is why
-the envelope is stated on a ball (Theorem 6.1 as printed claims more).  All of this is computed
-in ball arithmetic (upper bounds).
+* ``P0`` (:func:`nonexpansive_metric`, exact): ``P0 A1 + A1^T P0 = 0`` and ``P0 A0 + A0^T P0 <= 0``.
+  Then for *every* w, ``z^T P0 (A0 + w A1) z <= 0``: the rotation by ``w0 + delta_i`` -- however
+  large delta_i -- is non-expansive, and ``q = |z|_{P0}`` satisfies ``q' <= sqrt(p0max) |v_L| |h|``
+  (upper Dini derivative; kinematic ``P0 = I``, dynamic ``diag(c3, 1, c3)`` in (e_x, e_v, e_y)).
+* ``P`` of the nominal certificate (20)/(32), rate ``l1``, ``pmin I <= P(t) <= pmax I``: with ``m``
+  such that ``|z^T P A1 z| <= m z^T P z`` (:func:`log_norm_bound`: exact at every node, hence for
+  every convex combination of nodes, which is what every node-based route's ``P(t)`` is; else
+  ``m = sqrt(pmax/pmin) |A1|_F``), ``r = |z|_P`` satisfies
+  ``r' <= (-l1 + m d_i(s)) r + sqrt(pmax) |v_L| |h|``.
+
+Both are linear scalar differential inequalities.  On the grid ``s_k = k T/N`` (N =
+:data:`~formation_verify.defaults.ENVELOPE_STEPS`, ``T = ENVELOPE_HORIZON / min l2``) the
+coefficients are bounded on each step by their values at ``s_k`` (d_i and ``e^{-l2 s}`` decrease;
+the upstream sums are sup-bounds on the step), so with constant ``a_k``, ``b_k`` on the step the
+comparison lemma gives ``u(s_{k+1}) <= e^{a_k h} u(s_k) + b_k (e^{a_k h} - 1)/a_k`` and, the
+comparison solution being monotone on the step, ``sup_step u <= max`` of its two ends.  Every
+bound is kept as ``u(s) <= alpha(s) |x1_i(0)| + beta(s) |x2_i(0)|`` (start: ``alpha = sqrt(mmax)``,
+``beta = 0``); the forcing adds ``b_k`` to beta only (``|h| <= k2 e^{-l2 s} |x2_i(0)|``).  The bound
+runs in the P0 metric up to a switch time ``T0`` (one of
+:data:`~formation_verify.defaults.ENVELOPE_SWITCH_STEPS`; each is sound, the smallest K is kept),
+converts by ``|z|_P <= sqrt(pmax/p0min) |z|_{P0}`` and continues in P.  Euclidean:
+``|z| <= u / sqrt(mmin)``.  Upstream, ``sup_step |y_j| <= nu_j rho |(alpha_j, beta_j)| / sqrt(mmin_j)``
+(Cauchy-Schwarz with ``|(|x1_j(0)|, |x2_j(0)|)| <= rho``), summed along the path in tree order:
+the comparison system is triangular (a robot's bound needs only its path's bounds).
+
+Tail ``s >= T``: ``|v_L| <= bv0 + sum_{j in path(L)} sup_{s>=T} |y_j|``; with
+``E = exp(m int_T^inf d_i)`` and ``gap = max(l1, l2) - lambda > 0``,
+``e^{lambda s} r(s) <= E (e^{lambda T} r(T) + sqrt(pmax) |v_L| k2 e^{-(l2-lambda) T} / gap)`` (the integral
+``int_T^s e^{-(l1-lambda)(s-u)} e^{-(l2-lambda) u} du`` is at most ``e^{-(l2-lambda)T}/gap`` whichever
+of l1, l2 is larger, as ``lambda <= min(l1, l2)``).
+
+``K_a = sup_s e^{lambda s} alpha(s)/sqrt(mmin)``, ``K_b`` likewise for beta (the step sup uses
+``e^{lambda s_{k+1}}``); then ``e^{lambda s} |e_i(s)| <= |(K_a a + K_b b, k2 b)|`` with
+``a = |x1_i(0)|``, ``b = |x2_i(0)|`` (``lambda <= l2``), so ``K_i = sigma_max([[K_a, K_b], [0, k2]])``;
+``M_i = rho sup_s |(alpha, beta)|/sqrt(mmin)``.  Every number is an arb ball; K, M are their upper
+ends.  Nothing compounds as ``e^{sqrt(kappa) int |delta|}`` (the P0 phase absorbs the large early
+delta), and an upstream transient enters a follower only through ``y_j(s) |h_i(s)|`` resolved in
+time.  The certificate stores no new number: ``check`` recomputes this from the file's exact
+Lyapunov data (the same function).
 """
 from __future__ import annotations
 
@@ -40,18 +72,20 @@ from functools import lru_cache
 from typing import Any, Mapping
 
 import flint
+import numpy as np
 import sympy as sp
 
-from formation_verify.arith import arb_of, ball_bounds, parse_q, q_str
+from formation_verify.arith import arb_of, ball_bounds, parse_q, principal_minors_nonneg, q_str, qlin, qmat, qmul, qT
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
 from formation_verify.claims import REFUTED, VERIFIED, Check
-from formation_verify.defaults import LAMBDA_FRACTION
+from formation_verify.defaults import ENVELOPE_HORIZON, ENVELOPE_STEPS, ENVELOPE_SWITCH_STEPS, LAMBDA_FRACTION
 from formation_verify.symbolic.cascade import g_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["EnvelopeBound", "interconnection_structure", "compose_envelopes", "envelope_rate"]
+__all__ = ["EnvelopeBound", "interconnection_structure", "compose_envelopes", "envelope_rate", "nonexpansive_metric",
+           "log_norm_bound"]
 
 _FRACTION = flint.fmpq(*LAMBDA_FRACTION)
 
@@ -86,15 +120,15 @@ def interconnection_structure(model: str) -> tuple[Check, sp.Expr, sp.Expr]:
 
 @dataclass(frozen=True)
 class EnvelopeBound:
-    """Robot i's envelope: exact rate, upper bounds (floats, inf on overflow) of K, log10 K, M_i, A_i, beta_i."""
+    """Robot i's envelope: exact rate, upper bounds (floats, inf on overflow) of K, log10 K, M_i; the switch time."""
 
     robot: int
     closed_loop_rate: str
     overshoot: float
     log10_overshoot: float
     x1_sup: float
-    A: float
-    beta: float
+    switch_time: float
+    log_norm: float
 
     @property
     def rate_float(self) -> float:
@@ -122,39 +156,234 @@ def arb_q(x: Any) -> flint.fmpq:
     return x if isinstance(x, flint.fmpq) else parse_q(x)
 
 
+def _eig_bounds(P: list) -> tuple[flint.fmpq, flint.fmpq] | None:
+    """Rational ``0 < lo <= hi`` with ``lo I <= P <= hi I``, checked exactly (None if P is not positive definite)."""
+    ev = np.linalg.eigvalsh(np.array([[float(x) for x in row] for row in P]))
+    if ev[0] <= 0:
+        return None
+    lo = flint.fmpq(int(ev[0] * (1 - 1e-9) * 2**40), 2**40)
+    hi = flint.fmpq(int(ev[-1] * (1 + 1e-9) * 2**40) + 1, 2**40)
+    n = len(P)
+    eye = [[flint.fmpq(int(i == j)) for j in range(n)] for i in range(n)]
+    if lo <= 0 or not (principal_minors_nonneg(qlin((1, P), (-lo, eye)))
+                       and principal_minors_nonneg(qlin((hi, eye), (-1, P)))):
+        return None
+    return lo, hi
+
+
+@lru_cache(maxsize=256)
+def nonexpansive_metric(A0: tuple, A1: tuple) -> tuple[tuple, flint.fmpq, flint.fmpq] | None:
+    """An exact ``P0 > 0`` with ``P0 A1 + A1^T P0 = 0`` and ``P0 A0 + A0^T P0 <= 0``, and its eigenvalue bounds.
+
+    Derived, not typed: the symmetric P with ``P A1`` skew and ``P A0 + A0^T P`` diagonal, its free
+    parameters set to 1, then every property checked exactly (None when one fails).  For (20) this
+    is ``I``, for (32) ``diag(c3, 1, c3)``: the w-rotation is non-expansive in that metric.
+    """
+    a0, a1 = sp.Matrix(A0).applyfunc(sp.Rational), sp.Matrix(A1).applyfunc(sp.Rational)
+    n = a0.shape[0]
+    syms = sp.symbols(f"p0:{n * (n + 1) // 2}")
+    it = iter(syms)
+    P = sp.zeros(n, n)
+    for i in range(n):
+        for j in range(i, n):
+            P[i, j] = P[j, i] = next(it)
+    S1, S0 = P * a1 + a1.T * P, P * a0 + a0.T * P
+    eqs = [S1[i, j] for i in range(n) for j in range(i, n)] + [S0[i, j] for i in range(n) for j in range(i + 1, n)]
+    sol = sp.solve(eqs, syms, dict=True)
+    if not sol:
+        return None
+    Pv = P.xreplace(sol[0])
+    Pv = Pv.xreplace({s: 1 for s in Pv.free_symbols})
+    if any(not x.is_Rational for x in Pv):
+        return None
+    Pq = [[flint.fmpq(int(sp.Rational(Pv[i, j]).p), int(sp.Rational(Pv[i, j]).q)) for j in range(n)] for i in range(n)]
+    A0q, A1q = qmat(A0), qmat(A1)
+    skew = qlin((1, qmul(Pq, A1q)), (1, qmul(qT(A1q), Pq)))
+    neg = qlin((-1, qmul(Pq, A0q)), (-1, qmul(qT(A0q), Pq)))
+    if any(x != 0 for row in skew for x in row) or not principal_minors_nonneg(neg):
+        return None
+    eb = _eig_bounds(Pq)
+    if eb is None:
+        return None
+    return tuple(tuple(r) for r in Pq), eb[0], eb[1]
+
+
+@lru_cache(maxsize=256)
+def _log_norm(nodes: tuple, A1: tuple, pmin: str, pmax: str) -> flint.fmpq | flint.arb:
+    """Exact rational m with ``-2 m P_k <= P_k A1 + A1^T P_k <= 2 m P_k`` at every node (see :func:`log_norm_bound`)."""
+    A1q = qmat(A1)
+    fallback = (arb_of(pmax) / arb_of(pmin)).sqrt() * flint.arb(sum(x * x for row in A1q for x in row)).sqrt()
+    if not nodes:
+        return fallback
+    best = 0.0
+    mats = []
+    for node in nodes:
+        Pq = qmat(node)
+        S = qlin((1, qmul(Pq, A1q)), (1, qmul(qT(A1q), Pq)))
+        mats.append((Pq, S))
+        Pf = np.array([[float(x) for x in r] for r in Pq])
+        Sf = np.array([[float(x) for x in r] for r in S])
+        Lc = np.linalg.cholesky(Pf)
+        Li = np.linalg.inv(Lc)
+        best = max(best, float(np.abs(np.linalg.eigvalsh(Li @ Sf @ Li.T)).max()) / 2)
+    m = flint.fmpq(int(best * (1 + 1e-7) * 2**40) + 1, 2**40)
+    for Pq, S in mats:
+        if not (principal_minors_nonneg(qlin((2 * m, Pq), (-1, S))) and principal_minors_nonneg(qlin((2 * m, Pq), (1, S)))):
+            return fallback
+    return m
+
+
+def log_norm_bound(cert: LyapunovCertificate) -> flint.arb:
+    """``m`` with ``|z^T P(t) A1 z| <= m z^T P(t) z`` for all t: the rate loss per unit of ``|w - w0|``.
+
+    Checked exactly at every node P_k (a convex combination of nodes then satisfies it too: both
+    sides are linear in P); a certificate without nodes (route (d)) gets ``sqrt(pmax/pmin) |A1|_F``
+    (``|z^T P A1 z| <= |z|_P sqrt(pmax) |A1 z|``).
+    """
+    return arb_of(_log_norm(tuple(cert.nodes), tuple(cert.A1), cert.pmin, cert.pmax))
+
+
+@dataclass
+class _Run:
+    """One robot's comparison bound (internal): K pieces, per-step sup of |y|, tail sup of |y|, M."""
+
+    K: flint.arb
+    Ka: flint.arb
+    Kb: flint.arb
+    ysup: list
+    ytail: flint.arb
+    M: flint.arb
+    switch: int
+
+
+def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, eL2: list, upstream: list, up_tail: flint.arb,
+         bv0: flint.arb, rho: flint.arb, lam: flint.arb, l1: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb,
+         nu: flint.arb, P: tuple, P0: tuple | None, dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
+    """The comparison bound of the module docstring with the switch at step ``k0`` (P0 metric before it)."""
+    pmin, pmax = P
+    in0 = P0 is not None and k0 > 0
+    mmin, mmax = P0 if in0 else P
+    al, be = mmax.sqrt(), flint.arb(0)
+    smin = mmin.sqrt()
+    Ka, Kb, M = al / smin, flint.arb(0), rho * al / smin
+    ysup = []
+    zero = flint.arb(0)
+    for k in range(N):
+        if in0 and k >= k0:
+            f = (pmax / P0[0]).sqrt()
+            al, be, in0 = al * f, be * f, False
+            mmin, mmax = P
+            smin = mmin.sqrt()
+        a = zero if in0 else m * d[k] - l1
+        b = mmax.sqrt() * (bv0 + upstream[k]) * k2 * eL2[k]
+        if in0:
+            al1, be1 = al, be + b * h
+        else:
+            ea = (a * h).exp()
+            # int_0^h e^{a u} du = (e^{a h} - 1)/a; when the ball a may contain 0, h e^{|a| h} is above it
+            g = (ea - 1) / a if (a > 0 or a < 0) else h * (abs(a) * h).exp()
+            al1, be1 = ea * al, ea * be + b * g
+        amax, bmax = _max(al, al1), _max(be, be1)
+        w = (lam * s_arb[k + 1]).exp() / smin
+        Ka, Kb = _max(Ka, w * amax), _max(Kb, w * bmax)
+        norm = (amax * amax + bmax * bmax).sqrt() / smin
+        M = _max(M, rho * norm)
+        ysup.append(nu * rho * norm)
+        al, be = al1, be1
+    if in0:
+        f = (pmax / P0[0]).sqrt()
+        al, be = al * f, be * f
+    smin = pmin.sqrt()
+    E = (m * dint).exp()
+    eT = (lam * T).exp()
+    Ga = E * eT * al
+    Gb = E * (eT * be + pmax.sqrt() * (bv0 + up_tail) * k2 * (-(l2 - lam) * T).exp() / gap)
+    Ka, Kb = _max(Ka, Ga / smin), _max(Kb, Gb / smin)
+    tail = (Ga * Ga + Gb * Gb).sqrt() / smin / eT
+    M = _max(M, rho * tail)
+    s = Ka * Ka + Kb * Kb + k2 * k2
+    det = Ka * k2
+    K = ((s + (s * s - 4 * det * det).sqrt()) / 2).sqrt()
+    return _Run(K, Ka, Kb, ysup, nu * rho * tail, M, k0)
+
+
+def _up(x: flint.arb) -> float:
+    """Selection key: (about) the upper end of a ball; deterministic, used only to choose between sound bounds."""
+    return float(x.mid()) + float(x.rad()) if x.is_finite() else math.inf
+
+
+def _max(a: flint.arb, b: flint.arb) -> flint.arb:
+    """A ball containing max(a, b) of every pair of points of the two balls."""
+    return a.max(b)
+
+
 def compose_envelopes(leaders: tuple[int, ...], order: tuple[int, ...], nominal: Mapping[int, LyapunovCertificate],
                       heading: Mapping[int, LyapunovCertificate], om: Mapping[int, Any], nu: Mapping[int, Any],
                       bv0: Any, rho: Any) -> tuple[EnvelopeBound, ...]:
     """The per-robot envelope of the module docstring, in ball arithmetic (upper bounds).
 
     ``om[i]``, ``nu[i]`` are rational upper bounds of the recursion gradients; ``bv0`` of
-    sup|v_0|; ``rho`` the ball radius.  Returns one bound per robot, in robot order.
+    sup|v_0|; ``rho`` the ball radius.  Returns one bound per robot, in robot order.  Memoized on
+    the (frozen) inputs: ``check`` re-reads files whose Lyapunov data are the same.
     """
+    key = lambda m: tuple(sorted((int(k), v) for k, v in m.items()))  # noqa: E731
+    txt = lambda m: tuple(sorted((int(k), q_str(arb_q(v))) for k, v in m.items()))  # noqa: E731
+    return _compose(tuple(leaders), tuple(order), key(nominal), key(heading), txt(om), txt(nu), q_str(arb_q(bv0)),
+                    q_str(arb_q(rho)))
+
+
+@lru_cache(maxsize=64)
+def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tuple, heading_items: tuple,
+             om_items: tuple, nu_items: tuple, bv0: str, rho: str) -> tuple[EnvelopeBound, ...]:
+    nominal, heading, om, nu = dict(nominal_items), dict(heading_items), dict(om_items), dict(nu_items)
     rho_a, bv0_a = arb_of(rho), arb_of(bv0)
-    W: dict[int, flint.arb] = {0: flint.arb(0)}
-    V: dict[int, flint.arb] = {0: flint.arb(0)}
+    N = ENVELOPE_STEPS
+    l2min = min(parse_q(heading[i].rate) for i in order)
+    Tq = flint.fmpq(ENVELOPE_HORIZON) / l2min
+    T = flint.arb(Tq)
+    h = flint.arb(Tq / N)
+    s_arb = [flint.arb(Tq * k / N) for k in range(N + 1)]
+    decay: dict = {}
+
+    def eL(l2q: flint.fmpq) -> list:
+        if l2q not in decay:
+            decay[l2q] = [(-flint.arb(l2q) * s).exp() for s in s_arb[:N]]
+        return decay[l2q]
+
+    zero = [flint.arb(0)] * N
+    d: dict[int, list] = {0: zero}
+    dint: dict[int, flint.arb] = {0: flint.arb(0)}
+    ysum: dict[int, list] = {0: zero}
+    ytail: dict[int, flint.arb] = {0: flint.arb(0)}
     out: dict[int, EnvelopeBound] = {}
     for i in order:
         L = leaders[i - 1]
         nc, hc = nominal[i], heading[i]
-        l1, l2 = parse_q(nc.rate), parse_q(hc.rate)
-        pmin, pmax = arb_of(nc.pmin), arb_of(nc.pmax)
-        kappa = pmax / pmin
+        l1q, l2q = parse_q(nc.rate), parse_q(hc.rate)
+        l1, l2 = flint.arb(l1q), flint.arb(l2q)
         k2 = (arb_of(hc.pmax) / arb_of(hc.pmin)).sqrt()
-        W[i] = W[L] + arb_of(om[i]) * k2 * rho_a / flint.arb(l2)
-        A_i = kappa.sqrt() * W[i]
-        big = max(l1, l2)
-        lam = envelope_rate(l1, l2)
-        gap = flint.arb(big - lam)
-        beta = pmax.sqrt() * (bv0_a + V[L]) * k2
-        eA = A_i.exp()
-        a = eA * kappa.sqrt()
-        b = eA * beta / (pmin.sqrt() * gap)
-        s = a * a + b * b + k2 * k2
-        det = a * k2
-        K = ((s + (s * s - 4 * det * det).sqrt()) / 2).sqrt()
-        M = rho_a * (a * a + b * b).sqrt()
-        V[i] = V[L] + arb_of(nu[i]) * M
-        logK = A_i / flint.arb(10).log() + ((K / eA).log() / flint.arb(10).log())
-        out[i] = EnvelopeBound(i, q_str(lam), _upper(K), _upper(logK), _upper(M), _upper(A_i), _upper(beta))
+        c = arb_of(om[i]) * k2 * rho_a
+        d[i] = [x + c * e for x, e in zip(d[L], eL(l2q))]
+        dint[i] = dint[L] + c * (-l2 * T).exp() / l2
+        lamq = envelope_rate(l1q, l2q)
+        lam = flint.arb(lamq)
+        gap = flint.arb(max(l1q, l2q) - lamq)
+        P = (arb_of(nc.pmin), arb_of(nc.pmax))
+        p0 = nonexpansive_metric(tuple(nc.A0), tuple(nc.A1))
+        P0 = None if p0 is None else (flint.arb(p0[1]), flint.arb(p0[2]))
+        m = log_norm_bound(nc)
+        common = dict(N=N, h=h, s_arb=s_arb, d=d[i], eL2=eL(l2q), upstream=ysum[L], up_tail=ytail[L], bv0=bv0_a,
+                      rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m, nu=arb_of(nu[i]), P=P, P0=P0, dint=dint[i],
+                      gap=gap, T=T)
+        runs = [_run(k0, **common) for k0 in (ENVELOPE_SWITCH_STEPS + (N,) if P0 is not None else (0,))]
+        best = min(runs, key=lambda r: _up(r.K))
+        # every run bounds the same trajectories: the pointwise least bound is a bound (sup over steps)
+        ysup = [min((r.ysup[k] for r in runs), key=_up) for k in range(N)]
+        ysum[i] = [x + y for x, y in zip(ysum[L], ysup)]
+        ytail[i] = ytail[L] + min((r.ytail for r in runs), key=_up)
+        K = best.K
+        M = min((r.M for r in runs), key=_up)
+        logK = K.log() / flint.arb(10).log() if K.is_finite() and _up(K) > 0 else flint.arb(math.inf)
+        out[i] = EnvelopeBound(i, q_str(lamq), _upper(K), _upper(logK), _upper(M),
+                               float(Tq * best.switch / N), _upper(m))
     return tuple(out[i] for i in sorted(out))

@@ -15,7 +15,8 @@
    (:func:`~formation_verify.certification.subsystem.select_certificate`: the routes propose,
    :func:`~formation_verify.certification.routes.check_lyapunov` decides);
 7. ``cascade-envelope``: :func:`~formation_verify.certification.envelope.compose_envelopes`;
-   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set.
+   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set;
+   the certified separation over the offset schedule (:mod:`formation_verify.certification.separation`).
 
 Route for the dynamic model: the paper's V (33) and Theorem 2.1 are not used (the proofs
 show (33) fails unless C3 = I and no P with PB = C gives A^T P + P A < 0); the nominal
@@ -32,6 +33,7 @@ from typing import Any
 import flint
 import sympy as sp
 
+from formation_verify import scenarios
 from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
                                                         LyapunovCertificate, RobotEnvelope, useful_transient)
@@ -41,6 +43,7 @@ from formation_verify.certification.family import family
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
 from formation_verify.certification.routes import route_named
+from formation_verify.certification.separation import Phase, separation
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
@@ -50,7 +53,7 @@ from formation_verify.models import get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data", "assemble",
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "schedule_phases", "certify", "pe_curve_data", "assemble",
            "lyapunov_hypothesis", "robustness_bounds"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
@@ -59,12 +62,17 @@ CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_
 
 @dataclass(frozen=True)
 class CertifyOptions:
-    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound)."""
+    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound); the offset schedule.
+
+    ``phases``: the phases of the offset schedule (:class:`~formation_verify.certification.separation.Phase`,
+    the first one the formation's offsets) for the certified separation; empty: no separation.
+    """
 
     ball_radius: sp.Rational = sp.Integer(1)
     target_rate: sp.Rational = sp.Integer(0)
     disturbance_robot: int | None = 2
     disturbance_bound: sp.Rational = sp.Rational(1, 2)
+    phases: tuple = ()
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -101,7 +109,22 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["disturbance_robot"] = r
     elif spec.robots < 2:
         opts["disturbance_robot"] = None
+    opts["phases"] = schedule_phases(spec)
     return CertifyOptions(**opts)
+
+
+def schedule_phases(spec: Spec) -> tuple[Phase, ...]:
+    """The offset schedule as phases: the formation's offsets (13) from t0, then every switch of the scenario.
+
+    The scenario is the paper's (triangle -> line at 70 s) for the paper set-up, else the spec's
+    ``[schedule]`` (:func:`formation_verify.scenarios.scenario_from_spec`); switch offsets given as
+    floats are taken as the exact rationals they are.
+    """
+    sc = scenarios.paper(spec.model) if spec.source == "paper" else scenarios.scenario_from_spec(spec)
+    out = [Phase(sp.Integer(0), tuple(tuple(sp.sympify(v) for v in row) for row in spec.formation.offsets))]
+    for sw in sc.switches:
+        out.append(Phase(sp.Rational(sw.time), tuple(tuple(sp.Rational(v) for v in row) for row in sw.offsets)))
+    return tuple(out)
 
 
 def _hyp(hid: str, name: str, eq: str, chk: Check) -> Hypothesis:
@@ -395,6 +418,13 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     if target > 0:
         hyps.append(_hyp("target-rate", "rate >= target", "[certify].target_rate",
                          Check(VERIFIED if certified else REFUTED, f"{cl:.6g} vs target {target:.6g}")))
+    sep = None
+    if opts.phases and all(math.isfinite(e.overshoot) and math.isfinite(e.x1_sup) for e in env):
+        def envelope_on(radius: str) -> tuple:
+            return compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
+                                     pre.om, pre.nu, pre.bv0, radius)
+        found = separation(model, spec.formation.leaders, opts.phases, rho, envelope_on)
+        sep = None if found is None else found.to_json()
     robust = {"robot": q, "bound": float(opts.disturbance_bound),
               "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
               "note": "limsup of |x1_i| for |delta| <= bound on robot q's linear velocity; headings unaffected"}
@@ -408,4 +438,4 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
         composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
                      "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
-        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names})
+        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, separation=sep)

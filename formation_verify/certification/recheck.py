@@ -41,10 +41,11 @@ from formation_verify.certification.family import family
 from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
                                                      pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
+from formation_verify.certification.separation import Phase
 from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.errors import SpecError
-from formation_verify.expr import parse_expression
+from formation_verify.expr import parse_constant, parse_expression
 from formation_verify.models import get_model, model_names
 from formation_verify.spec import spec_from_dict
 
@@ -178,11 +179,36 @@ def _setup(cert: Certificate):
         raise _Rejected("robustness.robot: a disturbance robot is stated exactly when there are 2 or more robots")
     if q is not None and not 1 <= _int(q, "robustness.robot") <= n:
         raise _Rejected(f"robustness.robot = {q} is not a robot of 1..{n}")
-    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)),
+    phases = _phases(cert.separation, n)
+    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), phases=phases,
                           target_rate=sp.Rational(_number(mg.get("target_rate"), "margins.target_rate")),
                           disturbance_robot=q,
                           disturbance_bound=sp.Rational(_number(rb.get("bound"), "robustness.bound")))
     return spec, opts
+
+
+def _phases(sep: Any, n: int) -> tuple[Phase, ...]:
+    """The offset schedule stated in the file's ``separation`` (its input part), validated; () without one."""
+    if sep is None:
+        return ()
+    phases = sep.get("phases") if hasattr(sep, "get") else None
+    if not isinstance(phases, tuple) or not phases:
+        raise _Rejected("separation.phases: expected a non-empty list")
+    out: list[Phase] = []
+    for k, ph in enumerate(phases):
+        where = f"separation.phases[{k}]"
+        if not hasattr(ph, "get") or not isinstance(ph.get("start"), str) or not isinstance(ph.get("offsets"), tuple):
+            raise _Rejected(f"{where}: expected start (text) and offsets (rows)")
+        start = parse_constant(ph["start"], key=f"{where}.start")
+        rows = ph["offsets"]
+        if len(rows) != n or any(not isinstance(r, tuple) or len(r) != 3 or not all(isinstance(v, str) for v in r)
+                                 for r in rows):
+            raise _Rejected(f"{where}.offsets: expected {n} rows of 3 exact texts")
+        offs = tuple(tuple(parse_constant(v, key=f"{where}.offsets") for v in r) for r in rows)
+        if (k == 0 and start != 0) or (k > 0 and not bool(start > out[-1].start)):
+            raise _Rejected(f"{where}.start: phases start at 0 and at increasing times")
+        out.append(Phase(start, offs))
+    return tuple(out)
 
 
 def _recheck(cert: Certificate, msgs: list[str]) -> None:

@@ -1,10 +1,16 @@
 """The readable certificate printed by ``formation-verify certify`` (text only; no logic)."""
 from __future__ import annotations
 
+from fractions import Fraction
+
 from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate
 from formation_verify.defaults import TRANSIENT_K_MAX
 
 __all__ = ["render"]
+
+
+def _q(text: str) -> Fraction:
+    return Fraction(text)
 
 
 def render(cert: Certificate) -> str:
@@ -41,6 +47,17 @@ def render(cert: Certificate) -> str:
                          + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
         m = cert.margins
         lines.append(f"margins: closed-loop rate - target = {m.get('rate_margin', 0):.6g}")
+        sep = cert.separation
+        if sep:
+            for k, ph in enumerate(sep["phases"]):
+                i, j = ph["closest_pair"]
+                head = f"separation phase {k + 1} (from t = {ph['start']} s, ball {float(_q(ph['ball_radius'])):.4g}): "
+                d = ph["min_distance"]
+                lines.append(head + (f"every pair >= {d:.4g} m (certified; closest pair R{i}, R{j})" if d > 0 else
+                                     f"no separation certified (tube bound {d:.4g} m <= 0, pair R{i}, R{j})"))
+            lines.append(f"collision-free: {'yes' if sep['collision_free'] else 'no'} on the file's ball; largest "
+                         f"certified collision-free radius {float(_q(sep['collision_free_radius'])):.4g}, first phase "
+                         f"alone {float(_q(sep['first_phase_radius'])):.4g} ({sep['note']})")
     nec = cert.necessity
     if nec:
         if "error" in nec:
