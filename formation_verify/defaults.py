@@ -75,6 +75,10 @@ ENVELOPE_SWITCH_STEPS = (0, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96)
 #: Certified separation (certification/separation.py): candidate radii rho (4/5)^k, k = 0..SEPARATION_RADII,
 #: searched for the largest collision-free ball (bisection; every stated radius is verified directly).
 SEPARATION_RADII = 48
+#: ``certify --separation-png``: simulations drawn (seeded, from the ball boundary) and seconds simulated after
+#: the last switch of the schedule.
+SEPARATION_PNG_RUNS = 4
+SEPARATION_PNG_AFTER = 10.0
 #: Relative slack when a saved certificate's float figures are compared with the recomputed ones.
 RECHECK_SLACK = 1e-12
 #: Relative widening of the float robustness bound (it is computed from exact data in floats).

@@ -48,6 +48,7 @@ __all__ = [
     "chain",
     "chain_formation",
     "seeded_initial_poses",
+    "poses_with_errors",
     "scenario_from_spec",
 ]
 
@@ -425,6 +426,23 @@ def _desired_positions(formation: Formation, r0: Sequence[float]) -> np.ndarray:
     for i in formation.order:
         pos[i] = pos[formation.leader(i)] - offsets[i - 1, :2]
     return pos[1:]
+
+
+def poses_with_errors(formation: Formation, errors: Any, r0_pose: Sequence[float] = (0.0, 0.0, 0.0)) -> list:
+    """Initial poses (x, y, th) whose errors (13) rotated by (2) are ``errors[i-1] = (e_x, e_y, e_th)``.
+
+    Inverts (13)+(2) along the tree from R0's pose: ``th_i = th_L - dth - e_th`` and
+    ``(x_i, y_i) = (x_L, y_L) - (dx, dy) - R(th_i)^T (e_x, e_y)``.
+    """
+    pose = {0: np.asarray(r0_pose, dtype=float)}
+    offs = formation.offsets_float
+    for i in formation.order:
+        L = formation.leader(i)
+        ex, ey, eth = (float(v) for v in errors[i - 1][:3])
+        th = pose[L][2] - offs[i - 1, 2] - eth
+        px, py = math.cos(th) * ex - math.sin(th) * ey, math.sin(th) * ex + math.cos(th) * ey
+        pose[i] = np.array([pose[L][0] - offs[i - 1, 0] - px, pose[L][1] - offs[i - 1, 1] - py, th])
+    return [tuple(float(x) for x in pose[i]) for i in range(1, formation.n + 1)]
 
 
 def seeded_initial_poses(formation: Formation, seed: int = 0, *, r0_pose: Sequence[float] = (0.0, 0.0, 0.0),

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+from fractions import Fraction
 
 import flint
 import numpy as np
@@ -21,6 +22,8 @@ from formation_verify.arith import principal_minors_nonneg, qlin, qmat, qmul, qT
 from formation_verify.certification import Certificate, certify, recheck
 from formation_verify.certification.envelope import log_norm_bound, nonexpansive_metric
 from formation_verify.certification.family import family
+from formation_verify.scenarios import Scenario, poses_with_errors
+from formation_verify.simulation.run import simulate
 from formation_verify.spec import paper_spec, spec_from_dict
 
 
@@ -118,3 +121,66 @@ def test_check_rejects_a_lowered_K(certs):
         bad["per_robot"][2][field] *= 0.99
         r = recheck(Certificate.from_json(bad))
         assert not r.ok and "is below the recomputed" in r.reason, (field, r.reason)
+
+
+# -- certified separation ------------------------------------------------------------------------------------
+
+
+def _triangle_spec(radius):
+    return spec_from_dict({"model": "kinematic", "robots": 3, "gains": {"c1": 2, "c2": 5},
+                           "reference": {"v0": "15", "w0": "3"},
+                           "formation": {"leaders": [0, 1, 2],
+                                         "offsets": [[0, 0, 0], ["sqrt(3)/2", "1/2", 0], [0, -1, 0]]},
+                           "certify": {"ball_radius": radius}})
+
+
+def test_separation_holds_against_simulated_trajectories():
+    """From the ball boundary, no pair of robots comes closer than the certified separation."""
+
+    radius = "1/40"
+    spec = _triangle_spec(radius)
+    c = certify(spec)
+    sep = c.separation
+    assert sep is not None and sep["collision_free"] and len(sep["phases"]) == 1
+    bound = sep["phases"][0]["min_distance"]
+    assert 0 < bound < 1
+    rng = np.random.default_rng(3)
+    rho = 1 / 40
+    worst = np.inf
+    for _ in range(6):
+        e = rng.normal(size=(3, 3))
+        e = rho * e / np.linalg.norm(e, axis=1, keepdims=True)
+        sc = Scenario(spec, poses_with_errors(spec.formation, e), duration=6.0, step=0.005, output_step=0.005)
+        traj = simulate(sc)
+        np.testing.assert_allclose(np.linalg.norm(traj.errors[0], axis=1), rho, rtol=1e-9)
+        pos = traj.states[:, 1:, :2]
+        for i in range(3):
+            for j in range(i + 1, 3):
+                worst = min(worst, float(np.min(np.linalg.norm(pos[:, i] - pos[:, j], axis=1))))
+    assert worst >= bound, (worst, bound)
+
+
+def test_separation_schedule_switch_and_forgery():
+    """The paper's schedule: the 6 m offset jump of the switch is stated; a forged larger separation is rejected."""
+    c = certify(paper_spec("kinematic"))
+    sep = c.separation
+    assert [p["start"] for p in sep["phases"]] == ["0", "70"]
+    assert not sep["collision_free"] and sep["collision_free_radius"] == "0" and "6 m" in sep["note"]
+    first = sep["first_phase_radius"]
+    assert first != "0"
+    data = json.loads(json.dumps(c.to_json()))
+    assert recheck(Certificate.from_json(data)).ok
+    for edit in (lambda d: d["separation"]["phases"][0].__setitem__("min_distance", 0.5),
+                 lambda d: d["separation"].__setitem__("first_phase_radius", str(2 * Fraction(first))),
+                 lambda d: d["separation"].__setitem__("collision_free", True),
+                 lambda d: d["separation"]["phases"][1].__setitem__("ball_radius", "1")):
+        bad = copy.deepcopy(data)
+        edit(bad)
+        assert not recheck(Certificate.from_json(bad)).ok
+    # a phase-1-only set-up at the certified first-phase radius is collision-free, just above it is not
+    base = {"model": "kinematic", "robots": 5, "gains": {"c1": 2, "c2": 5}, "reference": {"v0": "15", "w0": "3"},
+            "formation": {"leaders": [0, 1, 2, 3, 4], "offsets": [[str(v) for v in r] for r in paper_spec().formation.offsets]}}
+    at = certify(spec_from_dict({**base, "certify": {"ball_radius": first}}))
+    assert at.separation["collision_free"] and at.separation["phases"][0]["min_distance"] > 0
+    above = certify(spec_from_dict({**base, "certify": {"ball_radius": str(Fraction(first) * Fraction(5, 4) * Fraction(101, 100))}}))
+    assert not above.separation["collision_free"]

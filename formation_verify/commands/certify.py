@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pe-curve", metavar="PNG", default=None,
                         help="write the mu(T) curve of the reference as a PNG (and its data into the JSON); with "
                              "several models PNG-<model>.png")
+    parser.add_argument("--separation-png", metavar="PNG", default=None,
+                        help="write the certified tubes and separation against simulations from the ball boundary "
+                             "as a PNG; with several models PNG-<model>.png")
     parser.add_argument("--report", metavar="HTML", default=None,
                         help="write one self-contained HTML page (set-up, hypotheses, rates, robustness, mu(T) "
                              "and envelope figures, how to re-check) for every model certified; no external "
@@ -47,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
     pngs = _curve_paths(args.pe_curve, [s.model for s in specs]) if args.pe_curve else []
     for png in pngs:
         check_output_path(png, "--pe-curve")
+    seps = _curve_paths(args.separation_png, [s.model for s in specs]) if args.separation_png else []
+    for png in seps:
+        check_output_path(png, "--separation-png")
     opts = [options_from_spec(s) for s in specs]  # validate every [certify] before any work
     want_curve = args.pe_curve is not None or args.report is not None
     certs = [certify(s, o, necessity=args.necessity, pe_curve=want_curve)
@@ -62,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
                 continue
             plot_mu_curve(c.pe["curve"], png, title=f"mu(T), w0 = {c.reference['w0']}")
             out.write(f"wrote {png}: mu(T) curve of the {c.model} set-up\n")
+    for s, c, png in zip(specs, certs, seps):
+        if not c.certified or not c.separation:
+            sys.stderr.write(f"--separation-png: no certified separation for the {c.model} set-up\n")
+            continue
+        _separation_png(s, c, png)
+        out.write(f"wrote {png}: certified tubes and separation of the {c.model} set-up against simulations\n")
     if args.report:
         from formation_verify.report.html import render_html, write_html
         figs = {i: _report_figures(s, c) for i, (s, c) in enumerate(zip(specs, certs))}
@@ -122,6 +134,40 @@ def _report_figures(spec, cert) -> list[tuple[str, bytes]]:
         figs.append(("error norms of a simulation (floating point, an illustration) from e_i(0) inside the "
                      f"certified ball, beside the certified decay exp(-{lam:.6g} t)", figure_png(fig)))
     return figs
+
+
+def _separation_png(spec, cert, png: str) -> None:
+    """Simulate a few runs from the ball boundary (seeded) through the schedule and plot them with the tubes."""
+    import numpy as np
+
+    from formation_verify.certification.pipeline import schedule_phases
+    from formation_verify.defaults import SEPARATION_PNG_AFTER, SEPARATION_PNG_RUNS
+    from formation_verify.expr import T
+    from formation_verify.numeric.model_view import numeric_model
+    from formation_verify.report.plots import plot_separation
+    from formation_verify.scenarios import Scenario, Switch, poses_with_errors
+    from formation_verify.simulation.run import simulate
+
+    rho = float(_fraction(cert.ball_radius))
+    phases = schedule_phases(spec)
+    switches = tuple(Switch(float(p.start), tuple(tuple(float(v) for v in row) for row in p.offsets))
+                     for p in phases[1:])
+    t_end = (float(phases[-1].start) if len(phases) > 1 else 0.0) + SEPARATION_PNG_AFTER
+    rng = np.random.default_rng(0)
+    ns = 3  # (e_x, e_y, e_th): the pose part of the error; velocity errors (if any) start at 0
+    vel = numeric_model(spec.model).velocity_states
+    ref = {"v": spec.reference.v0_expr, "w": spec.reference.w0_expr}
+    v_init = [tuple(float(ref[str(s)].subs(T, 0)) for s in vel)] * spec.robots if vel else None
+    trajs = []
+    for _ in range(SEPARATION_PNG_RUNS):
+        e = rng.normal(size=(spec.robots, ns))
+        e = rho * e / np.linalg.norm(e, axis=1, keepdims=True)
+        sc = Scenario(spec, poses_with_errors(spec.formation, e), switches=switches, duration=t_end, step=0.01,
+                      output_step=0.01, initial_velocities=v_init)
+        trajs.append(simulate(sc))
+    tubes = [r.x1_sup for r in cert.per_robot]
+    plot_separation(cert.separation, tubes, trajs, png,
+                    title=f"{cert.model}, {cert.robots} robots, ball {cert.ball_radius}: tubes (first phase)")
 
 
 def _fraction(text: str):

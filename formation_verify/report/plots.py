@@ -17,10 +17,12 @@ Conventions (every function):
 Plots: simulated trajectories (:class:`~formation_verify.simulation.Trajectory`):
 :func:`plot_errors`, :func:`plot_error_norms`, :func:`plot_paths`, :func:`plot_overview`,
 :func:`plot_chain`, :func:`plot_pe`; the PE constant mu(T) of (11): :func:`plot_mu_curve`;
-a certified-rate sweep over two gains: :func:`plot_sweep`.
+a certified-rate sweep over two gains: :func:`plot_sweep`; the certified separation and tubes
+against simulated trajectories: :func:`plot_separation`.
 """
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -404,4 +406,53 @@ def plot_sweep(result: Any, path: str | Path | None = None, *, ax: Axes | None =
     ax.set_ylabel(f"gain {result.yname}")
     ax.set_title(f"certified closed-loop rate, {result.model} model" if title is None else title, fontsize=9)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, framealpha=0.9)
+    return _done(fig, path)
+
+
+def plot_separation(separation: Mapping[str, Any], tubes: Sequence[float], trajs: Sequence[Any],
+                    path: str | Path | None = None, *, ax: Sequence[Axes] | None = None,
+                    title: str = "certified separation and tubes") -> Figure:
+    """Certified tubes and separation (certification/separation.py) against simulated trajectories.
+
+    Left: every robot's position error ``|p_k(t)| = |(e_kx, e_ky)|`` of the simulations ``trajs``
+    against its certified tube ``M_k`` (``tubes``, first phase; None: no useful transient bound, not drawn).  Right: the smallest distance
+    between any two robots against the certified lower bound of each phase (drawn only where
+    positive: a non-positive bound certifies nothing).
+    """
+    fig, (a1, a2) = _axes(ax, 2, (10.0, 3.6))
+    phases = list(separation["phases"])
+    starts = [float(Fraction(p["start"])) for p in phases]
+    for r, traj in enumerate(trajs):
+        t = traj.t
+        err = np.linalg.norm(traj.errors[:, :, :2], axis=2)
+        for k in range(err.shape[1]):
+            a1.semilogy(t, np.maximum(err[:, k], 1e-12), lw=0.8, color=f"C{k}",
+                        label=f"|p_{k + 1}(t)| simulated" if r == 0 else None)
+        pos = traj.states[:, 1:, :2]
+        n = pos.shape[1]
+        dmin = np.min([np.linalg.norm(pos[:, i] - pos[:, j], axis=1) for i in range(n) for j in range(i + 1, n)], axis=0)
+        a2.plot(t, dmin, lw=0.8, color="0.3", label="min pair distance, simulated" if r == 0 else None)
+    t_end = max(float(tr.t[-1]) for tr in trajs) if trajs else (starts[-1] + 10.0)
+    for k, m in enumerate(tubes):
+        if m is not None and np.isfinite(m):  # no useful transient bound: no tube is drawn
+            a1.axhline(m, color=f"C{k}", ls="--", lw=1, label=f"tube M_{k + 1} = {m:.3g} m (certified)")
+    for p, (ph, s0) in enumerate(zip(phases, starts)):
+        s1 = starts[p + 1] if p + 1 < len(starts) else t_end
+        d = ph["min_distance"]
+        if d > 0:
+            a2.hlines(d, s0, s1, colors="C3", lw=2, label=f"certified >= {d:.3g} m (phase {p + 1})")
+        else:
+            a2.axvspan(s0, s1, color="C3", alpha=0.08, label=f"phase {p + 1}: no separation certified")
+    a1.set_xlabel("t [s]")
+    a1.set_ylabel("position error [m]")
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=6)
+    a2.set_xlabel("t [s]")
+    a2.set_ylabel("distance [m]")
+    a2.set_ylim(bottom=0)
+    a2.grid(alpha=0.3)
+    a2.legend(fontsize=7)
+    a1.set_title(title, fontsize=9)
+    a2.set_title(f"collision-free radius {float(Fraction(separation['collision_free_radius'])):.3g}, "
+                 f"first phase alone {float(Fraction(separation['first_phase_radius'])):.3g}", fontsize=9)
     return _done(fig, path)
