@@ -72,6 +72,8 @@ ENVELOPE_HORIZON = 12
 #: Candidate switch steps k0 (time k0 T_end / ENVELOPE_STEPS) from the non-expansive metric P0 to the
 #: nominal certificate's metric; every candidate is sound, the smallest K is kept.
 ENVELOPE_SWITCH_STEPS = (0, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96)
+#: Sub-intervals of each envelope step on which e^{F s} of a w-independent heading subsystem is enclosed [1].
+HEADING_SUBSTEPS = 8
 #: Certified separation (certification/separation.py): candidate radii rho (4/5)^k, k = 0..SEPARATION_RADII,
 #: searched for the largest collision-free ball (bisection; every stated radius is verified directly).
 SEPARATION_RADII = 48

@@ -360,11 +360,12 @@ class Certificate:
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
     separation: Mapping[str, Any] | None = None
+    schedule: tuple = ()
     format: str = FORMAT
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
-                     "margins", "composition", "gains"):
+                     "margins", "composition", "gains", "schedule"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
         if self.necessity is not None:
             object.__setattr__(self, "necessity", freeze(self.necessity))
@@ -429,7 +430,7 @@ class Certificate:
                       "separation"):
                 if k in data:
                     _typed(data[k], (dict,), k)
-            for k in ("hypotheses", "per_robot"):
+            for k in ("hypotheses", "per_robot", "schedule"):
                 if k in data:
                     _typed(data[k], (list,), k)
             for k in ("nominal_rate", "heading_rate", "closed_loop_rate", "log10_overshoot"):
@@ -557,8 +558,10 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
-    # certified separation (certification/separation.py): the schedule is input, the rest recomputed
-    "separation.phases.*.start": _IN, "separation.phases.*.offsets.*.*": _IN,
+    # the offset schedule (13): the formation's offsets from t0, then every switch (input) ...
+    "schedule.*.start": _IN, "schedule.*.offsets.*.*": _IN,
+    # ... and the certified separation over it (certification/separation.py), recomputed
+    "separation.phases.*.start": _RE, "separation.phases.*.offsets.*.*": _RE,
     "separation.phases.*.ball_radius": _RE_UP, "separation.phases.*.min_distance": _RE_LO,
     "separation.phases.*.closest_pair.*": _RE, "separation.collision_free": _RE,
     "separation.collision_free_radius": _RE_LO, "separation.first_phase_radius": _RE_LO, "separation.note": _INFO,

@@ -33,17 +33,28 @@ Two metrics for ``z = x1_i``:
   ``m = sqrt(pmax/pmin) |A1|_F``), ``r = |z|_P`` satisfies
   ``r' <= (-l1 + m d_i(s)) r + sqrt(pmax) |v_L| |h|``.
 
+Heading transients: when the heading subsystem has no w dependence (``A1 = 0``: (17b), (30)),
+``x2_i(s) = e^{F s} x2_i(0)`` exactly, ``F = A0``; with the derived outputs
+``w_i - w_L = g^T x2_i`` and ``e_th,i = x2_i[k]`` (:func:`heading_outputs`) the grid uses
+``sup_step |g^T e^{F s}|`` and ``sup_step |e_k^T e^{F s}|`` (enclosed in ball arithmetic on
+:data:`~formation_verify.defaults.HEADING_SUBSTEPS` sub-intervals of every step,
+``e^{F s} = e^{F s_j} e^{F u}``), whichever is smaller than the certificate's ``om k2 e^{-l2 s}``
+and ``k2 e^{-l2 s}``; so ``d_i`` and ``|h_i| <= |e_th,i|`` are per-step sup bounds, and the tail
+keeps the certificate's bounds.
+
 Both are linear scalar differential inequalities.  On the grid ``s_k = k T/N`` (N =
 :data:`~formation_verify.defaults.ENVELOPE_STEPS`, ``T = ENVELOPE_HORIZON / min l2``) the
-coefficients are bounded on each step by their values at ``s_k`` (d_i and ``e^{-l2 s}`` decrease;
-the upstream sums are sup-bounds on the step), so with constant ``a_k``, ``b_k`` on the step the
+coefficients are bounded on each step by sup-bounds on the step (``d_i``, the heading factor and
+the upstream sums), so with constant ``a_k``, ``b_k`` on the step the
 comparison lemma gives ``u(s_{k+1}) <= e^{a_k h} u(s_k) + b_k (e^{a_k h} - 1)/a_k`` and, the
 comparison solution being monotone on the step, ``sup_step u <= max`` of its two ends.  Every
 bound is kept as ``u(s) <= alpha(s) |x1_i(0)| + beta(s) |x2_i(0)|`` (start: ``alpha = sqrt(mmax)``,
-``beta = 0``); the forcing adds ``b_k`` to beta only (``|h| <= k2 e^{-l2 s} |x2_i(0)|``).  The bound
+``beta = 0``); the forcing adds ``b_k`` to beta only (``|h(s)| <= eta_th(s) |x2_i(0)|``).  The bound
 runs in the P0 metric up to a switch time ``T0`` (one of
 :data:`~formation_verify.defaults.ENVELOPE_SWITCH_STEPS`; each is sound, the smallest K is kept),
-converts by ``|z|_P <= sqrt(pmax/p0min) |z|_{P0}`` and continues in P.  Euclidean:
+converts by ``|z|_P <= sqrt(pmax/p0min) |z|_{P0}`` and continues in P.  Every run is a bound of
+the same trajectories, so the per-step sup of ``|y_i|`` passed downstream and ``M_i`` are the
+least over the runs.  Euclidean:
 ``|z| <= u / sqrt(mmin)``.  Upstream, ``sup_step |y_j| <= nu_j rho |(alpha_j, beta_j)| / sqrt(mmin_j)``
 (Cauchy-Schwarz with ``|(|x1_j(0)|, |x2_j(0)|)| <= rho``), summed along the path in tree order:
 the comparison system is triangular (a robot's bound needs only its path's bounds).
@@ -79,13 +90,14 @@ from formation_verify.arith import arb_of, ball_bounds, parse_q, principal_minor
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
 from formation_verify.claims import REFUTED, VERIFIED, Check
-from formation_verify.defaults import ENVELOPE_HORIZON, ENVELOPE_STEPS, ENVELOPE_SWITCH_STEPS, LAMBDA_FRACTION
+from formation_verify.defaults import (ENVELOPE_HORIZON, ENVELOPE_STEPS, ENVELOPE_SWITCH_STEPS, HEADING_SUBSTEPS,
+                                       LAMBDA_FRACTION)
 from formation_verify.symbolic.cascade import g_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["EnvelopeBound", "interconnection_structure", "compose_envelopes", "envelope_rate", "nonexpansive_metric",
-           "log_norm_bound"]
+__all__ = ["EnvelopeBound", "interconnection_structure", "heading_outputs", "compose_envelopes", "envelope_rate",
+           "nonexpansive_metric", "log_norm_bound"]
 
 _FRACTION = flint.fmpq(*LAMBDA_FRACTION)
 
@@ -116,6 +128,51 @@ def interconnection_structure(model: str) -> tuple[Check, sp.Expr, sp.Expr]:
     else:
         chk = Check(REFUTED, f"the derived interconnection does not have the structure used: remainder {rem}")
     return chk, om, nu
+
+
+@lru_cache(maxsize=None)
+def heading_outputs(model: str) -> tuple[tuple[sp.Expr, ...], int] | None:
+    """``(g, k)``: ``w_i - w_L = g^T x2_i`` exactly (g in the pair gain symbols) and ``e_th,i = x2_i[k]``.
+
+    Derived from the velocity recursion (15)/(24); None when ``w_i - w_L`` is not linear in x2_i
+    or e_th is not a component of x2 (the envelope then uses the heading certificate alone).
+    """
+    stack = Stack([0, 1], model, dth={1: sp.Integer(0), 2: sp.Integer(0)})
+    r, lead = robot(2), robot(1)
+    x2 = list(stack.x2(2))
+    dw = stack.velocity_definition(2)[r.w] - lead.w
+    g = [sp.diff(dw, s) for s in x2]
+    if r.e_th not in x2 or any(x.free_symbols - set(r.gains.values()) for x in g) \
+            or sp.simplify(dw - sum(a * s for a, s in zip(g, x2))) != 0:
+        return None
+    ren = {r.gains[k]: PAIR.gains[k] for k in PAIR.gains}
+    return tuple(x.xreplace(ren) for x in g), x2.index(r.e_th)
+
+
+@lru_cache(maxsize=64)
+def _heading_transients(F: tuple, gw: tuple, k: int, Tq: flint.fmpq, N: int) -> tuple[tuple, tuple]:
+    """Per grid step, balls above ``sup_step |gw^T e^{F s}|`` and ``sup_step |e_k^T e^{F s}|`` (x2' = F x2 exactly)."""
+    Fm = flint.arb_mat([[flint.arb(x) for x in row] for row in qmat(F)])
+    g = [flint.arb(x) for x in gw]
+    n = len(g)
+    sub = HEADING_SUBSTEPS
+    # e^{F s} on [s_j, s_j + h] is e^{F s_j} e^{F u}, u in one of `sub` short balls of [0, h]
+    parts = [(Fm * flint.arb(Tq * a / (N * sub)).union(flint.arb(Tq * (a + 1) / (N * sub)))).exp() for a in range(sub)]
+
+    def norm_up(row: list) -> flint.arb:
+        return flint.arb(sum((flint.arb(x.abs_upper()) ** 2 for x in row), flint.arb(0)).abs_upper()).sqrt()
+
+    w_out, th_out = [], []
+    for j in range(N):
+        base = (Fm * flint.arb(Tq * j / N)).exp()
+        wj, tj = flint.arb(0), flint.arb(0)
+        for D in parts:
+            E = base * D
+            wj = wj.max(norm_up([sum((g[a] * E[a, b] for a in range(n)), flint.arb(0)) for b in range(n)]))
+            tj = tj.max(norm_up([E[k, b] for b in range(n)]))
+        w_out.append(wj)
+        th_out.append(tj)
+    return tuple(w_out), tuple(th_out)
 
 
 @dataclass(frozen=True)
@@ -256,7 +313,7 @@ class _Run:
     switch: int
 
 
-def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, eL2: list, upstream: list, up_tail: flint.arb,
+def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, hth: list, upstream: list, up_tail: flint.arb,
          bv0: flint.arb, rho: flint.arb, lam: flint.arb, l1: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb,
          nu: flint.arb, P: tuple, P0: tuple | None, dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
     """The comparison bound of the module docstring with the switch at step ``k0`` (P0 metric before it)."""
@@ -275,7 +332,7 @@ def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, eL2: list, upst
             mmin, mmax = P
             smin = mmin.sqrt()
         a = zero if in0 else m * d[k] - l1
-        b = mmax.sqrt() * (bv0 + upstream[k]) * k2 * eL2[k]
+        b = mmax.sqrt() * (bv0 + upstream[k]) * hth[k]
         if in0:
             al1, be1 = al, be + b * h
         else:
@@ -319,23 +376,28 @@ def _max(a: flint.arb, b: flint.arb) -> flint.arb:
 
 def compose_envelopes(leaders: tuple[int, ...], order: tuple[int, ...], nominal: Mapping[int, LyapunovCertificate],
                       heading: Mapping[int, LyapunovCertificate], om: Mapping[int, Any], nu: Mapping[int, Any],
-                      bv0: Any, rho: Any) -> tuple[EnvelopeBound, ...]:
+                      bv0: Any, rho: Any, outputs: Mapping[int, tuple] | None = None) -> tuple[EnvelopeBound, ...]:
     """The per-robot envelope of the module docstring, in ball arithmetic (upper bounds).
 
     ``om[i]``, ``nu[i]`` are rational upper bounds of the recursion gradients; ``bv0`` of
-    sup|v_0|; ``rho`` the ball radius.  Returns one bound per robot, in robot order.  Memoized on
+    sup|v_0|; ``rho`` the ball radius; ``outputs[i] = (g, k)`` robot i's :func:`heading_outputs`
+    with rational g (optional: with it, a heading subsystem without w dependence is used through
+    its exact transition ``e^{F s}``).  Returns one bound per robot, in robot order.  Memoized on
     the (frozen) inputs: ``check`` re-reads files whose Lyapunov data are the same.
     """
     key = lambda m: tuple(sorted((int(k), v) for k, v in m.items()))  # noqa: E731
     txt = lambda m: tuple(sorted((int(k), q_str(arb_q(v))) for k, v in m.items()))  # noqa: E731
+    outs = () if outputs is None else tuple(sorted((int(i), (tuple(q_str(arb_q(x)) for x in g), int(k)))
+                                                   for i, (g, k) in outputs.items()))
     return _compose(tuple(leaders), tuple(order), key(nominal), key(heading), txt(om), txt(nu), q_str(arb_q(bv0)),
-                    q_str(arb_q(rho)))
+                    q_str(arb_q(rho)), outs)
 
 
 @lru_cache(maxsize=64)
 def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tuple, heading_items: tuple,
-             om_items: tuple, nu_items: tuple, bv0: str, rho: str) -> tuple[EnvelopeBound, ...]:
-    nominal, heading, om, nu = dict(nominal_items), dict(heading_items), dict(om_items), dict(nu_items)
+             om_items: tuple, nu_items: tuple, bv0: str, rho: str, outs: tuple = ()) -> tuple[EnvelopeBound, ...]:
+    nominal, heading, om, nu, outputs = (dict(nominal_items), dict(heading_items), dict(om_items), dict(nu_items),
+                                         dict(outs))
     rho_a, bv0_a = arb_of(rho), arb_of(bv0)
     N = ENVELOPE_STEPS
     l2min = min(parse_q(heading[i].rate) for i in order)
@@ -363,7 +425,15 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
         l1, l2 = flint.arb(l1q), flint.arb(l2q)
         k2 = (arb_of(hc.pmax) / arb_of(hc.pmin)).sqrt()
         c = arb_of(om[i]) * k2 * rho_a
-        d[i] = [x + c * e for x, e in zip(d[L], eL(l2q))]
+        # heading transients: the certificate's k2 e^{-l2 s}, or (x2' = F x2 exactly) e^{F s} on every step
+        dw = [c * e for e in eL(l2q)]
+        hth = [k2 * e for e in eL(l2q)]
+        if i in outputs and all(x == "0" for row in hc.A1 for x in row):
+            g, kth = outputs[i]
+            ew, eth = _heading_transients(tuple(hc.A0), g, kth, Tq, N)
+            dw = [min(a, rho_a * b, key=_up) for a, b in zip(dw, ew)]
+            hth = [min(a, b, key=_up) for a, b in zip(hth, eth)]
+        d[i] = [x + y for x, y in zip(d[L], dw)]
         dint[i] = dint[L] + c * (-l2 * T).exp() / l2
         lamq = envelope_rate(l1q, l2q)
         lam = flint.arb(lamq)
@@ -372,7 +442,7 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
         p0 = nonexpansive_metric(tuple(nc.A0), tuple(nc.A1))
         P0 = None if p0 is None else (flint.arb(p0[1]), flint.arb(p0[2]))
         m = log_norm_bound(nc)
-        common = dict(N=N, h=h, s_arb=s_arb, d=d[i], eL2=eL(l2q), upstream=ysum[L], up_tail=ytail[L], bv0=bv0_a,
+        common = dict(N=N, h=h, s_arb=s_arb, d=d[i], hth=hth, upstream=ysum[L], up_tail=ytail[L], bv0=bv0_a,
                       rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m, nu=arb_of(nu[i]), P=P, P0=P0, dint=dint[i],
                       gap=gap, T=T)
         runs = [_run(k0, **common) for k0 in (ENVELOPE_SWITCH_STEPS + (N,) if P0 is not None else (0,))]

@@ -37,7 +37,7 @@ from formation_verify import scenarios
 from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
                                                         LyapunovCertificate, RobotEnvelope, useful_transient)
-from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
+from formation_verify.certification.envelope import compose_envelopes, heading_outputs, interconnection_structure
 from formation_verify.certification.falsify import necessity_demo
 from formation_verify.certification.family import family
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
@@ -243,6 +243,7 @@ class _Premises:
     nu: dict
     bv0: Any
     failure: Certificate | None = None
+    outputs: dict | None = None
 
 
 def _premises(spec: Spec) -> _Premises:
@@ -306,12 +307,17 @@ def _premises(spec: Spec) -> _Premises:
     hyps.append(_hyp("interconnection", "interconnection bound", "(20)/(32), (38)", chk))
     if not chk.holds:
         return fail("interconnection structure", pe=pe_json, bounds=bounds)
-    om, nu = {}, {}
+    om, nu, outputs = {}, {}, {}
+    hout = heading_outputs(model)
     for i in range(1, n + 1):
         sub = {PAIR.gains[k]: g.of(k, i) for k in declared.gains}
         om[i] = rational_upper(om_expr.xreplace(sub))
         nu[i] = rational_upper(nu_expr.xreplace(sub))
-    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]))
+        if hout is not None:
+            gw = [sp.sympify(x).xreplace(sub) for x in hout[0]]
+            if all(x.is_Rational for x in gw):
+                outputs[i] = (tuple(sp.sstr(x) for x in gw), hout[1])
+    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]), outputs=outputs)
 
 
 def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
@@ -387,7 +393,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     # 7. envelope
     rho = q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q)))
     env = compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                            pre.om, pre.nu, pre.bv0, rho)
+                            pre.om, pre.nu, pre.bv0, rho, pre.outputs)
     # 8. robustness
     q = opts.disturbance_robot
     ub = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound)
@@ -422,7 +428,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     if opts.phases and all(math.isfinite(e.overshoot) and math.isfinite(e.x1_sup) for e in env):
         def envelope_on(radius: str) -> tuple:
             return compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                                     pre.om, pre.nu, pre.bv0, radius)
+                                     pre.om, pre.nu, pre.bv0, radius, pre.outputs)
         found = separation(model, spec.formation.leaders, opts.phases, rho, envelope_on)
         sep = None if found is None else found.to_json()
     robust = {"robot": q, "bound": float(opts.disturbance_bound),
@@ -438,4 +444,6 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
         composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
                      "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
-        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, separation=sep)
+        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, separation=sep,
+        schedule=tuple({"start": sp.sstr(ph.start), "offsets": [[sp.sstr(sp.sympify(v)) for v in row] for row in ph.offsets]}
+                       for ph in opts.phases))

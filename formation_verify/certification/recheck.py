@@ -179,7 +179,7 @@ def _setup(cert: Certificate):
         raise _Rejected("robustness.robot: a disturbance robot is stated exactly when there are 2 or more robots")
     if q is not None and not 1 <= _int(q, "robustness.robot") <= n:
         raise _Rejected(f"robustness.robot = {q} is not a robot of 1..{n}")
-    phases = _phases(cert.separation, n)
+    phases = _phases(cert.schedule, n)
     opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), phases=phases,
                           target_rate=sp.Rational(_number(mg.get("target_rate"), "margins.target_rate")),
                           disturbance_robot=q,
@@ -187,16 +187,13 @@ def _setup(cert: Certificate):
     return spec, opts
 
 
-def _phases(sep: Any, n: int) -> tuple[Phase, ...]:
-    """The offset schedule stated in the file's ``separation`` (its input part), validated; () without one."""
-    if sep is None:
-        return ()
-    phases = sep.get("phases") if hasattr(sep, "get") else None
-    if not isinstance(phases, tuple) or not phases:
-        raise _Rejected("separation.phases: expected a non-empty list")
+def _phases(phases: Any, n: int) -> tuple[Phase, ...]:
+    """The offset schedule stated in the file (input), validated; () without one."""
+    if not isinstance(phases, tuple):
+        raise _Rejected("schedule: expected a list")
     out: list[Phase] = []
     for k, ph in enumerate(phases):
-        where = f"separation.phases[{k}]"
+        where = f"schedule[{k}]"
         if not hasattr(ph, "get") or not isinstance(ph.get("start"), str) or not isinstance(ph.get("offsets"), tuple):
             raise _Rejected(f"{where}: expected start (text) and offsets (rows)")
         start = parse_constant(ph["start"], key=f"{where}.start")

@@ -59,7 +59,7 @@ class Phase:
 
 @dataclass(frozen=True)
 class PhaseSeparation:
-    """A phase's ball radius (rational text), certified minimum distance (lower bound, m) and the closest pair."""
+    """A phase's ball radius (rational text), certified minimum distance (lower bound, m; 0: none certified), closest pair."""
 
     start: str
     offsets: tuple
@@ -138,6 +138,7 @@ def _evaluate(leaders, phases: Sequence[Phase], rho: flint.fmpq,
         if any(not (e.x1_sup < float("inf") and e.overshoot < float("inf")) for e in env):
             return None
         low, pair = _phase_distance(leaders, ph.offsets, env)
+        low = max(low, 0.0)  # a distance is >= 0 anyway: 0 states that no separation is certified
         out.append(PhaseSeparation(sp.sstr(ph.start), tuple(tuple(sp.sstr(sp.sympify(v)) for v in row)
                                                              for row in ph.offsets), q_str(radius), low, pair))
         if p + 1 < len(phases):

@@ -54,7 +54,7 @@ def render(cert: Certificate) -> str:
                 head = f"separation phase {k + 1} (from t = {ph['start']} s, ball {float(_q(ph['ball_radius'])):.4g}): "
                 d = ph["min_distance"]
                 lines.append(head + (f"every pair >= {d:.4g} m (certified; closest pair R{i}, R{j})" if d > 0 else
-                                     f"no separation certified (tube bound {d:.4g} m <= 0, pair R{i}, R{j})"))
+                                     f"no separation certified (the tubes of R{i}, R{j} overlap)"))
             lines.append(f"collision-free: {'yes' if sep['collision_free'] else 'no'} on the file's ball; largest "
                          f"certified collision-free radius {float(_q(sep['collision_free_radius'])):.4g}, first phase "
                          f"alone {float(_q(sep['first_phase_radius'])):.4g} ({sep['note']})")
