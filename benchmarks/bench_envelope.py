@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import sys
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -26,6 +27,7 @@ def _search_module():
     path = Path(__file__).resolve().parent.parent / "tests" / "envelope_search.py"
     spec = importlib.util.spec_from_file_location("envelope_search", path)
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses look their module up there
     spec.loader.exec_module(mod)
     return mod
 

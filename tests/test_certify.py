@@ -288,9 +288,14 @@ def test_honest_verdicts(paper):
                 assert "log10_overshoot" not in r and "x1_sup" not in r
             else:
                 assert 1 <= r["overshoot"] <= TRANSIENT_K_MAX
-    kin = paper["kinematic"].to_json()["per_robot"]
-    assert isinstance(kin[0]["overshoot"], float) and kin[4]["overshoot"] == NO_USEFUL_TRANSIENT
-    assert paper["kinematic"].to_json()["verdict"]["transient"] == NO_USEFUL_TRANSIENT
+    # the paper's kinematic set-up states a K for every robot (the comparison-system envelope), so the
+    # transient verdict is a K; the dynamic one still has robots above the threshold or not -- either way
+    # the verdict says which of the two it is
+    for model, cert in paper.items():
+        data = cert.to_json()
+        useful = all(r["overshoot"] != NO_USEFUL_TRANSIENT for r in data["per_robot"])
+        assert (data["verdict"]["transient"] == NO_USEFUL_TRANSIENT) == (not useful), model
+    assert all(isinstance(r["overshoot"], float) for r in paper["kinematic"].to_json()["per_robot"])
 
 
 def test_slow_reference_states_no_useful_transient_bound():

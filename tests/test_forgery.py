@@ -14,8 +14,9 @@ import re
 from fractions import Fraction
 
 import pytest
+import sympy as sp
 
-from formation_verify.certification import Certificate, certify, recheck
+from formation_verify.certification import Certificate, CertifyOptions, certify, recheck
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, SCHEMA, MalformedCertificate,
                                                         certificates_from_json, field_of, verdict_statements)
 from formation_verify.cli import main
@@ -185,8 +186,10 @@ def test_weaker_statements_are_accepted(files):
     assert outcome(ok) == "valid"
 
 
-def test_not_useful_K_stated_as_a_number_is_rejected(files):
-    data = files["dynamic"]
+def test_not_useful_K_stated_as_a_number_is_rejected():
+    # on a ball of radius 20 the far robots' K exceed TRANSIENT_K_MAX: the file says "no useful transient bound"
+    cert = certify(paper_spec("dynamic"), CertifyOptions(ball_radius=sp.Integer(20)))
+    data = json.loads(json.dumps(cert.to_json()))
     assert data["per_robot"][4]["overshoot"] == NO_USEFUL_TRANSIENT
     bad = copy.deepcopy(data)
     bad["per_robot"][4].update(overshoot=10.0, log10_overshoot=1.0, x1_sup=10.0)

@@ -173,6 +173,13 @@ def separation(model: str, leaders: tuple[int, ...], phases: Sequence[Phase], rh
     if at_file is None:
         return None
     ok = all(p.min_distance > 0 for p in at_file)
+    coincide = [(k, pair) for k, ph in enumerate(phases) for pair, (dist, _) in pair_offsets(leaders, ph.offsets).items()
+                if _upper_float(dist) <= 0]
+    if coincide:  # two robots with the same desired position: no tube separates them, whatever rho
+        k, (i, j) = coincide[0]
+        return Separation(tuple(at_file), False, "0", "0",
+                          f"not collision-free for any ball: R{i} and R{j} have the same desired position in phase "
+                          f"{k + 1} (offsets (13))")
     first = _largest(leaders, phases[:1], rho_q, compose)
     radius, note = ("0", "")
     if ok:
