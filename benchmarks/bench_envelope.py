@@ -41,6 +41,8 @@ def main() -> None:
     ap.add_argument("--size", choices=tuple(SIZES), default="small")
     size = SIZES[ap.parse_args().size]
     from formation_verify.certification import certify
+    from formation_verify.certification.envelope import compose_envelopes
+    from formation_verify.certification.pipeline import _premises
     from formation_verify.spec import chain_spec, paper_spec
 
     es = _search_module()
@@ -71,8 +73,15 @@ def main() -> None:
         ks = {}
         for n in (5, 50):
             t0 = time.perf_counter()
-            c = certify(chain_spec(n, model))
-            logk = max(r.log10_overshoot for r in c.per_robot)
+            spec = chain_spec(n, model)
+            c = certify(spec)
+            # log10 K of every robot, also those above the usefulness threshold (the file omits them)
+            pre = _premises(spec)
+            env = compose_envelopes(spec.formation.leaders, spec.formation.order,
+                                    {r.robot: c.lyapunov[r.nominal] for r in c.per_robot},
+                                    {r.robot: c.lyapunov[r.heading] for r in c.per_robot},
+                                    pre.om, pre.nu, pre.bv0, c.ball_radius, pre.outputs)
+            logk = max(e.log10_overshoot for e in env)
             ks[n] = (logk, time.perf_counter() - t0, c)
         print(f"== {model} chain: largest log10 K: 5 robots {ks[5][0]:.3f} ({ks[5][1]:.1f} s), 50 robots "
               f"{ks[50][0]:.3f} ({ks[50][1]:.1f} s); K_50 / K_5 = 10^{ks[50][0] - ks[5][0]:.2f} (target <= 10^1)")

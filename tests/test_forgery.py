@@ -380,6 +380,9 @@ def test_wrong_types_anywhere_never_crash(files):
         bad = copy.deepcopy(data)
         path = rng.choice(paths)
         new = rng.choice(junk)
+        old = _get(data, path)
+        if type(old) is type(new) and old == new:
+            continue  # not a change (e.g. True put where True already was)
         _set(bad, path, new)
         got = outcome(json.loads(json.dumps(bad)))
         fld = field_of(path)

@@ -9,6 +9,7 @@ Modules (imports run downward):
   soundness docstring) and the registry through which :func:`check_lyapunov` dispatches;
 * :mod:`~formation_verify.certification.subsystem` -- route selection for one subsystem;
 * :mod:`~formation_verify.certification.envelope` -- the cascade envelope (Theorem 6.1 made explicit);
+* :mod:`~formation_verify.certification.separation` -- certified pairwise separation from the envelope's tubes;
 * :mod:`~formation_verify.certification.robustness` -- ultimate bounds under a velocity disturbance;
 * :mod:`~formation_verify.certification.falsify` -- error simulation and the necessity demo (no proofs);
 * :mod:`~formation_verify.certification.pipeline` -- :func:`certify`, :class:`CertifyOptions`;

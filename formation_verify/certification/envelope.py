@@ -96,7 +96,8 @@ from formation_verify.symbolic.cascade import g_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["EnvelopeBound", "interconnection_structure", "heading_outputs", "compose_envelopes", "envelope_rate",
+__all__ = ["EnvelopeBound", "interconnection_structure", "heading_outputs", "velocity_gradient", "compose_envelopes",
+           "envelope_rate",
            "nonexpansive_metric", "log_norm_bound"]
 
 _FRACTION = flint.fmpq(*LAMBDA_FRACTION)
@@ -147,6 +148,37 @@ def heading_outputs(model: str) -> tuple[tuple[sp.Expr, ...], int] | None:
         return None
     ren = {r.gains[k]: PAIR.gains[k] for k in PAIR.gains}
     return tuple(x.xreplace(ren) for x in g), x2.index(r.e_th)
+
+
+@lru_cache(maxsize=None)
+def velocity_gradient(model: str) -> tuple[sp.Expr, ...] | None:
+    """``n`` with ``v_i - v_L = n^T x1_i`` exactly (in the pair gain symbols), from (15)/(24); None if not linear."""
+    stack = Stack([0, 1], model, dth={1: sp.Integer(0), 2: sp.Integer(0)})
+    r, lead = robot(2), robot(1)
+    x1 = list(stack.x1(2))
+    dv = stack.velocity_definition(2)[r.v] - lead.v
+    n = [sp.diff(dv, s) for s in x1]
+    if any(x.free_symbols - set(r.gains.values()) for x in n) or sp.simplify(dv - sum(a * s for a, s in zip(n, x1))) != 0:
+        return None
+    ren = {r.gains[k]: PAIR.gains[k] for k in PAIR.gains}
+    return tuple(x.xreplace(ren) for x in n)
+
+
+@lru_cache(maxsize=256)
+def _dual_norm(nodes: tuple, n: tuple) -> flint.arb | None:
+    """``max_k sqrt(n^T P_k^{-1} n)`` over the nodes (exact rationals); ``|n^T z| <= that * |z|_{P(t)}``.
+
+    A convex combination of nodes has ``P^{-1} <= sum theta_k P_k^{-1}`` (the inverse is operator
+    convex), so the node maximum bounds every ``P(t)`` of a node-based route.  None without nodes.
+    """
+    if not nodes:
+        return None
+    nq = flint.fmpq_mat([[parse_q(x)] for x in n])
+    best = flint.fmpq(0)
+    for node in nodes:
+        Pq = flint.fmpq_mat(qmat(node))
+        best = max(best, (nq.transpose() * Pq.inv() * nq)[0, 0])
+    return flint.arb(best).sqrt()
 
 
 @lru_cache(maxsize=64)
@@ -315,8 +347,11 @@ class _Run:
 
 def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, hth: list, upstream: list, up_tail: flint.arb,
          bv0: flint.arb, rho: flint.arb, lam: flint.arb, l1: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb,
-         nu: flint.arb, P: tuple, P0: tuple | None, dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
-    """The comparison bound of the module docstring with the switch at step ``k0`` (P0 metric before it)."""
+         ny: tuple, P: tuple, P0: tuple | None, dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
+    """The comparison bound of the module docstring with the switch at step ``k0`` (P0 metric before it).
+
+    ``ny = (ny_P, ny_P0)``: ``|y_i| <= ny |z|_M`` in the metric in use.
+    """
     pmin, pmax = P
     in0 = P0 is not None and k0 > 0
     mmin, mmax = P0 if in0 else P
@@ -343,9 +378,9 @@ def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, hth: list, upst
         amax, bmax = _max(al, al1), _max(be, be1)
         w = (lam * s_arb[k + 1]).exp() / smin
         Ka, Kb = _max(Ka, w * amax), _max(Kb, w * bmax)
-        norm = (amax * amax + bmax * bmax).sqrt() / smin
-        M = _max(M, rho * norm)
-        ysup.append(nu * rho * norm)
+        norm = (amax * amax + bmax * bmax).sqrt()
+        M = _max(M, rho * norm / smin)
+        ysup.append((ny[1] if in0 else ny[0]) * rho * norm)
         al, be = al1, be1
     if in0:
         f = (pmax / P0[0]).sqrt()
@@ -356,12 +391,12 @@ def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, hth: list, upst
     Ga = E * eT * al
     Gb = E * (eT * be + pmax.sqrt() * (bv0 + up_tail) * k2 * (-(l2 - lam) * T).exp() / gap)
     Ka, Kb = _max(Ka, Ga / smin), _max(Kb, Gb / smin)
-    tail = (Ga * Ga + Gb * Gb).sqrt() / smin / eT
-    M = _max(M, rho * tail)
+    tail = (Ga * Ga + Gb * Gb).sqrt() / eT
+    M = _max(M, rho * tail / smin)
     s = Ka * Ka + Kb * Kb + k2 * k2
     det = Ka * k2
     K = ((s + (s * s - 4 * det * det).sqrt()) / 2).sqrt()
-    return _Run(K, Ka, Kb, ysup, nu * rho * tail, M, k0)
+    return _Run(K, Ka, Kb, ysup, ny[0] * rho * tail, M, k0)
 
 
 def _up(x: flint.arb) -> float:
@@ -376,28 +411,32 @@ def _max(a: flint.arb, b: flint.arb) -> flint.arb:
 
 def compose_envelopes(leaders: tuple[int, ...], order: tuple[int, ...], nominal: Mapping[int, LyapunovCertificate],
                       heading: Mapping[int, LyapunovCertificate], om: Mapping[int, Any], nu: Mapping[int, Any],
-                      bv0: Any, rho: Any, outputs: Mapping[int, tuple] | None = None) -> tuple[EnvelopeBound, ...]:
+                      bv0: Any, rho: Any, outputs: Mapping[int, tuple] | None = None,
+                      ygrad: Mapping[int, tuple] | None = None) -> tuple[EnvelopeBound, ...]:
     """The per-robot envelope of the module docstring, in ball arithmetic (upper bounds).
 
     ``om[i]``, ``nu[i]`` are rational upper bounds of the recursion gradients; ``bv0`` of
     sup|v_0|; ``rho`` the ball radius; ``outputs[i] = (g, k)`` robot i's :func:`heading_outputs`
     with rational g (optional: with it, a heading subsystem without w dependence is used through
-    its exact transition ``e^{F s}``).  Returns one bound per robot, in robot order.  Memoized on
+    its exact transition ``e^{F s}``); ``ygrad[i]`` robot i's :func:`velocity_gradient` (rational;
+    optional: ``|y_i| <= |n|_{M^{-1}} |z|_M`` instead of ``nu |z|``).  Returns one bound per robot.  Memoized on
     the (frozen) inputs: ``check`` re-reads files whose Lyapunov data are the same.
     """
     key = lambda m: tuple(sorted((int(k), v) for k, v in m.items()))  # noqa: E731
     txt = lambda m: tuple(sorted((int(k), q_str(arb_q(v))) for k, v in m.items()))  # noqa: E731
     outs = () if outputs is None else tuple(sorted((int(i), (tuple(q_str(arb_q(x)) for x in g), int(k)))
                                                    for i, (g, k) in outputs.items()))
+    yg = () if ygrad is None else tuple(sorted((int(i), tuple(q_str(arb_q(x)) for x in g)) for i, g in ygrad.items()))
     return _compose(tuple(leaders), tuple(order), key(nominal), key(heading), txt(om), txt(nu), q_str(arb_q(bv0)),
-                    q_str(arb_q(rho)), outs)
+                    q_str(arb_q(rho)), outs, yg)
 
 
 @lru_cache(maxsize=64)
 def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tuple, heading_items: tuple,
-             om_items: tuple, nu_items: tuple, bv0: str, rho: str, outs: tuple = ()) -> tuple[EnvelopeBound, ...]:
-    nominal, heading, om, nu, outputs = (dict(nominal_items), dict(heading_items), dict(om_items), dict(nu_items),
-                                         dict(outs))
+             om_items: tuple, nu_items: tuple, bv0: str, rho: str, outs: tuple = (),
+             yg: tuple = ()) -> tuple[EnvelopeBound, ...]:
+    nominal, heading, om, nu, outputs, ygrad = (dict(nominal_items), dict(heading_items), dict(om_items),
+                                                dict(nu_items), dict(outs), dict(yg))
     rho_a, bv0_a = arb_of(rho), arb_of(bv0)
     N = ENVELOPE_STEPS
     l2min = min(parse_q(heading[i].rate) for i in order)
@@ -442,8 +481,15 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
         p0 = nonexpansive_metric(tuple(nc.A0), tuple(nc.A1))
         P0 = None if p0 is None else (flint.arb(p0[1]), flint.arb(p0[2]))
         m = log_norm_bound(nc)
+        nu_a = arb_of(nu[i])
+        ny_P, ny_0 = nu_a / P[0].sqrt(), None if P0 is None else nu_a / P0[0].sqrt()
+        if i in ygrad:
+            dn = _dual_norm(tuple(nc.nodes), ygrad[i])
+            ny_P = ny_P if dn is None else min(ny_P, dn, key=_up)
+            if P0 is not None:
+                ny_0 = min(ny_0, _dual_norm((tuple(tuple(q_str(x) for x in r) for r in p0[0]),), ygrad[i]), key=_up)
         common = dict(N=N, h=h, s_arb=s_arb, d=d[i], hth=hth, upstream=ysum[L], up_tail=ytail[L], bv0=bv0_a,
-                      rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m, nu=arb_of(nu[i]), P=P, P0=P0, dint=dint[i],
+                      rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m, ny=(ny_P, ny_0), P=P, P0=P0, dint=dint[i],
                       gap=gap, T=T)
         runs = [_run(k0, **common) for k0 in (ENVELOPE_SWITCH_STEPS + (N,) if P0 is not None else (0,))]
         best = min(runs, key=lambda r: _up(r.K))

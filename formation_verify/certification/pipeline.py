@@ -37,7 +37,8 @@ from formation_verify import scenarios
 from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
                                                         LyapunovCertificate, RobotEnvelope, useful_transient)
-from formation_verify.certification.envelope import compose_envelopes, heading_outputs, interconnection_structure
+from formation_verify.certification.envelope import (compose_envelopes, heading_outputs, interconnection_structure,
+                                                     velocity_gradient)
 from formation_verify.certification.falsify import necessity_demo
 from formation_verify.certification.family import family
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
@@ -244,6 +245,7 @@ class _Premises:
     bv0: Any
     failure: Certificate | None = None
     outputs: dict | None = None
+    ygrad: dict | None = None
 
 
 def _premises(spec: Spec) -> _Premises:
@@ -307,8 +309,8 @@ def _premises(spec: Spec) -> _Premises:
     hyps.append(_hyp("interconnection", "interconnection bound", "(20)/(32), (38)", chk))
     if not chk.holds:
         return fail("interconnection structure", pe=pe_json, bounds=bounds)
-    om, nu, outputs = {}, {}, {}
-    hout = heading_outputs(model)
+    om, nu, outputs, ygrad = {}, {}, {}, {}
+    hout, vgrad = heading_outputs(model), velocity_gradient(model)
     for i in range(1, n + 1):
         sub = {PAIR.gains[k]: g.of(k, i) for k in declared.gains}
         om[i] = rational_upper(om_expr.xreplace(sub))
@@ -317,7 +319,12 @@ def _premises(spec: Spec) -> _Premises:
             gw = [sp.sympify(x).xreplace(sub) for x in hout[0]]
             if all(x.is_Rational for x in gw):
                 outputs[i] = (tuple(sp.sstr(x) for x in gw), hout[1])
-    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]), outputs=outputs)
+        if vgrad is not None:
+            nv = [sp.sympify(x).xreplace(sub) for x in vgrad]
+            if all(x.is_Rational for x in nv):
+                ygrad[i] = tuple(sp.sstr(x) for x in nv)
+    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]), outputs=outputs,
+                     ygrad=ygrad)
 
 
 def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
@@ -393,7 +400,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     # 7. envelope
     rho = q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q)))
     env = compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                            pre.om, pre.nu, pre.bv0, rho, pre.outputs)
+                            pre.om, pre.nu, pre.bv0, rho, pre.outputs, pre.ygrad)
     # 8. robustness
     q = opts.disturbance_robot
     ub = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound)
@@ -428,7 +435,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     if opts.phases and all(math.isfinite(e.overshoot) and math.isfinite(e.x1_sup) for e in env):
         def envelope_on(radius: str) -> tuple:
             return compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                                     pre.om, pre.nu, pre.bv0, radius, pre.outputs)
+                                     pre.om, pre.nu, pre.bv0, radius, pre.outputs, pre.ygrad)
         found = separation(model, spec.formation.leaders, opts.phases, rho, envelope_on)
         sep = None if found is None else found.to_json()
     robust = {"robot": q, "bound": float(opts.disturbance_bound),
