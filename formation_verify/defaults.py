@@ -72,11 +72,19 @@ ENVELOPE_HORIZON = 12
 #: Candidate switch steps k0 (time k0 T_end / ENVELOPE_STEPS) from the non-expansive metric P0 to the
 #: nominal certificate's metric; every candidate is sound, the smallest K is kept.
 ENVELOPE_SWITCH_STEPS = (0, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96)
+#: Above this many robots the envelope uses the coarser grid and fewer switch candidates below (the cost
+#: is per robot; every choice is sound, only K grows a little).
+ENVELOPE_FULL_UP_TO = 60
+ENVELOPE_STEPS_LARGE = 64
+ENVELOPE_SWITCH_STEPS_LARGE = (0, 2, 8)
 #: Sub-intervals of each envelope step on which e^{F s} of a w-independent heading subsystem is enclosed [1].
 HEADING_SUBSTEPS = 8
 #: Certified separation (certification/separation.py): candidate radii rho (4/5)^k, k = 0..SEPARATION_RADII,
 #: searched for the largest collision-free ball (bisection; every stated radius is verified directly).
 SEPARATION_RADII = 48
+#: Largest number of robots for which the separation is computed (it bounds every pair: O(n^2) pairs, each
+#: summing tubes along the two paths); above it the certificate has no ``separation``.
+SEPARATION_MAX_ROBOTS = 60
 #: ``certify --separation-png``: simulations drawn (seeded, from the ball boundary) and seconds simulated after
 #: the last switch of the schedule.
 SEPARATION_PNG_RUNS = 4

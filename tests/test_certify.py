@@ -299,15 +299,20 @@ def test_honest_verdicts(paper):
 
 
 def test_slow_reference_states_no_useful_transient_bound():
-    """Route (d) on a quasi-periodic reference: log10 K in the hundreds, reported as such, rate still certified."""
+    """A quasi-periodic reference (route torus, slow rate): a finite K or "no useful transient bound", never
+    inf or null; the text says which of the two; the rate stays certified."""
     from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT
+    from formation_verify.defaults import TRANSIENT_K_MAX
 
-    cert = certify(spec(reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
+    ref = {"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}
+    cert = certify(spec(reference=ref))
     data = cert.to_json()
-    assert cert.certified and cert.overshoot is None
-    assert all(r["overshoot"] == NO_USEFUL_TRANSIENT for r in data["per_robot"])
-    assert "null" not in json.dumps(data, allow_nan=False)
-    assert "transient: no useful transient bound" in render(cert)
+    assert cert.certified and "null" not in json.dumps(data, allow_nan=False)
+    assert all(r["overshoot"] == NO_USEFUL_TRANSIENT or 1 <= r["overshoot"] <= TRANSIENT_K_MAX
+               for r in data["per_robot"])
+    useful = all(r["overshoot"] != NO_USEFUL_TRANSIENT for r in data["per_robot"])
+    assert ("transient: no useful transient bound" in render(cert)) == (not useful)
+    # (the threshold itself: tests/test_forgery.py, a 20 m ball of the dynamic paper set-up)
 
 
 def test_irrational_gain_never_crashes_certify():

@@ -43,7 +43,8 @@ and ``k2 e^{-l2 s}``; so ``d_i`` and ``|h_i| <= |e_th,i|`` are per-step sup boun
 keeps the certificate's bounds.
 
 Both are linear scalar differential inequalities.  On the grid ``s_k = k T/N`` (N =
-:data:`~formation_verify.defaults.ENVELOPE_STEPS`, ``T = ENVELOPE_HORIZON / min l2``) the
+:data:`~formation_verify.defaults.ENVELOPE_STEPS`, or ``ENVELOPE_STEPS_LARGE`` above
+``ENVELOPE_FULL_UP_TO`` robots; ``T = ENVELOPE_HORIZON / min l2``) the
 coefficients are bounded on each step by sup-bounds on the step (``d_i``, the heading factor and
 the upstream sums), so with constant ``a_k``, ``b_k`` on the step the
 comparison lemma gives ``u(s_{k+1}) <= e^{a_k h} u(s_k) + b_k (e^{a_k h} - 1)/a_k`` and, the
@@ -90,7 +91,8 @@ from formation_verify.arith import arb_of, ball_bounds, parse_q, principal_minor
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
 from formation_verify.claims import REFUTED, VERIFIED, Check
-from formation_verify.defaults import (ENVELOPE_HORIZON, ENVELOPE_STEPS, ENVELOPE_SWITCH_STEPS, HEADING_SUBSTEPS,
+from formation_verify.defaults import (ENVELOPE_FULL_UP_TO, ENVELOPE_HORIZON, ENVELOPE_STEPS, ENVELOPE_STEPS_LARGE,
+                                       ENVELOPE_SWITCH_STEPS, ENVELOPE_SWITCH_STEPS_LARGE, HEADING_SUBSTEPS,
                                        LAMBDA_FRACTION)
 from formation_verify.symbolic.cascade import g_rows
 from formation_verify.symbolic.stacked import Stack, robot
@@ -438,7 +440,9 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
     nominal, heading, om, nu, outputs, ygrad = (dict(nominal_items), dict(heading_items), dict(om_items),
                                                 dict(nu_items), dict(outs), dict(yg))
     rho_a, bv0_a = arb_of(rho), arb_of(bv0)
-    N = ENVELOPE_STEPS
+    large = len(order) > ENVELOPE_FULL_UP_TO
+    N = ENVELOPE_STEPS_LARGE if large else ENVELOPE_STEPS
+    switches = ENVELOPE_SWITCH_STEPS_LARGE if large else ENVELOPE_SWITCH_STEPS
     l2min = min(parse_q(heading[i].rate) for i in order)
     Tq = flint.fmpq(ENVELOPE_HORIZON) / l2min
     T = flint.arb(Tq)
@@ -491,7 +495,7 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
         common = dict(N=N, h=h, s_arb=s_arb, d=d[i], hth=hth, upstream=ysum[L], up_tail=ytail[L], bv0=bv0_a,
                       rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m, ny=(ny_P, ny_0), P=P, P0=P0, dint=dint[i],
                       gap=gap, T=T)
-        runs = [_run(k0, **common) for k0 in (ENVELOPE_SWITCH_STEPS + (N,) if P0 is not None else (0,))]
+        runs = [_run(k0, **common) for k0 in (tuple(k for k in switches if k < N) + (N,) if P0 is not None else (0,))]
         best = min(runs, key=lambda r: _up(r.K))
         # every run bounds the same trajectories: the pointwise least bound is a bound (sup over steps)
         ysup = [min((r.ysup[k] for r in runs), key=_up) for k in range(N)]

@@ -41,7 +41,7 @@ import sympy as sp
 
 from formation_verify.arith import arb_eval, ball_bounds, grid_up, q_str
 from formation_verify.certification.envelope import EnvelopeBound
-from formation_verify.defaults import SEPARATION_RADII
+from formation_verify.defaults import SEPARATION_MAX_ROBOTS, SEPARATION_RADII
 from formation_verify.models import get_model
 from formation_verify.symbolic.symbols import PAIR
 from formation_verify.tree import path_to_root
@@ -163,10 +163,11 @@ def separation(model: str, leaders: tuple[int, ...], phases: Sequence[Phase], rh
                compose: Callable[[str], Sequence[EnvelopeBound]]) -> Separation | None:
     """The certified separation of the module docstring; ``compose(rho_text)`` gives the envelope on a ball.
 
-    None when it cannot be stated (fewer than two robots, x1 without the position errors, or an
+    None when it is not stated (fewer than two robots or more than
+    :data:`~formation_verify.defaults.SEPARATION_MAX_ROBOTS`, x1 without the position errors, or an
     envelope that is not finite).
     """
-    if len(leaders) < 2 or not position_error_bounded(model) or not phases:
+    if not 2 <= len(leaders) <= SEPARATION_MAX_ROBOTS or not position_error_bounded(model) or not phases:
         return None
     rho_q = flint.fmpq(*_pq(str(rho)))
     at_file = _evaluate(leaders, phases, rho_q, compose)
