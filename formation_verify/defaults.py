@@ -24,15 +24,40 @@ FOLD_ABOVE = 8
 CHAIN_BLOCK = 10
 #: Output times per call of the compiled observation of an adaptive run (bounds its memory).
 OBSERVE_CHUNK = 16
+#: Threads that reconstruct the global states of an error-coordinate run (blocks of output times in parallel;
+#: at most the machine's cores).
+SIMULATION_THREADS = 2
+#: Output times per call of the compiled reconstruction of global states from errors (error coordinates).
+RECONSTRUCT_WIDTH = 32
 #: Most integrator steps one scenario may ask for (``duration / step``).
 MAX_FIXED_STEPS = 5e7
 #: Most steps (accepted + rejected) of one call of the adaptive driver.
 MAX_ADAPTIVE_STEPS = 10_000_000
+#: Default step of the fixed-step methods [s] (``Scenario.step``).
+FIXED_STEP = 0.05
+#: Default largest step of the adaptive DOP853 [s], independent of the output spacing (the output times
+#: are interpolated by the dense output); in error coordinates the steps grow up to the stability limit
+#: of the converged error dynamics once the transient is over.
+ADAPTIVE_MAX_STEP = 5.0
+#: First trial step of the adaptive DOP853 [s] (at most the largest step; the controller adapts it at once).
+ADAPTIVE_FIRST_STEP = 0.01
+#: R0's own integration in error coordinates runs with rtol and atol divided by this (3 states: cheap, and
+#: every reconstructed pose inherits R0's error).
+REFERENCE_TOLERANCE_FACTOR = 100
 #: Default local error tolerances of the adaptive DOP853 (relative, absolute [m, rad]).
 ADAPTIVE_RTOL = 1e-8
 ADAPTIVE_ATOL = 1e-10
 #: The error estimate of an adaptive run repeats it with rtol and atol divided by this.
 ADAPTIVE_ESTIMATE_FACTOR = 1000
+#: Bytes a simulation may hold for its output (estimated before it starts; ``simulate --memory-budget`` and
+#: ``simulate(..., memory_budget=...)`` change it); a run that would need more, or more than the machine's
+#: available memory, is refused with exit 2 and the size it would need.
+SIMULATION_MEMORY_BUDGET = 4 * 2**30
+#: Deflate level of the trajectory npz written by ``simulate`` (1 = fastest; zlib's default 6 compresses the
+#: float data little better and several times slower).
+NPZ_COMPRESSION_LEVEL = 1
+#: ``simulate`` draws no plots for more robots than this (one line per robot; a note says so).
+PLOT_MAX_ROBOTS = 500
 #: A robot is in formation when max(|e_x|, |e_y|, |e_th|) <= this [m, rad] (default).
 FORMATION_TOLERANCE = 0.05
 #: Steady-state errors are taken over the last this many seconds of each phase (default).
@@ -163,10 +188,14 @@ MIN_CERTIFY_FREQUENCY = 0.05
 MAX_CERTIFY_FREQUENCY = 1000.0
 
 # -- torus route (quasi-periodic w0 with two frequencies; issue 9) -------------------------------------
-#: Grids (N_s along the flow, N_phi across it) tried by the torus route, in order.
-TORUS_GRIDS = ((512, 96),)
+#: Grids (N_s along the flow, N_phi across it) tried by the torus route at each fraction, in order (the same
+#: number of cells: the flow direction limits the dynamic model, the phi direction does not; measured).
+TORUS_GRIDS = ((512, 96), (1024, 48))
+#: A finer grid is tried at a fraction only when the coarser grid's float flow margin is below this (and the
+#: jump passed): refining the flow direction divides a positive margin by about 4 (measured, dynamic (32)).
+TORUS_REFINE_BELOW = 0.01
 #: Fractions of the numeric Lyapunov-exponent estimate tried by the torus route, in order.
-TORUS_FRACTIONS = (0.88, 0.8, 0.6, 0.4, 0.3, 0.2)
+TORUS_FRACTIONS = (0.88, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
 #: Over-rates g tried by the torus proposal: P is generated for lam + g (estimate - lam).
 TORUS_OVERRATES = (0.5, 0.15)
 #: Share of the over-rate spent on the jump margin (weight exp(2 kappa s), kappa = share * (lam_gen - lam)).
@@ -175,3 +204,41 @@ TORUS_JUMP_SHARE = 0.3
 TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
 #: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
 TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
+
+# -- sampled-data certificate (certify --sample-time; issue 9 item 5) ------------------------------------
+#: Fractions of the numeric discrete rate -ln(rho(Phi))/H tried for the certified sampled rate, in order.
+SAMPLED_FRACTIONS = (0.995, 0.98, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2)
+#: Over-rate g: P solves the Stein equation for lam + g (estimate - lam), leaving an exact-check margin.
+SAMPLED_OVERRATE = 0.5
+#: Sub-intervals of [0, H] tried by the intersample check, in order (each an exact ball enclosure of Psi(s)).
+SAMPLED_PIECES = (16, 64)
+#: Relative widening of the numeric intersample factor gamma^2 before it is checked exactly.
+SAMPLED_GAMMA_MARGIN = (0.05, 0.3)
+#: Working precision [bits] of the ball-arithmetic matrix exponentials of the sampled check.
+SAMPLED_PRECISION = 192
+#: Decimal digits of a candidate sample time of the max_sample_time bisection (rounded down).
+SAMPLED_TIME_DIGITS = 6
+#: Bisection steps of max_sample_time (each candidate exactly checked).
+SAMPLED_BISECTION_STEPS = 12
+#: Growth factor of the numeric scan for the first sample time at which the linearized loop is unstable,
+#: and the longest sample time [s] scanned.
+SAMPLED_SCAN_FACTOR, SAMPLED_SCAN_MAX = 1.05, 100.0
+
+# -- converging route (w0 -> w_inf as t -> oo, e.g. 2 - exp(-t); issue 9) -------------------------------
+#: Join times T [s] tried by the converging route, in order (rational: the segment width T / N is exact).
+CONVERGING_JOINS = (2, 4, 8, 16, 32)
+#: The route accepts w0 when its enclosure on [CONVERGING_JOINS[-1], oo) is at most this wide [rad/s]
+#: (and less than half as wide as on [CONVERGING_JOINS[0], oo): a settling, not an oscillating, signal).
+CONVERGING_WIDTH = 0.05
+#: The first join time whose tail rate reaches this fraction of -alpha(A(w_inf)) is used.
+CONVERGING_TARGET = 0.99
+#: Segments per second of [0, T] tried by the converging route, in order.
+CONVERGING_STEPS = (64, 256)
+#: (g, q) tried by the converging proposal: P on [0, T] is generated for lam (1 + g) with residual q p_min(P_inf) I.
+CONVERGING_MARGINS = ((0.02, 1.0), (0.05, 1.0), (0.1, 4.0))
+
+# -- tightness labels (issue 9) ---------------------------------------------------------------------------
+#: A subsystem certificate whose rate is below this fraction of the numerical estimate of the true rate
+#: (spectral abscissa, Floquet multipliers, QR Lyapunov exponent, the limit's spectral abscissa) is
+#: labelled conservative in the text and in the JSON (``tightness``, informational).
+CONSERVATIVE_FRACTION = 0.5

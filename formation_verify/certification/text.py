@@ -20,16 +20,28 @@ def render(cert: Certificate) -> str:
     for h in cert.hypotheses:
         lines.append(f"  [{h.verdict:>12}] {h.name} {h.equations}: {h.evidence}")
     if cert.bounds:
-        lines.append("bounds (19): " + ", ".join(f"sup|{k}| <= {v}" for k, v in cert.bounds.items()))
-    if cert.pe:
+        lines.append("bounds (19): " + ", ".join(f"sup|{k}| <= {v}" if v is not None else f"sup|{k}| not bounded"
+                                                 for k, v in cert.bounds.items()))
+    if cert.pe and cert.pe.get("mu") is not None:
         lines.append(f"PE (11): mu = {cert.pe.get('mu')}, T = {cert.pe.get('T')} "
                      f"({'exact' if cert.pe.get('exact') else 'lower bound'}, {cert.pe.get('method')})")
+    elif cert.pe:  # no constants were established (e.g. a refused reference): say so, never "mu = None"
+        lines.append("PE (11): no constants (mu, T) established"
+                     + (f" ({cert.pe['method']})" if cert.pe.get("method") else " (see the PE hypothesis above)"))
     if cert.closed_loop_rate is not None:
         lines.append(f"rates: nominal {cert.nominal_rate:.6g}, heading {cert.heading_rate:.6g}, "
                      f"closed loop {cert.closed_loop_rate:.6g} (route {cert.route})")
         if cert.conservative:
             lines.append("CONSERVATIVE: route pe-bound (d) -- an explicit bound from the PE constants (mu, T) and "
                          "(19), valid but typically orders of magnitude below the true rate")
+        tight = cert.tightness or {}
+        for cid, e in dict(tight.get("subsystems", {})).items():
+            if "fraction" not in e:
+                continue
+            label = "CONSERVATIVE (measured)" if e["conservative"] else "tightness (measured)"
+            lines.append(f"{label}: {cid} route {e['route']} certifies {e['rate']:.6g} = {e['fraction']:.3g} of the "
+                         f"numeric estimate {e['estimate']:.6g} ({e['method']}; conservative below "
+                         f"{tight['threshold']:g}; not a proof)")
         if cert.certified:
             v = cert.verdict()
             lines.append(f"stability: {v['stability']}")
@@ -58,6 +70,15 @@ def render(cert: Certificate) -> str:
             lines.append(f"collision-free: {'yes' if sep['collision_free'] else 'no'} on the file's ball; largest "
                          f"certified collision-free radius {float(_q(sep['collision_free_radius'])):.4g}, first phase "
                          f"alone {float(_q(sep['first_phase_radius'])):.4g} ({sep['note']})")
+    sm = cert.sampled
+    if sm is not None:
+        H = float(Fraction(sm.sample_time))
+        at = (f"rate {sm.rate:.6g} (nominal {sm.nominal_rate:.6g}, heading {sm.heading_rate:.6g})"
+              if sm.certificates else "NOT certified")
+        lim = (f"max_sample_time {sm.max_sample_time_float:.6g} s (rate {sm.limit_rate:.6g} there)"
+               if sm.limit else "no sample time certified")
+        lines.append(f"sampled-data loop (zero-order hold, H = {H:.6g} s): {at}; {lim}; linearized loop "
+                     "(local), intersample included")
     nec = cert.necessity
     if nec:
         if "error" in nec:
