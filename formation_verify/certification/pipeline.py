@@ -519,8 +519,10 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
                      "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
         gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, sampled=sampled, separation=sep,
-        schedule=tuple({"start": sp.sstr(ph.start), "offsets": [[sp.sstr(sp.sympify(v)) for v in row] for row in ph.offsets]}
-                       for ph in opts.phases))
+        # the schedule is stated with the separation it is the input of (none: nothing depends on it)
+        schedule=() if sep is None else tuple(
+            {"start": sp.sstr(ph.start), "offsets": [[sp.sstr(sp.sympify(v)) for v in row] for row in ph.offsets]}
+            for ph in opts.phases))
 
 
 #: Display name and equations of the sampled-data hypothesis (id ``sampled-decay``).
