@@ -89,6 +89,31 @@ EIGENVALUE_MARGIN = 1e-7
 RATE_DIGITS = 9
 #: Envelope rate lambda = min(l1, l2, LAMBDA_FRACTION max(l1, l2)) (exact rational, Theorem 6.1 made explicit).
 LAMBDA_FRACTION = (95, 100)
+#: Envelope comparison system (certification/envelope.py): time steps of the grid on [0, T_end] [1].
+ENVELOPE_STEPS = 256
+#: Envelope horizon T_end = ENVELOPE_HORIZON / min_i l2_i [1]: beyond it the upstream heading transients
+#: have decayed by e^-ENVELOPE_HORIZON and an analytic tail bound takes over.
+ENVELOPE_HORIZON = 12
+#: Candidate switch steps k0 (time k0 T_end / ENVELOPE_STEPS) from the non-expansive metric P0 to the
+#: nominal certificate's metric; every candidate is sound, the smallest K is kept.
+ENVELOPE_SWITCH_STEPS = (0, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96)
+#: Above this many robots the envelope uses the coarser grid and fewer switch candidates below (the cost
+#: is per robot; every choice is sound, only K grows a little).
+ENVELOPE_FULL_UP_TO = 60
+ENVELOPE_STEPS_LARGE = 64
+ENVELOPE_SWITCH_STEPS_LARGE = (0, 2, 8)
+#: Sub-intervals of each envelope step on which e^{F s} of a w-independent heading subsystem is enclosed [1].
+HEADING_SUBSTEPS = 8
+#: Certified separation (certification/separation.py): candidate radii rho (4/5)^k, k = 0..SEPARATION_RADII,
+#: searched for the largest collision-free ball (bisection; every stated radius is verified directly).
+SEPARATION_RADII = 48
+#: Largest number of robots for which the separation is computed (it bounds every pair: O(n^2) pairs, each
+#: summing tubes along the two paths); above it the certificate has no ``separation``.
+SEPARATION_MAX_ROBOTS = 60
+#: ``certify --separation-png``: simulations drawn (seeded, from the ball boundary) and seconds simulated after
+#: the last switch of the schedule.
+SEPARATION_PNG_RUNS = 4
+SEPARATION_PNG_AFTER = 10.0
 #: Relative slack when a saved certificate's float figures are compared with the recomputed ones.
 RECHECK_SLACK = 1e-12
 #: Robustness, method "impulse-l1" (constant w0; certification/robustness.py): the step D = 2^-p of the

@@ -287,21 +287,31 @@ def test_honest_verdicts(paper):
                 assert "log10_overshoot" not in r and "x1_sup" not in r
             else:
                 assert 1 <= r["overshoot"] <= TRANSIENT_K_MAX
-    kin = paper["kinematic"].to_json()["per_robot"]
-    assert isinstance(kin[0]["overshoot"], float) and kin[4]["overshoot"] == NO_USEFUL_TRANSIENT
-    assert paper["kinematic"].to_json()["verdict"]["transient"] == NO_USEFUL_TRANSIENT
+    # the paper's kinematic set-up states a K for every robot (the comparison-system envelope), so the
+    # transient verdict is a K; the dynamic one still has robots above the threshold or not -- either way
+    # the verdict says which of the two it is
+    for model, cert in paper.items():
+        data = cert.to_json()
+        useful = all(r["overshoot"] != NO_USEFUL_TRANSIENT for r in data["per_robot"])
+        assert (data["verdict"]["transient"] == NO_USEFUL_TRANSIENT) == (not useful), model
+    assert all(isinstance(r["overshoot"], float) for r in paper["kinematic"].to_json()["per_robot"])
 
 
 def test_slow_reference_states_no_useful_transient_bound():
-    """Route (d) on a quasi-periodic reference: log10 K in the hundreds, reported as such, rate still certified."""
+    """A quasi-periodic reference (route torus, slow rate): a finite K or "no useful transient bound", never
+    inf or null; the text says which of the two; the rate stays certified."""
     from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT
+    from formation_verify.defaults import TRANSIENT_K_MAX
 
-    cert = certify(spec(reference={"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}))
+    ref = {"v0": "1", "w0": "sin(t) + sin(sqrt(2)*t)"}
+    cert = certify(spec(reference=ref))
     data = cert.to_json()
-    assert cert.certified and cert.overshoot is None
-    assert all(r["overshoot"] == NO_USEFUL_TRANSIENT for r in data["per_robot"])
-    assert "null" not in json.dumps(data, allow_nan=False)
-    assert "transient: no useful transient bound" in render(cert)
+    assert cert.certified and "null" not in json.dumps(data, allow_nan=False)
+    assert all(r["overshoot"] == NO_USEFUL_TRANSIENT or 1 <= r["overshoot"] <= TRANSIENT_K_MAX
+               for r in data["per_robot"])
+    useful = all(r["overshoot"] != NO_USEFUL_TRANSIENT for r in data["per_robot"])
+    assert ("transient: no useful transient bound" in render(cert)) == (not useful)
+    # (the threshold itself: tests/test_forgery.py, a 20 m ball of the dynamic paper set-up)
 
 
 def test_irrational_gain_never_crashes_certify():

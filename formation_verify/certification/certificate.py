@@ -475,6 +475,8 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    separation: Mapping[str, Any] | None = None
+    schedule: tuple = ()
     sampled: SampledLoop | None = None
     tightness: Mapping[str, Any] | None = None
     search: Mapping[str, Any] | None = None
@@ -482,9 +484,9 @@ class Certificate:
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
-                     "margins", "composition", "gains"):
+                     "margins", "composition", "gains", "schedule"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        for name in ("necessity", "tightness", "search"):
+        for name in ("necessity", "tightness", "search", "separation"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, freeze(getattr(self, name)))
 
@@ -543,10 +545,10 @@ class Certificate:
         try:
             _typed(data.get("certified"), (bool,), "certified")
             for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
-                      "tightness"):
+                      "separation", "tightness"):
                 if k in data:
                     _typed(data[k], (dict,), k)
-            for k in ("hypotheses", "per_robot"):
+            for k in ("hypotheses", "per_robot", "schedule"):
                 if k in data:
                     _typed(data[k], (list,), k)
             for k in ("nominal_rate", "heading_rate", "closed_loop_rate", "log10_overshoot"):
@@ -676,6 +678,13 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # the offset schedule (13): the formation's offsets from t0, then every switch (input) ...
+    "schedule.*.start": _IN, "schedule.*.offsets.*.*": _IN,
+    # ... and the certified separation over it (certification/separation.py), recomputed
+    "separation.phases.*.start": _RE, "separation.phases.*.offsets.*.*": _RE,
+    "separation.phases.*.ball_radius": _RE_UP, "separation.phases.*.min_distance": _RE_LO,
+    "separation.phases.*.closest_pair.*": _RE, "separation.collision_free": _RE,
+    "separation.collision_free_radius": _RE_LO, "separation.first_phase_radius": _RE_LO, "separation.note": _INFO,
     # the sampled-data section (certify --sample-time): H is an input, the certificates are checked exactly
     # (certification/sampled.py), the rates and max_sample_time recomputed from them
     "sampled.sample_time": _IN, "sampled.rate": _RE_LO, "sampled.nominal_rate": _RE_LO,

@@ -15,7 +15,8 @@
    (:func:`~formation_verify.certification.subsystem.select_certificate`: the routes propose,
    :func:`~formation_verify.certification.routes.check_lyapunov` decides);
 7. ``cascade-envelope``: :func:`~formation_verify.certification.envelope.compose_envelopes`;
-   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set.
+   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set;
+   the certified separation over the offset schedule (:mod:`formation_verify.certification.separation`).
 
 Route for the dynamic model: the paper's V (33) and Theorem 2.1 are not used (the proofs
 show (33) fails unless C3 = I and no P with PB = C gives A^T P + P A < 0); the nominal
@@ -32,17 +33,20 @@ from typing import Any, Mapping
 import flint
 import sympy as sp
 
+from formation_verify import scenarios
 from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
                                                         LyapunovCertificate, RobotEnvelope, SampledLoop,
                                                         useful_transient)
-from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
+from formation_verify.certification.envelope import (compose_envelopes, heading_outputs, interconnection_structure,
+                                                     velocity_gradient)
 from formation_verify.certification.falsify import falsification_search, necessity_demo
 from formation_verify.certification.family import family, rate_estimate
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import CHANNEL, RobustBound, ultimate_bounds
 from formation_verify.certification.sampled import sampled_loop, search_sampled, unsupported_reference
 from formation_verify.certification.routes import route_named
+from formation_verify.certification.separation import Phase, separation
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import (CONSERVATIVE_FRACTION, MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE,
@@ -54,7 +58,7 @@ from formation_verify.models import get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "sample_time_option", "certify",
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "schedule_phases", "sample_time_option", "certify",
            "pe_curve_data", "assemble", "tightness",
            "lyapunov_hypothesis", "robustness_bounds"]
 
@@ -66,11 +70,13 @@ CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_
 @dataclass(frozen=True)
 class CertifyOptions:
     """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), sample time H (or None),
-    search budget and seed.
+    search budget and seed; the offset schedule.
 
     ``search``: seconds of the falsification search run beside the certificate
     (:func:`~formation_verify.certification.falsify.falsification_search`); None leaves it to the caller
     (``certify --search``; the API: off).
+    ``phases``: the phases of the offset schedule (:class:`~formation_verify.certification.separation.Phase`,
+    the first one the formation's offsets) for the certified separation; empty: no separation.
     """
 
     ball_radius: sp.Rational = sp.Integer(1)
@@ -80,6 +86,7 @@ class CertifyOptions:
     sample_time: sp.Rational | None = None
     search: float | None = None
     search_seed: int = 0
+    phases: tuple = ()
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -133,7 +140,22 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         if isinstance(r, bool) or not isinstance(r, int) or r < 0:
             raise SpecError("certify.search_seed", f"expected a non-negative integer, got {r!r}")
         opts["search_seed"] = r
+    opts["phases"] = schedule_phases(spec)
     return CertifyOptions(**opts)
+
+
+def schedule_phases(spec: Spec) -> tuple[Phase, ...]:
+    """The offset schedule as phases: the formation's offsets (13) from t0, then every switch of the scenario.
+
+    The scenario is the paper's (triangle -> line at 70 s) for the paper set-up, else the spec's
+    ``[schedule]`` (:func:`formation_verify.scenarios.scenario_from_spec`); switch offsets given as
+    floats are taken as the exact rationals they are.
+    """
+    sc = scenarios.paper(spec.model) if spec.source == "paper" else scenarios.scenario_from_spec(spec)
+    out = [Phase(sp.Integer(0), tuple(tuple(sp.sympify(v) for v in row) for row in spec.formation.offsets))]
+    for sw in sc.switches:
+        out.append(Phase(sp.Rational(sw.time), tuple(tuple(sp.Rational(v) for v in row) for row in sw.offsets)))
+    return tuple(out)
 
 
 def _hyp(hid: str, name: str, eq: str, chk: Check) -> Hypothesis:
@@ -289,6 +311,8 @@ class _Premises:
     nu: dict
     bv0: Any
     failure: Certificate | None = None
+    outputs: dict | None = None
+    ygrad: dict | None = None
 
 
 def _premises(spec: Spec) -> _Premises:
@@ -357,13 +381,31 @@ def _premises(spec: Spec) -> _Premises:
                      f"{declared.equations.get('nominal', '(nominal)')}, (38)", chk))
     if not chk.holds:
         return fail("interconnection structure", pe=pe_json, bounds=bounds)
-    om, nu = {}, {}
-    bound = _memo(lambda gains: tuple(rational_upper(e.xreplace(dict(zip(gain_symbols, gains))))
-                                      for e in (om_expr, nu_expr)))
+    om, nu, outputs, ygrad = {}, {}, {}, {}
+    hout, vgrad = heading_outputs(model), velocity_gradient(model)
     gain_symbols = tuple(PAIR.gains[k] for k in declared.gains)
+
+    def exact_rows(rows, sub) -> tuple | None:
+        vals = [sp.sympify(x).xreplace(sub) for x in rows]
+        return tuple(sp.sstr(x) for x in vals) if all(x.is_Rational for x in vals) else None
+
+    # once per distinct gain set (a 10 000-robot chain has two or three): bounds (38), heading outputs,
+    # velocity-error gradient
+    @_memo
+    def per_gains(gains: tuple) -> tuple:
+        sub = dict(zip(gain_symbols, gains))
+        o, v = tuple(rational_upper(e.xreplace(sub)) for e in (om_expr, nu_expr))
+        return (o, v, None if hout is None else exact_rows(hout[0], sub),
+                None if vgrad is None else exact_rows(vgrad, sub))
+
     for i in range(1, n + 1):
-        om[i], nu[i] = bound(tuple(g.of(k, i) for k in declared.gains))
-    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]))
+        om[i], nu[i], gw, nv = per_gains(tuple(g.of(k, i) for k in declared.gains))
+        if gw is not None:
+            outputs[i] = (gw, hout[1])
+        if nv is not None:
+            ygrad[i] = nv
+    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]), outputs=outputs,
+                     ygrad=ygrad)
 
 
 def _ranges(robots: list[int]) -> str:
@@ -485,7 +527,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     # 7. envelope
     rho = q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q)))
     env = compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                            pre.om, pre.nu, pre.bv0, rho)
+                            pre.om, pre.nu, pre.bv0, rho, pre.outputs, pre.ygrad)
     # 8. robustness
     q = opts.disturbance_robot
     rb = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound,
@@ -523,6 +565,13 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         hyps.append(_hyp("sampled-decay", SAMPLED_NAME, SAMPLED_EQ, chk))
         if certified and why is not None:
             certified, reason = False, why
+    sep = None
+    if opts.phases and all(math.isfinite(e.overshoot) and math.isfinite(e.x1_sup) for e in env):
+        def envelope_on(radius: str) -> tuple:
+            return compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
+                                     pre.om, pre.nu, pre.bv0, radius, pre.outputs, pre.ygrad)
+        found = separation(model, spec.formation.leaders, opts.phases, rho, envelope_on)
+        sep = None if found is None else found.to_json()
     robust = {"robot": q, "bound": float(opts.disturbance_bound), "channel": CHANNEL,
               "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
               "method": {str(i): b.method for i, b in rb.items()},
@@ -539,7 +588,11 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
         composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
                      "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
-        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, sampled=sampled)
+        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, sampled=sampled, separation=sep,
+        # the schedule is stated with the separation it is the input of (none: nothing depends on it)
+        schedule=() if sep is None else tuple(
+            {"start": sp.sstr(ph.start), "offsets": [[sp.sstr(sp.sympify(v)) for v in row] for row in ph.offsets]}
+            for ph in opts.phases))
 
 
 #: Display name and equations of the sampled-data hypothesis (id ``sampled-decay``).

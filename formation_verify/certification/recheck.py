@@ -41,11 +41,12 @@ from formation_verify.certification.family import family
 from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
                                                      pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
+from formation_verify.certification.separation import Phase
 from formation_verify.certification.sampled import check_sampled, sampled_loop, unsupported_reference
 from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.errors import SpecError
-from formation_verify.expr import parse_expression
+from formation_verify.expr import parse_constant, parse_expression
 from formation_verify.models import get_model, model_names
 from formation_verify.spec import spec_from_dict
 
@@ -192,11 +193,33 @@ def _setup(cert: Certificate):
         if Hq <= 0:
             raise _Rejected(f"sampled.sample_time = {cert.sampled.sample_time} is not positive")
         H = sp.Rational(int(Hq.p), int(Hq.q))
-    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), sample_time=H,
+    phases = _phases(cert.schedule, n)
+    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), sample_time=H, phases=phases,
                           target_rate=sp.Rational(_number(mg.get("target_rate"), "margins.target_rate")),
                           disturbance_robot=q,
                           disturbance_bound=sp.Rational(_number(rb.get("bound"), "robustness.bound")))
     return spec, opts
+
+
+def _phases(phases: Any, n: int) -> tuple[Phase, ...]:
+    """The offset schedule stated in the file (input), validated; () without one."""
+    if not isinstance(phases, tuple):
+        raise _Rejected("schedule: expected a list")
+    out: list[Phase] = []
+    for k, ph in enumerate(phases):
+        where = f"schedule[{k}]"
+        if not hasattr(ph, "get") or not isinstance(ph.get("start"), str) or not isinstance(ph.get("offsets"), tuple):
+            raise _Rejected(f"{where}: expected start (text) and offsets (rows)")
+        start = parse_constant(ph["start"], key=f"{where}.start")
+        rows = ph["offsets"]
+        if len(rows) != n or any(not isinstance(r, tuple) or len(r) != 3 or not all(isinstance(v, str) for v in r)
+                                 for r in rows):
+            raise _Rejected(f"{where}.offsets: expected {n} rows of 3 exact texts")
+        offs = tuple(tuple(parse_constant(v, key=f"{where}.offsets") for v in r) for r in rows)
+        if (k == 0 and start != 0) or (k > 0 and not bool(start > out[-1].start)):
+            raise _Rejected(f"{where}.start: phases start at 0 and at increasing times")
+        out.append(Phase(start, offs))
+    return tuple(out)
 
 
 def _recheck(cert: Certificate, msgs: list[str]) -> None:
