@@ -150,3 +150,19 @@ TORUS_JUMP_SHARE = 0.3
 TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
 #: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
 TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
+
+# -- parallel work (formation_verify.parallel: sweeps and Monte Carlo on dask.distributed; issue 10) ----
+#: Seconds to connect to a running scheduler (``--scheduler``) before giving up (exit 2).
+CONNECT_TIMEOUT = 10.0
+#: Seconds to wait for the first worker of a running scheduler before giving up (exit 2).
+WORKER_WAIT_TIMEOUT = 20.0
+#: Seconds a cluster may have no worker mid-run before the run fails instead of hanging.
+NO_WORKER_TIMEOUT = 60.0
+#: Seconds between checks of the cluster while waiting for results.
+POLL_INTERVAL = 1.0
+#: Most local worker processes ``--workers`` starts.
+MAX_LOCAL_WORKERS = 256
+#: Most grid points of one sweep axis (a 200 x 200 grid is 40 000 certifications).
+SWEEP_MAX_AXIS_POINTS = 200
+#: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
+SWEEP_BATCH = 4

@@ -12,8 +12,9 @@ import numpy as np
 from formation_verify.errors import SpecError
 from formation_verify.numeric.model_view import numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS
+from formation_verify.parallel import progress_bar
 from formation_verify.scenarios import Scenario
-from formation_verify.simulation.run import (fixed_step_kernel, initial_state, progress_bar, record_columns,
+from formation_verify.simulation.run import (fixed_step_kernel, initial_state, record_columns,
                                              record_grid, run_adaptive)
 from formation_verify.simulation.trajectory import formation_times, split_observations
 

@@ -19,14 +19,12 @@ with the tolerances divided by :data:`~formation_verify.defaults.ADAPTIVE_ESTIMA
 from __future__ import annotations
 
 import math
-import sys
 import time
 from functools import lru_cache
 from typing import Any
 
 import casadi as ca
 import numpy as np
-from tqdm import tqdm
 
 from formation_verify.defaults import (ADAPTIVE_ESTIMATE_FACTOR, EXPAND_UP_TO, GRID_TOL, OBSERVE_CHUNK,
                                        OUTPUT_GRID_TOL)
@@ -39,6 +37,7 @@ from formation_verify.numeric.compose import (disturbance_channels, formation_ob
 from formation_verify.numeric.model_view import NumericModel, numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS, runge_kutta_step
 from formation_verify.numeric.translate import to_casadi
+from formation_verify.parallel import progress_bar
 from formation_verify.scenarios import Scenario
 from formation_verify.simulation.trajectory import Trajectory, split_observations
 from formation_verify.symbolic.symbols import t as T_SYMBOL
@@ -168,12 +167,6 @@ def record_columns(scenario: Scenario, record_step: float, steps: int, total: in
     else:
         D = np.zeros((nd, total * steps))
     return np.asfortranarray(P), np.asfortranarray(D)
-
-
-def progress_bar(total: int, enabled: bool | None, desc: str) -> Any:
-    if enabled is None:
-        enabled = sys.stderr.isatty()
-    return tqdm(total=total, disable=not enabled, desc=desc, unit="chunk", leave=False)
 
 
 def run_fixed_step(scenario: Scenario, record_step: float, z0: np.ndarray, *, progress: bool | None = None,

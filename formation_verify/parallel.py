@@ -1,0 +1,269 @@
+"""One home for embarrassingly parallel work: a pure task mapped over items, serially or on ``dask.distributed``.
+
+Everything that runs many independent computations (``sweep``, ``simulate --monte-carlo``, and
+later region and tuning searches) goes through :func:`map_tasks`; nothing else in the package
+talks to Dask.
+
+API
+---
+``Backend(workers=None, scheduler=None)``
+    Where the work runs: in this process (the default), on a local cluster of ``workers``
+    single-threaded worker processes started for the call (``--workers N``), or on the running
+    scheduler at ``scheduler`` (``--scheduler tcp://HOST:PORT``, a user's cluster).  Validated on
+    construction (``SpecError`` naming ``--workers`` / ``--scheduler``).
+``map_tasks(task, items, *, context=None, backend=Backend(), batch=1, progress=None, desc="", on_result=None)``
+    ``[task(context, item) for item in items]``, in input order, whatever the backend.
+``progress_bar(total, enabled, desc, unit="chunk")``
+    The package's tqdm bar (``enabled=None``: shown only when stderr is a terminal).
+
+The task contract
+-----------------
+``task`` is a module-level function (shipped to the workers by reference, so it must be
+importable there) and *pure*: its result depends only on ``(context, item)``; any randomness
+is seeded from the item (e.g. a per-sample seed), never from the worker, the batch or the
+time.  Then the results do not depend on the backend, on how items are split into batches or
+on which worker ran what, and the distributed run returns exactly the serial numbers.
+
+``context`` is data shared by every task (a set-up, a scenario): on a cluster it is sent to
+every worker once (``Client.scatter(broadcast=True)``), not once per task.  Expensive
+derivations belong in caches of the worker process (the package's ``lru_cache``\\ d symbolic
+derivations are such caches: each worker derives once, then reuses).
+
+Failure handling
+----------------
+A worker that dies mid-run (killed, out of memory) loses nothing: the scheduler re-runs its
+unfinished tasks on the other workers (dask's ``distributed.scheduler.allowed-failures``),
+and each task's result is stored once at its index, so nothing is duplicated either.
+Connecting to a scheduler and waiting for its first worker are bounded by
+:data:`~formation_verify.defaults.CONNECT_TIMEOUT` / :data:`~formation_verify.defaults.WORKER_WAIT_TIMEOUT`
+(``SpecError("--scheduler", ...)``, exit 2, before any task is submitted); a cluster that has
+had no worker for :data:`~formation_verify.defaults.NO_WORKER_TIMEOUT` seconds mid-run raises
+:class:`ParallelError` instead of hanging.  An exception raised by a task is re-raised here.
+"""
+from __future__ import annotations
+
+import logging
+import re
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from tqdm import tqdm
+
+from formation_verify.defaults import (CONNECT_TIMEOUT, MAX_LOCAL_WORKERS, NO_WORKER_TIMEOUT, POLL_INTERVAL,
+                                       WORKER_WAIT_TIMEOUT)
+from formation_verify.errors import SpecError
+
+__all__ = ["Backend", "ParallelError", "map_tasks", "progress_bar"]
+
+_ADDRESS = re.compile(r"^(?:(?P<scheme>tcp|tls)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})$")
+
+
+class ParallelError(RuntimeError):
+    """The cluster cannot finish the work (e.g. it has had no worker for too long)."""
+
+
+def progress_bar(total: int, enabled: bool | None, desc: str, unit: str = "chunk") -> Any:
+    """A tqdm bar on stderr; ``enabled=None`` shows it only when stderr is a terminal."""
+    if enabled is None:
+        enabled = sys.stderr.isatty()
+    return tqdm(total=total, disable=not enabled, desc=desc, unit=unit, leave=False)
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Where :func:`map_tasks` runs: serially (default), ``workers`` local processes, or a running ``scheduler``.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Start a local cluster of this many single-threaded worker processes for the call
+        (1 .. :data:`~formation_verify.defaults.MAX_LOCAL_WORKERS`).
+    scheduler : str, optional
+        Address ``tcp://HOST:PORT`` (or ``HOST:PORT``, or ``tls://HOST:PORT``) of a running
+        ``dask scheduler`` with workers that can import this package.
+
+    Raises
+    ------
+    SpecError
+        ``--workers`` not an integer in range, ``--scheduler`` not an address, or both given.
+    """
+
+    workers: int | None = None
+    scheduler: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.workers is not None:
+            w = self.workers
+            if isinstance(w, bool) or not isinstance(w, int) or not 1 <= w <= MAX_LOCAL_WORKERS:
+                raise SpecError("--workers", f"expected an integer in 1..{MAX_LOCAL_WORKERS}, got {w!r}")
+        if self.scheduler is not None:
+            if not isinstance(self.scheduler, str) or not _ADDRESS.match(self.scheduler.strip()):
+                raise SpecError("--scheduler", f"expected an address tcp://HOST:PORT, got {self.scheduler!r}")
+            port = int(_ADDRESS.match(self.scheduler.strip()).group("port"))
+            if not 1 <= port <= 65535:
+                raise SpecError("--scheduler", f"port {port} of {self.scheduler!r} is not in 1..65535")
+            object.__setattr__(self, "scheduler", self.scheduler.strip())
+        if self.workers is not None and self.scheduler is not None:
+            raise SpecError("--workers", "give either --workers (a local cluster) or --scheduler (a running one), "
+                                         "not both")
+
+    @property
+    def serial(self) -> bool:
+        """Whether the work runs in this process."""
+        return self.workers is None and self.scheduler is None
+
+    def describe(self) -> str:
+        """``"serial"``, ``"2 local workers"`` or ``"scheduler tcp://..."``."""
+        if self.workers is not None:
+            return f"{self.workers} local worker{'s' if self.workers > 1 else ''}"
+        return f"scheduler {self.scheduler}" if self.scheduler is not None else "serial"
+
+
+def _run_batch(task: Callable[[Any, Any], Any], context: Any, items: Sequence[Any]) -> list:
+    """One cluster task: ``task`` over a batch of items (module-level, so workers import it by name)."""
+    return [task(context, item) for item in items]
+
+
+def _batches(items: Sequence[Any], size: int) -> list[tuple[int, Sequence[Any]]]:
+    return [(k, items[k:k + size]) for k in range(0, len(items), size)]
+
+
+def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context: Any = None,
+              backend: Backend | None = None, batch: int = 1, progress: bool | None = None, desc: str = "",
+              on_result: Callable[[int, Any], None] | None = None) -> list:
+    """``[task(context, item) for item in items]`` on ``backend``, in input order (see the module docstring).
+
+    Parameters
+    ----------
+    task : callable
+        Module-level, pure function ``task(context, item)``.
+    items : sequence
+    context : any
+        Shared read-only data (sent to each worker once).
+    backend : Backend, optional
+        Default: serial, in this process.
+    batch : int
+        Items per cluster task (amortizes the per-task overhead of short tasks); does not change
+        the results.
+    progress : bool, optional
+        Progress bar over items (None: only when stderr is a terminal).
+    desc : str
+        The bar's label.
+    on_result : callable, optional
+        ``on_result(index, result)`` in this process as each item's result arrives (completion
+        order on a cluster), e.g. for monitoring.
+
+    Returns
+    -------
+    list
+        One result per item, in the order of ``items``.
+    """
+    backend = backend or Backend()
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise SpecError("batch", f"expected a positive integer, got {batch!r}")
+    items = list(items)
+    with progress_bar(len(items), progress, desc, unit="task") as bar:
+        if backend.serial:
+            out = []
+            for k, item in enumerate(items):
+                out.append(task(context, item))
+                bar.update(1)
+                if on_result is not None:
+                    on_result(k, out[-1])
+            return out
+        with _client(backend) as client:
+            return _map_on(client, task, items, context, batch, bar, on_result)
+
+
+class _client:
+    """Context manager: a ``distributed.Client`` for ``backend`` (and its local cluster), closed on exit."""
+
+    def __init__(self, backend: Backend):
+        self.backend = backend
+        self.cluster = None
+        self.client = None
+
+    def __enter__(self) -> Any:
+        import distributed  # imported here: the CLI and serial runs never load dask
+
+        if self.backend.workers is not None:
+            self.cluster = distributed.LocalCluster(n_workers=self.backend.workers, threads_per_worker=1,
+                                                    processes=True, dashboard_address=None,
+                                                    silence_logs=logging.CRITICAL)
+            self.client = distributed.Client(self.cluster, timeout=CONNECT_TIMEOUT, set_as_default=False)
+            return self.client
+        address = self.backend.scheduler
+        try:
+            self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
+        except (OSError, TimeoutError) as err:
+            raise SpecError("--scheduler", f"cannot connect to {address} within {CONNECT_TIMEOUT:g} s "
+                                           f"({type(err).__name__})") from None
+        try:
+            self.client.wait_for_workers(1, timeout=WORKER_WAIT_TIMEOUT)
+        except (OSError, TimeoutError):
+            self.close()
+            raise SpecError("--scheduler", f"the scheduler at {address} has no worker (waited "
+                                           f"{WORKER_WAIT_TIMEOUT:g} s)") from None
+        return self.client
+
+    def close(self) -> None:
+        for thing in (self.client, self.cluster):
+            if thing is not None:
+                try:
+                    thing.close()
+                except Exception:  # noqa: BLE001 - closing a half-dead cluster must not mask the real error
+                    pass
+        self.client = self.cluster = None
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, bar: Any,
+            on_result: Callable[[int, Any], None] | None) -> list:
+    import distributed
+
+    ctx = client.scatter(context, broadcast=True, hash=False)
+    run = uuid.uuid4().hex[:12]
+    chunks = _batches(items, batch)
+    futures = [client.submit(_run_batch, task, ctx, chunk, key=f"formation-verify-{run}-{start}", pure=False,
+                             retries=0) for start, chunk in chunks]
+    start_of = {f.key: start for f, (start, _) in zip(futures, chunks)}
+    out: list = [None] * len(items)
+    filled = [False] * len(items)
+    pending = set(futures)
+    no_worker_since: float | None = None
+    try:
+        while pending:
+            try:
+                with client.as_current():  # distributed.wait asks for the current client
+                    done, pending = distributed.wait(pending, timeout=POLL_INTERVAL, return_when="FIRST_COMPLETED")
+            except (TimeoutError, distributed.TimeoutError):
+                if client.scheduler_info().get("workers"):
+                    no_worker_since = None
+                else:
+                    no_worker_since = no_worker_since or time.monotonic()
+                    if time.monotonic() - no_worker_since > NO_WORKER_TIMEOUT:
+                        raise ParallelError(f"the cluster has had no worker for {NO_WORKER_TIMEOUT:g} s; "
+                                            f"{sum(filled)} of {len(items)} tasks done") from None
+                continue
+            for fut in done:
+                results = fut.result()  # re-raises a task's exception
+                k0 = start_of[fut.key]
+                for j, res in enumerate(results):
+                    if filled[k0 + j]:  # pragma: no cover - a future resolves once; guard the invariant
+                        raise ParallelError(f"task {k0 + j} delivered twice")
+                    out[k0 + j], filled[k0 + j] = res, True
+                    bar.update(1)
+                    if on_result is not None:
+                        on_result(k0 + j, res)
+    except BaseException:
+        client.cancel(list(pending))
+        raise
+    if not all(filled):  # pragma: no cover - every future resolved; guard the invariant
+        raise ParallelError(f"{filled.count(False)} of {len(items)} results missing")
+    return out
+
