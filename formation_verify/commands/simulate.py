@@ -125,9 +125,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="simulation", metavar="DIR", help="output folder (default: ./simulation)")
     parser.add_argument("--force", action="store_true", help="replace an existing non-empty output folder")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    parser.add_argument("--no-progress", action="store_true", help="never show a progress bar")
+    parser.add_argument("--no-progress", "--quiet", action="store_true", help="never show a progress bar")
     parser.add_argument("--estimate-error", action="store_true",
                         help="repeat with half the step and report the integration error estimate")
+    parser.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+                        help="run N random initial poses instead (seeded by --seed; sample k depends only on the seed "
+                             "and k) and write monte_carlo.npz, .csv (one row per sample) and .json (statistics)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo initial poses (default 0)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="Monte Carlo on a local Dask cluster of N worker processes (same numbers as serial)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="Monte Carlo on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
 
 
 def scenario_from_args(args: argparse.Namespace):
@@ -165,6 +173,8 @@ def scenario_from_args(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from formation_verify.report import plots
     from formation_verify.simulation import save_npz, save_summary, simulate, summarize
+    if args.monte_carlo is not None or args.workers is not None or args.scheduler is not None:
+        return _run_monte_carlo(args)
     scenario = scenario_from_args(args)
     with atomic_output_dir(args.out, args.force) as tmp:
         traj = simulate(scenario, estimate_error=args.estimate_error,
@@ -177,6 +187,50 @@ def run(args: argparse.Namespace) -> int:
             split = scenario.switches[0].time if scenario.switches else None
             plots.plot_paths(traj, tmp / "paths.png", split=split)
     _print_summary(summary, args.out, plots=not args.no_plots)
+    return 0
+
+
+def _run_monte_carlo(args: argparse.Namespace) -> int:
+    """``simulate --monte-carlo N [--workers N | --scheduler ADDRESS]``."""
+    import csv
+    import io
+    import json
+
+    import numpy as np
+
+    from formation_verify.files import write_text_atomic
+    from formation_verify.parallel import Backend
+    from formation_verify.simulation import monte_carlo
+    if args.monte_carlo is None:
+        raise SpecError("--workers" if args.workers is not None else "--scheduler",
+                        "runs a Monte Carlo: give --monte-carlo N")
+    if args.monte_carlo < 1:
+        raise SpecError("--monte-carlo", f"expected a positive number of samples, got {args.monte_carlo}")
+    if args.estimate_error:
+        raise SpecError("--estimate-error", "not available with --monte-carlo")
+    backend = Backend(workers=args.workers, scheduler=args.scheduler)
+    scenario = scenario_from_args(args)
+    with atomic_output_dir(args.out, args.force) as tmp:
+        mc = monte_carlo(scenario, args.monte_carlo, args.seed, progress=False if args.no_progress else None,
+                         backend=backend)
+        np.savez_compressed(tmp / "monte_carlo.npz", t=mc.t, initial_poses=mc.initial_poses, errors=mc.errors,
+                            final_states=mc.final_states, formation_time=mc.formation_time,
+                            peak_errors=mc.peak_errors)
+        rows = mc.rows()
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        write_text_atomic(tmp / "monte_carlo.csv", buf.getvalue())
+        summary = {**mc.summary(), "backend": backend.describe()}
+        write_text_atomic(tmp / "monte_carlo.json", json.dumps(summary, indent=1) + "\n")
+    ft = summary["formation_time"]
+    sys.stdout.write(
+        f"monte carlo {summary['scenario']}: {summary['samples']} samples (seed {args.seed}), {summary['robots']} "
+        f"robots, {backend.describe()}, {mc.wall_time:.1f} s: {summary['reached']} reached the formation"
+        + (f" (slowest robot: mean {ft['mean']:.2f} s, max {ft['max']:.2f} s)" if ft else "")
+        + f"; peak |e_x| {summary['peak_error']['x']:.3g}, final max |e| {summary['final_error']:.3g}\n"
+        f"  wrote {args.out}/monte_carlo.npz, monte_carlo.csv, monte_carlo.json\n")
     return 0
 
 

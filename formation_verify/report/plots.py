@@ -400,8 +400,8 @@ def plot_sweep(result: Any, path: str | Path | None = None, *, ax: Axes | None =
     bx, by, br = result.best
     ax.plot([bx], [by], "r*", ms=12, ls="none", label=f"best: {br:.4g} 1/s at {result.xname} = {bx:.3g}, "
                                                        f"{result.yname} = {by:.3g}")
-    ax.set_xlabel(f"gain {result.xname}")
-    ax.set_ylabel(f"gain {result.yname}")
+    ax.set_xlabel(result.x.label if hasattr(result, "x") else f"gain {result.xname}")
+    ax.set_ylabel(result.y.label if hasattr(result, "y") else f"gain {result.yname}")
     ax.set_title(f"certified closed-loop rate, {result.model} model" if title is None else title, fontsize=9)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, framealpha=0.9)
     return _done(fig, path)
