@@ -1,0 +1,265 @@
+"""The parallel engine (formation_verify.parallel) against a real Dask scheduler and worker processes.
+
+A scheduler and two single-threaded workers are started by the tests on localhost (free ports
+chosen by the system, stopped afterwards); ``--workers 2`` starts its own local cluster.  Every
+distributed result is compared with the serial one for exact equality, including a run in
+which a worker is killed mid-run.  Bad input (axes, backends, unreachable schedulers) exits 2
+with one keyed line before anything is computed.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import dask_cluster, time_limit
+
+import formation_verify.certification.sweep as sweep_mod
+import formation_verify.parallel as parallel
+from formation_verify import scenarios
+from formation_verify.certification.sweep import grid, sweep
+from formation_verify.cli import main
+from formation_verify.errors import SpecError
+from formation_verify.parallel import Backend, ParallelError, map_tasks
+from formation_verify.simulation import monte_carlo
+from formation_verify.spec import paper_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+#: wall-clock bound of one test [s]: worker start-up (imports, derivations) dominates on a loaded machine
+LIMIT = 240
+
+
+def seeded_draw(ctx: int, k: int) -> tuple[int, float]:
+    """A pure task: its randomness is seeded from (context, item) only."""
+    return k, float(np.random.default_rng([ctx, k]).standard_normal())
+
+
+def fails_at_three(ctx: None, k: int) -> int:
+    if k == 3:
+        raise ValueError("item 3 is bad")
+    return k
+
+
+def _axes(nx: int = 3, ny: int = 3):
+    return ("c1", grid("0.5", "6", nx, "--x")), ("R2.c2", grid("0.5", "12", ny, "--y"))
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with time_limit(LIMIT), dask_cluster(2, ROOT) as (address, workers):
+        yield address, workers
+
+
+@pytest.fixture(scope="module")
+def serial_sweep():
+    return sweep(paper_spec("kinematic"), *_axes(), target=1.0, progress=False)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- bad input: exit 2, one keyed line, nothing computed --------------------------------------------
+def _forbid_computation(monkeypatch):
+    def forbidden(*a, **k):
+        raise AssertionError("computed before validating the input")
+    monkeypatch.setattr(sweep_mod, "_certify_point", forbidden)
+    mc_mod = sys.modules["formation_verify.simulation.monte_carlo"]  # the package attribute is the function
+    monkeypatch.setattr(mc_mod, "_fixed_batch", forbidden)
+    monkeypatch.setattr(mc_mod, "_adaptive_batch", forbidden)
+
+
+@pytest.mark.parametrize("argv, key, words", [
+    (["sweep", "--x", "c2"], "--x", "expected NAME=LO:HI:N"),
+    (["sweep", "--x", "c2=1:12"], "--x", "expected NAME=LO:HI:N"),
+    (["sweep", "--x", "c2=12:1:4"], "--x", "expected 0 < LO < HI"),
+    (["sweep", "--x", "c9=1:2:3"], "--x", "unknown axis 'c9'"),
+    (["sweep", "--y", "R9.c2=1:2:3"], "--y", "robot R9 does not exist"),
+    (["sweep", "--x", "R2.c9=1:2:3"], "--x", "'c9' is not a gain"),
+    (["sweep", "--x", "a=1:2:3"], "--x", "unknown axis 'a'"),
+    (["sweep", "--w0", "a*sin(t)", "--x", "c1=1:2:2", "--y", "c2=1:2:2"], "--w0", ""),
+    (["sweep", "--w0", "b*sin(t)", "--x", "a=1:2:2", "--y", "c2=1:2:2"], "--w0", ""),
+    (["sweep", "--x", "c2=1:2:2", "--y", "R3.c2=1:2:2"], "--y", "overlaps"),
+    (["sweep", "--workers", "0"], "--workers", "expected an integer in 1.."),
+    (["sweep", "--scheduler", "no address"], "--scheduler", "expected an address"),
+    (["sweep", "--scheduler", "tcp://127.0.0.1:99999"], "--scheduler", "not in 1..65535"),
+    (["sweep", "--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers", "not both"),
+    (["simulate", "--monte-carlo", "0"], "--monte-carlo", "positive"),
+    (["simulate", "--workers", "2"], "--workers", "--monte-carlo N"),
+    (["simulate", "--monte-carlo", "3", "--workers", "0"], "--workers", "expected an integer"),
+    (["simulate", "--monte-carlo", "3", "--scheduler", "tcp://x"], "--scheduler", "expected an address"),
+])
+def test_bad_input_exits_2_with_one_keyed_line_before_computing(argv, key, words, tmp_path, capsys, monkeypatch):
+    _forbid_computation(monkeypatch)
+    with time_limit(60):
+        rc = main(argv + ["--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.startswith(f"formation-verify: error: {key}: ") and err.count("\n") == 1 and words in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_unreachable_scheduler_is_bad_input_within_the_connect_timeout(tmp_path, capsys, monkeypatch):
+    _forbid_computation(monkeypatch)
+    monkeypatch.setattr(parallel, "CONNECT_TIMEOUT", 2.0)
+    address = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    start = time.monotonic()
+    with time_limit(60):
+        rc = main(["sweep", "--x", "c1=1:2:2", "--y", "c2=1:2:2", "--scheduler", address, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith(f"formation-verify: error: --scheduler: cannot connect to {address}")
+    assert err.count("\n") == 1 and time.monotonic() - start < 30
+
+
+def test_backend_validation():
+    assert Backend().serial and Backend().describe() == "serial"
+    assert Backend(workers=2).describe() == "2 local workers"
+    assert Backend(scheduler=" 127.0.0.1:8786 ").scheduler == "127.0.0.1:8786"
+    for bad in (dict(workers=0), dict(workers=-1), dict(workers=True), dict(workers=2.0), dict(scheduler="tcp://h"),
+                dict(scheduler="http://h:1"), dict(scheduler=5), dict(workers=1, scheduler="h:1")):
+        with pytest.raises(SpecError):
+            Backend(**bad)
+    with pytest.raises(SpecError, match="batch"):
+        map_tasks(seeded_draw, [1], batch=0)
+
+
+# -- the engine on a real scheduler with two worker processes ---------------------------------------
+def test_map_tasks_on_a_scheduler_equals_serial_in_input_order(cluster):
+    address, _ = cluster
+    items = list(range(23))
+    serial = map_tasks(seeded_draw, items, context=7, progress=False)
+    assert [k for k, _ in serial] == items and len({v for _, v in serial}) == len(items)
+    seen = []
+    with time_limit(LIMIT):
+        for batch in (1, 5):
+            dist = map_tasks(seeded_draw, items, context=7, backend=Backend(scheduler=address), batch=batch,
+                             progress=False, on_result=lambda k, r: seen.append(k))
+            assert dist == serial
+    assert sorted(seen) == items + items  # every item reported once per run
+    assert map_tasks(seeded_draw, items, context=8, progress=False) != serial  # the context matters
+
+
+def test_a_task_error_is_raised_here(cluster):
+    address, _ = cluster
+    with time_limit(LIMIT), pytest.raises(ValueError, match="item 3 is bad"):
+        map_tasks(fails_at_three, list(range(6)), backend=Backend(scheduler=address), progress=False)
+
+
+def test_sweep_on_a_scheduler_equals_serial(cluster, serial_sweep):
+    address, _ = cluster
+    with time_limit(LIMIT):
+        dist = sweep(paper_spec("kinematic"), *_axes(), target=1.0, backend=Backend(scheduler=address), progress=False)
+    assert dist.points == serial_sweep.points and dist.backend == f"scheduler {address}"
+    assert serial_sweep.count_at_least(1.0) > 0 and np.any(serial_sweep.rates < 1.0)  # a non-trivial region
+    assert len({p.rate for row in serial_sweep.points for p in row}) > 2  # the grid changes the rate
+
+
+def _data(folder: Path) -> tuple[dict, str]:
+    d = json.loads((folder / "sweep.json").read_text())
+    for k in ("backend", "wall_time"):
+        d.pop(k)
+    return d, (folder / "sweep.csv").read_text()
+
+
+def test_sweep_cli_scheduler_and_local_workers_give_the_serial_data(cluster, tmp_path, capsys):
+    address, _ = cluster
+    args = ["sweep", "--x", "c1=0.5:6:3", "--y", "R2.c2=0.5:12:3", "--target", "1", "--quiet"]
+    with time_limit(LIMIT):
+        assert main(args + ["--out", str(tmp_path / "serial")]) == 0
+        assert main(args + ["--out", str(tmp_path / "sched"), "--scheduler", address]) == 0
+        assert main(args + ["--out", str(tmp_path / "local"), "--workers", "2"]) == 0
+    out = capsys.readouterr()
+    assert out.err == ""  # no progress bar when not a terminal / --quiet, no Dask log noise
+    lines = out.out.splitlines()
+    assert "serial" in lines[0] and f"scheduler {address}" in lines[1] and "2 local workers" in lines[2]
+    assert all("certified region (rate >= 1)" in ln and "max " in ln for ln in lines)
+    serial = _data(tmp_path / "serial")
+    assert _data(tmp_path / "sched") == serial and _data(tmp_path / "local") == serial
+    d, text = serial
+    assert d["region"]["count"] == sum(p["in_region"] for p in d["points"]) > 0
+    assert text.splitlines()[0].startswith("c1,R2.c2,") and len(text.splitlines()) == 1 + 9
+    assert (tmp_path / "serial" / "sweep.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_monte_carlo_on_a_scheduler_equals_serial_whatever_the_batches(cluster, tmp_path, capsys):
+    address, _ = cluster
+    sc = scenarios.paper("kinematic").with_options(duration=5.0, switches=())
+    with time_limit(LIMIT):
+        serial = monte_carlo(sc, 11, seed=3, progress=False)
+        dist = monte_carlo(sc, 11, seed=3, batch=4, backend=Backend(scheduler=address), progress=False)
+    for name in ("t", "initial_poses", "errors", "commands", "velocities", "final_states", "formation_time",
+                 "peak_errors"):
+        np.testing.assert_array_equal(getattr(dist, name), getattr(serial, name), err_msg=name)
+    assert not np.array_equal(serial.errors[0], serial.errors[1])  # the samples differ
+    with time_limit(LIMIT):
+        assert main(["simulate", "--duration", "5", "--monte-carlo", "11", "--seed", "3", "--scheduler", address,
+                     "--out", str(tmp_path / "mc"), "--quiet"]) == 0
+    assert "11 samples (seed 3)" in capsys.readouterr().out
+    with np.load(tmp_path / "mc" / "monte_carlo.npz") as f:
+        np.testing.assert_array_equal(f["errors"], serial.errors)
+    summary = json.loads((tmp_path / "mc" / "monte_carlo.json").read_text())
+    assert summary["samples"] == 11 and summary["reached"] == int(serial.reached.sum())
+    assert len((tmp_path / "mc" / "monte_carlo.csv").read_text().splitlines()) == 12
+
+
+def test_a_worker_killed_mid_run_loses_and_duplicates_nothing(serial_sweep, monkeypatch):
+    from distributed import Client
+
+    monkeypatch.setattr(sweep_mod, "SWEEP_BATCH", 1)  # one task per point: many in flight, another partition
+
+    with time_limit(LIMIT), dask_cluster(2, ROOT) as (address, workers):
+        by_name = {f"w{k}": p for k, p in enumerate(workers)}
+        killed: list[tuple[str, int, int]] = []
+        arrived: list[int] = []
+        with Client(address, timeout=30, set_as_default=False) as monitor:
+            def kill_a_busy_worker(index, point):
+                arrived.append(index)
+                if killed:
+                    return
+                info = monitor.scheduler_info()["workers"]
+                busy = {a: keys for a, keys in monitor.processing().items() if keys}
+                if not busy:  # nothing in flight anywhere: kill at the next arrival
+                    return
+                addr, keys = next(iter(busy.items()))
+                name = info[addr]["name"]
+                by_name[name].send_signal(signal.SIGKILL)
+                by_name[name].wait(timeout=30)
+                killed.append((name, len(keys), len(arrived)))
+
+            spec = paper_spec("kinematic")
+            dist = sweep(spec, *_axes(), target=1.0, backend=Backend(scheduler=address), progress=False,
+                         on_result=kill_a_busy_worker)
+    assert killed, "no worker was busy after the first result"
+    name, in_flight, when = killed[0]
+    assert in_flight >= 1 and when < serial_sweep.size  # killed while it was computing, before the end
+    assert dist.points == serial_sweep.points  # nothing lost
+    assert sorted(arrived) == list(range(serial_sweep.size))  # nothing duplicated
+
+
+def slow_identity(ctx: float, k: int) -> int:
+    time.sleep(ctx)
+    return k
+
+
+def test_a_cluster_that_lost_all_workers_fails_instead_of_hanging(monkeypatch):
+    monkeypatch.setattr(parallel, "NO_WORKER_TIMEOUT", 2.0)
+    monkeypatch.setattr(parallel, "WORKER_WAIT_TIMEOUT", 1.0)
+    with time_limit(LIMIT), dask_cluster(1, ROOT) as (address, (worker,)):
+        def kill(index, result):
+            if worker.poll() is None:
+                worker.send_signal(signal.SIGKILL)
+                worker.wait(timeout=30)
+        start = time.monotonic()
+        with pytest.raises(ParallelError, match="no worker for 2 s"):
+            map_tasks(slow_identity, list(range(6)), context=0.3, backend=Backend(scheduler=address), progress=False,
+                      on_result=kill)
+        assert time.monotonic() - start < 60
+        with pytest.raises(SpecError, match="has no worker"):  # and a new run is refused up front
+            map_tasks(slow_identity, [1], context=0.0, backend=Backend(scheduler=address), progress=False)
