@@ -24,8 +24,9 @@ is seeded from the item (e.g. a per-sample seed), never from the worker, the bat
 time.  Then the results do not depend on the backend, on how items are split into batches or
 on which worker ran what, and the distributed run returns exactly the serial numbers.
 
-``context`` is data shared by every task (a set-up, a scenario): on a cluster it is sent to
-every worker once (``Client.scatter(broadcast=True)``), not once per task.  Expensive
+``context`` is data shared by every task (a set-up, a scenario): on a cluster it is one task
+of its own that the others depend on, so each worker receives it once, not once per task, and
+it is recomputed (not lost) if every worker holding it dies.  Expensive
 derivations belong in caches of the worker process (the package's ``lru_cache``\\ d symbolic
 derivations are such caches: each worker derives once, then reuses).
 
@@ -120,6 +121,10 @@ class Backend:
         if self.workers is not None:
             return f"{self.workers} local worker{'s' if self.workers > 1 else ''}"
         return f"scheduler {self.scheduler}" if self.scheduler is not None else "serial"
+
+
+def _identity(x: Any) -> Any:
+    return x
 
 
 def _run_batch(task: Callable[[Any, Any], Any], context: Any, items: Sequence[Any]) -> list:
@@ -226,8 +231,10 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
             on_result: Callable[[int, Any], None] | None) -> list:
     import distributed
 
-    ctx = client.scatter(context, broadcast=True, hash=False)
     run = uuid.uuid4().hex[:12]
+    # the context as a task, not scattered data: a task is recomputed if every worker holding its result
+    # dies, scattered data would be lost with them (and its dependents cancelled)
+    ctx = client.submit(_identity, context, key=f"formation-verify-{run}-context", pure=False)
     chunks = _batches(items, batch)
     futures = [client.submit(_run_batch, task, ctx, chunk, key=f"formation-verify-{run}-{start}", pure=False,
                              retries=0) for start, chunk in chunks]
@@ -241,6 +248,8 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
             try:
                 with client.as_current():  # distributed.wait asks for the current client
                     done, pending = distributed.wait(pending, timeout=POLL_INTERVAL, return_when="FIRST_COMPLETED")
+            except distributed.client.FuturesCancelledError as err:
+                raise ParallelError(f"the cluster cancelled tasks: {' '.join(str(err).split())[:200]}") from None
             except (TimeoutError, distributed.TimeoutError):
                 if client.scheduler_info().get("workers"):
                     no_worker_since = None
@@ -251,6 +260,9 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
                                             f"{sum(filled)} of {len(items)} tasks done") from None
                 continue
             for fut in done:
+                if fut.status == "cancelled":
+                    raise ParallelError(f"the cluster cancelled a task ({fut.key}); {sum(filled)} of {len(items)} "
+                                        "tasks done")
                 results = fut.result()  # re-raises a task's exception
                 k0 = start_of[fut.key]
                 for j, res in enumerate(results):

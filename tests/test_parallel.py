@@ -142,7 +142,7 @@ def test_map_tasks_on_a_scheduler_equals_serial_in_input_order(cluster):
             dist = map_tasks(seeded_draw, items, context=7, backend=Backend(scheduler=address), batch=batch,
                              progress=False, on_result=lambda k, r: seen.append(k))
             assert dist == serial
-    assert sorted(seen) == items + items  # every item reported once per run
+    assert sorted(seen) == sorted(items + items)  # every item reported once per run
     assert map_tasks(seeded_draw, items, context=8, progress=False) != serial  # the context matters
 
 
