@@ -263,3 +263,29 @@ def test_a_cluster_that_lost_all_workers_fails_instead_of_hanging(monkeypatch):
         assert time.monotonic() - start < 60
         with pytest.raises(SpecError, match="has no worker"):  # and a new run is refused up front
             map_tasks(slow_identity, [1], context=0.0, backend=Backend(scheduler=address), progress=False)
+
+
+def test_remember_refuses_a_selection_for_other_data():
+    import sympy as sp
+
+    from formation_verify.certification.subsystem import remember, select_certificate
+    w0 = sp.Integer(3)
+    sel = select_certificate("kinematic", "nominal", {"c1": 2, "c2": 5}, w0)
+    assert sel.found
+    remember("kinematic", "nominal", {"c1": 2, "c2": 5}, w0, sel)  # its own data: accepted
+    for gains, ref in (({"c1": 2, "c2": 6}, w0), ({"c1": 2, "c2": 5}, sp.Integer(4))):
+        with pytest.raises(ValueError, match="not for kinematic nominal"):
+            remember("kinematic", "nominal", gains, ref, sel)
+    with pytest.raises(ValueError):
+        remember("kinematic", "heading", {"c1": 2, "c2": 5}, w0, sel)
+
+
+def test_sweep_selects_each_distinct_subsystem_once(monkeypatch):
+    calls = []
+    real = sweep_mod.select_certificate
+    monkeypatch.setattr(sweep_mod, "select_certificate", lambda *a: calls.append(a[:3]) or real(*a))
+    res = sweep(paper_spec("kinematic"), ("c1", grid("1", "2", 3, "--x")), ("c2", grid("1", "2", 4, "--y")),
+                progress=False)
+    # heading (17b) depends on c1 only, nominal (20) on c2 only (and w0): 3 + 4 problems for 12 points x 5 robots
+    assert len(calls) == 7 and res.size == 12
+    assert sorted(c[1] for c in calls) == ["heading"] * 3 + ["nominal"] * 4

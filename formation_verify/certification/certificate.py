@@ -65,6 +65,10 @@ class FrozenMap(Mapping):
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("FrozenMap is immutable")
 
+    def __reduce__(self) -> tuple:
+        """Pickle as its pairs (a parallel sweep ships certificates between processes)."""
+        return (FrozenMap, (self._items,))
+
     def __getitem__(self, key: Any) -> Any:
         return self._index[key]
 

@@ -20,7 +20,7 @@ from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
 from formation_verify.certification.routes import check_lyapunov
 
-__all__ = ["Outcome", "Selection", "select_certificate"]
+__all__ = ["Outcome", "Selection", "select_certificate", "remember"]
 
 
 class Outcome(str, enum.Enum):
@@ -49,15 +49,41 @@ class Selection:
 _CACHE: dict = {}
 
 
+def _key(fam: Any, w0: sp.Expr) -> tuple:
+    return (fam.model, fam.subsystem, tuple(sorted((k, str(v)) for k, v in fam.gains.items())),
+            sp.srepr(w0) if fam.depends_on_w else "", tuple(r.name for r in routes.REGISTRY))
+
+
 def select_certificate(model: str, subsystem: str, gains: Mapping[str, Any], w0: sp.Expr) -> Selection:
     """An exactly re-checked certificate of ``x' = A(w_0(t)) x`` for the subsystem, or the reason there is none."""
     fam = family(model, subsystem, gains)
     w0 = sp.sympify(w0)
-    key = (model, subsystem, tuple(sorted((k, str(v)) for k, v in fam.gains.items())),
-           sp.srepr(w0) if fam.depends_on_w else "", tuple(r.name for r in routes.REGISTRY))
+    key = _key(fam, w0)
     if key not in _CACHE:
         _CACHE[key] = _select(fam, w0)
     return _CACHE[key]
+
+
+def remember(model: str, subsystem: str, gains: Mapping[str, Any], w0: sp.Expr, selection: Selection) -> None:
+    """Make :func:`select_certificate` of these arguments return ``selection`` in this process.
+
+    For a parallel sweep: each distinct subsystem is selected once, by some worker process,
+    and the selections are shipped to the processes that assemble the grid points.  Only a
+    :class:`Selection` that :func:`select_certificate` returned for the same arguments may be
+    remembered (its certificate passed the exact re-check where it was made); a selection
+    whose certificate is for other data is refused.
+    """
+    if not isinstance(selection, Selection):
+        raise TypeError(f"expected a Selection, got {type(selection).__name__}")
+    fam = family(model, subsystem, gains)
+    cert = selection.certificate
+    w0 = sp.sympify(w0)
+    if cert is not None and ((cert.model, cert.subsystem) != (model, subsystem)
+                             or {k: str(v) for k, v in cert.gains.items()} != {k: str(v) for k, v in fam.gains.items()}
+                             or (fam.depends_on_w and cert.w0 != sp.sstr(w0))):
+        raise ValueError(f"the selection's certificate is not for {model} {subsystem} with gains {dict(fam.gains)}"
+                         + (f" and w0 = {w0}" if fam.depends_on_w else ""))
+    _CACHE.setdefault(_key(fam, w0), selection)
 
 
 def _select(fam: Any, w0: sp.Expr) -> Selection:

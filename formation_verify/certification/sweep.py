@@ -18,22 +18,29 @@ Axes (:func:`axis`)
     any other name is a reference parameter: it must appear in the reference templates
     (``reference={"w0": "a*sin(t)"}``), e.g. the amplitude of ``w0``.
 
-Grid values are exact rationals ``lo + k (hi - lo) / (n - 1)``.  The points run through
-:func:`formation_verify.parallel.map_tasks`, so a sweep on a cluster returns exactly the serial
-numbers.
+Grid values are exact rationals ``lo + k (hi - lo) / (n - 1)``.  The work runs through
+:func:`formation_verify.parallel.map_tasks` in two stages: first every distinct subsystem of the
+grid (a gain set of one robot, and w0 where the matrix depends on it) is selected once
+(:func:`~formation_verify.certification.subsystem.select_certificate`: the LMI or periodic
+solve and the exact re-check), then the grid points are certified with those selections shipped
+to every worker (:func:`~formation_verify.certification.subsystem.remember`).  So no two workers
+solve the same subsystem, and a sweep on a cluster returns exactly the serial numbers.
 """
 from __future__ import annotations
 
 import math
 import re
 import time
+import uuid
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import sympy as sp
 
+from formation_verify.certification.family import SUBSYSTEMS, family
 from formation_verify.certification.pipeline import CertifyOptions, certify, options_from_spec
+from formation_verify.certification.subsystem import remember, select_certificate
 from formation_verify.defaults import MAX_MAGNITUDE, SWEEP_BATCH, SWEEP_MAX_AXIS_POINTS
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant, parse_expression
@@ -235,9 +242,56 @@ class SweepResult:
         }
 
 
-def _certify_point(options: CertifyOptions, spec: Spec) -> SweepPoint:
-    """One grid point (a pure task of :func:`~formation_verify.parallel.map_tasks`): certify the set-up."""
-    cert = certify(spec, options, necessity=False)
+@dataclass(frozen=True)
+class _Shared:
+    """What every grid-point task shares: the certify options and the subsystem selections of stage 1."""
+
+    options: CertifyOptions
+    selections: tuple  # ((model, subsystem, gains, w0), Selection), ...
+    token: str
+
+
+_INSTALLED: set[str] = set()
+
+
+def _problem(ctx: None, problem: tuple) -> Any:
+    """Stage 1 (a pure task): the certificate selection of one distinct subsystem ``(model, subsystem, gains, w0)``."""
+    model, subsystem, gains, w0 = problem
+    return select_certificate(model, subsystem, dict(gains), w0)
+
+
+def _problems(specs: Sequence[Spec]) -> list[tuple]:
+    """The distinct subsystems (20)/(32), (17b)/(30) of all grid points, in first-seen order.
+
+    A subsystem whose matrix does not depend on w0 (the heading subsystems) is one problem for
+    every reference (as :func:`select_certificate` shares it).
+    """
+    out: dict[tuple, tuple] = {}
+    fams: dict[tuple, tuple] = {}  # (model, subsystem, all gains) -> (the gains the matrix uses, depends on w0)
+    for spec in specs:
+        names = get_model(spec.model).gains
+        w0 = spec.reference.w0_expr
+        for i in range(1, spec.robots + 1):
+            gains = tuple((name, spec.gains.of(name, i)) for name in names)
+            for sub in SUBSYSTEMS:
+                fk = (spec.model, sub, gains)
+                if fk not in fams:
+                    fam = family(spec.model, sub, dict(gains))
+                    fams[fk] = (tuple(sorted((k, str(v)) for k, v in fam.gains.items())), fam.depends_on_w)
+                used, depends = fams[fk]
+                key = (spec.model, sub, used) + ((sp.srepr(w0),) if depends else ())
+                out.setdefault(key, (spec.model, sub, gains, w0))
+    return list(out.values())
+
+
+def _certify_point(shared: _Shared, spec: Spec) -> SweepPoint:
+    """Stage 2 (a pure task of :func:`~formation_verify.parallel.map_tasks`): certify one grid point's set-up,
+    with the subsystem selections of stage 1 (installed once per process)."""
+    if shared.token not in _INSTALLED:
+        for (model, subsystem, gains, w0), selection in shared.selections:
+            remember(model, subsystem, dict(gains), w0, selection)
+        _INSTALLED.add(shared.token)
+    cert = certify(spec, shared.options, necessity=False)
     if cert.certified:
         return SweepPoint(float(cert.closed_loop_rate), True, None)
     return SweepPoint(0.0, False, cert.reason)
@@ -326,8 +380,12 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
     specs = [_point_spec(spec, x, y, vx, vy, templates, "--x") for vy in y.values for vx in x.values]
     start = time.perf_counter()
     backend = backend or Backend()
-    points = map_tasks(_certify_point, specs, context=replace(opts, target_rate=sp.Integer(0)), backend=backend,
-                       batch=SWEEP_BATCH, progress=progress, desc="sweep", on_result=on_result)
+    # stage 1: each distinct subsystem once (the expensive LMI / periodic solves), stage 2: the grid points
+    problems = _problems(specs)
+    selections = map_tasks(_problem, problems, backend=backend, progress=progress, desc="sweep: subsystems")
+    shared = _Shared(replace(opts, target_rate=sp.Integer(0)), tuple(zip(problems, selections)), uuid.uuid4().hex)
+    points = map_tasks(_certify_point, specs, context=shared, backend=backend, batch=SWEEP_BATCH, progress=progress,
+                       desc="sweep: points", on_result=on_result)
     nx = len(x.values)
     grid_points = tuple(tuple(points[iy * nx:(iy + 1) * nx]) for iy in range(len(y.values)))
     ref = {k: reference[k] for k in templates} if templates else {}
