@@ -195,8 +195,10 @@ class _client:
         import distributed  # imported here: the CLI and serial runs never load dask
 
         if self.backend.workers is not None:
+            # no dashboard; the scheduler's HTTP endpoint on a free port (not 8787, which may be taken)
             self.cluster = distributed.LocalCluster(n_workers=self.backend.workers, threads_per_worker=1,
-                                                    processes=True, dashboard_address=None,
+                                                    processes=True, host="127.0.0.1", dashboard_address=None,
+                                                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                                     silence_logs=logging.CRITICAL)
             self.client = distributed.Client(self.cluster, timeout=CONNECT_TIMEOUT, set_as_default=False)
             return self.client
