@@ -13,6 +13,9 @@ API
     construction (``SpecError`` naming ``--workers`` / ``--scheduler``).
 ``map_tasks(task, items, *, context=None, backend=Backend(), batch=1, progress=None, desc="", on_result=None)``
     ``[task(context, item) for item in items]``, in input order, whatever the backend.
+``Session(backend)``
+    A context manager keeping one cluster (or scheduler connection) open across several
+    ``map_tasks(..., backend=session)`` calls, so that the workers and their caches are reused.
 ``progress_bar(total, enabled, desc, unit="chunk")``
     The package's tqdm bar (``enabled=None``: shown only when stderr is a terminal).
 
@@ -57,7 +60,7 @@ from formation_verify.defaults import (CONNECT_TIMEOUT, MAX_LOCAL_WORKERS, NO_WO
                                        WORKER_WAIT_TIMEOUT)
 from formation_verify.errors import SpecError
 
-__all__ = ["Backend", "ParallelError", "map_tasks", "progress_bar"]
+__all__ = ["Backend", "Session", "ParallelError", "map_tasks", "progress_bar"]
 
 _ADDRESS = re.compile(r"^(?:(?P<scheme>tcp|tls)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})$")
 
@@ -148,8 +151,9 @@ def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context:
     items : sequence
     context : any
         Shared read-only data (sent to each worker once).
-    backend : Backend, optional
-        Default: serial, in this process.
+    backend : Backend or Session, optional
+        Default: serial, in this process.  A :class:`Backend` that is not serial opens a
+        :class:`Session` for this call only.
     batch : int
         Items per cluster task (amortizes the per-task overhead of short tasks); does not change
         the results.
@@ -169,29 +173,42 @@ def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context:
     backend = backend or Backend()
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise SpecError("batch", f"expected a positive integer, got {batch!r}")
+    if not isinstance(backend, (Backend, Session)):
+        raise SpecError("backend", f"expected a Backend or an open Session, got {type(backend).__name__}")
+    if isinstance(backend, Backend) and not backend.serial:
+        with Session(backend) as session:
+            return map_tasks(task, items, context=context, backend=session, batch=batch, progress=progress,
+                             desc=desc, on_result=on_result)
     items = list(items)
     with progress_bar(len(items), progress, desc, unit="task") as bar:
-        if backend.serial:
-            out = []
-            for k, item in enumerate(items):
-                out.append(task(context, item))
-                bar.update(1)
-                if on_result is not None:
-                    on_result(k, out[-1])
-            return out
-        with _client(backend) as client:
-            return _map_on(client, task, items, context, batch, bar, on_result)
+        if isinstance(backend, Session) and backend.client is not None:
+            return _map_on(backend.client, task, items, context, batch, bar, on_result)
+        out = []
+        for k, item in enumerate(items):
+            out.append(task(context, item))
+            bar.update(1)
+            if on_result is not None:
+                on_result(k, out[-1])
+        return out
 
 
-class _client:
-    """Context manager: a ``distributed.Client`` for ``backend`` (and its local cluster), closed on exit."""
+class Session:
+    """An open backend for several :func:`map_tasks` calls on the same workers (their caches stay warm).
 
-    def __init__(self, backend: Backend):
-        self.backend = backend
+    ``with Session(Backend(workers=2)) as s: a = map_tasks(f, xs, backend=s); b = map_tasks(g, a, backend=s)``
+    starts the local cluster (or connects to the scheduler) once and closes it on exit, also on
+    failure.  A serial backend's session runs in this process.  Connecting is bounded as
+    described in the module docstring (``SpecError("--scheduler", ...)``).
+    """
+
+    def __init__(self, backend: Backend | None = None):
+        self.backend = backend or Backend()
         self.cluster = None
         self.client = None
 
-    def __enter__(self) -> Any:
+    def __enter__(self) -> Session:
+        if self.backend.serial:
+            return self
         import distributed  # imported here: the CLI and serial runs never load dask
 
         if self.backend.workers is not None:
@@ -201,7 +218,7 @@ class _client:
                                                     scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                                                     silence_logs=logging.CRITICAL)
             self.client = distributed.Client(self.cluster, timeout=CONNECT_TIMEOUT, set_as_default=False)
-            return self.client
+            return self
         address = self.backend.scheduler
         try:
             self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
@@ -214,7 +231,7 @@ class _client:
             self.close()
             raise SpecError("--scheduler", f"the scheduler at {address} has no worker (waited "
                                            f"{WORKER_WAIT_TIMEOUT:g} s)") from None
-        return self.client
+        return self
 
     def close(self) -> None:
         for thing in (self.client, self.cluster):

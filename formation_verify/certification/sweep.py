@@ -45,7 +45,7 @@ from formation_verify.defaults import MAX_MAGNITUDE, SWEEP_BATCH, SWEEP_MAX_AXIS
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant, parse_expression
 from formation_verify.models import get_model
-from formation_verify.parallel import Backend, map_tasks
+from formation_verify.parallel import Backend, Session, map_tasks
 from formation_verify.spec import Gains, Reference, Spec
 
 __all__ = ["Axis", "SweepPoint", "SweepResult", "axis", "grid", "sweep", "REFERENCE_KEYS"]
@@ -381,11 +381,14 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
     start = time.perf_counter()
     backend = backend or Backend()
     # stage 1: each distinct subsystem once (the expensive LMI / periodic solves), stage 2: the grid points
+    # (one session: the same workers, with their warm caches, run both stages)
     problems = _problems(specs)
-    selections = map_tasks(_problem, problems, backend=backend, progress=progress, desc="sweep: subsystems")
-    shared = _Shared(replace(opts, target_rate=sp.Integer(0)), tuple(zip(problems, selections)), uuid.uuid4().hex)
-    points = map_tasks(_certify_point, specs, context=shared, backend=backend, batch=SWEEP_BATCH, progress=progress,
-                       desc="sweep: points", on_result=on_result)
+    with Session(backend) as session:
+        selections = map_tasks(_problem, problems, backend=session, progress=progress, desc="sweep: subsystems")
+        shared = _Shared(replace(opts, target_rate=sp.Integer(0)), tuple(zip(problems, selections)),
+                         uuid.uuid4().hex)
+        points = map_tasks(_certify_point, specs, context=shared, backend=session, batch=SWEEP_BATCH,
+                           progress=progress, desc="sweep: points", on_result=on_result)
     nx = len(x.values)
     grid_points = tuple(tuple(points[iy * nx:(iy + 1) * nx]) for iy in range(len(y.values)))
     ref = {k: reference[k] for k in templates} if templates else {}
