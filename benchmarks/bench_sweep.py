@@ -2,8 +2,9 @@
 
 Run with ``python benchmarks/bench_sweep.py [--quick] [--size N] [--samples M] [--workers W]``.
 
-1. ``sweep``: the certified rate of the paper's kinematic set-up over a ``size x size`` grid
-   of (c1, c2) (default 40 x 40 = 1600 certifications), serially in this process and on
+1. ``sweep``: the certified rate of the paper's set-up over a ``size x size`` grid (default
+   40 x 40 = 1600 certifications) of (c1, c2) (kinematic: 2 x 40 distinct LMIs, cheap points) and
+   of (c3, c4) (dynamic: one LMI per point), serially in this process and on
    ``workers`` local worker processes (:class:`formation_verify.parallel.Backend`).  The
    distributed time includes starting the cluster (the worker processes import the package and
    derive the subsystems once each): it is what a user waits for.  Matched accuracy means
@@ -13,7 +14,7 @@ Run with ``python benchmarks/bench_sweep.py [--quick] [--size N] [--samples M] [
    paper's kinematic scenario (120 s, recorded every 5 s), serially with 1 and 2 threads and on
    ``workers`` local workers, again checked equal.
 
-``--quick`` runs a 6 x 6 grid and 200 samples (to show that it works; the figures quoted in
+``--samples 0`` skips the Monte Carlo.  ``--quick`` runs a 6 x 6 grid and 200 samples (to show that it works; the figures quoted in
 the README are from the full size on an idle machine).
 """
 from __future__ import annotations
@@ -30,9 +31,15 @@ from formation_verify.simulation import monte_carlo
 from formation_verify.spec import paper_spec
 
 
-def bench_sweep(size: int, workers: int) -> dict:
-    spec = paper_spec("kinematic")
-    axes = (("c1", grid("0.5", "6", size, "--x")), ("c2", grid("0.5", "12", size, "--y")))
+#: The swept gains per model: kinematic (c1, c2): the nominal subsystem (20) depends on c2 and the
+#: heading (17b) on c1 only, so a grid of N x N points has only 2N distinct LMI problems and the points
+#: are cheap; dynamic (c3, c4): the nominal subsystem (32) depends on both, one LMI per point.
+AXES = {"kinematic": (("c1", "0.5", "6"), ("c2", "0.5", "12")), "dynamic": (("c3", "2", "30"), ("c4", "1", "12"))}
+
+
+def bench_sweep(model: str, size: int, workers: int) -> dict:
+    spec = paper_spec(model)
+    axes = tuple((name, grid(lo, hi, size, key)) for (name, lo, hi), key in zip(AXES[model], ("--x", "--y")))
     t0 = time.perf_counter()
     serial = sweep(spec, *axes, target=1.0, progress=False)
     t_serial = time.perf_counter() - t0
@@ -68,16 +75,22 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=None, help="grid points per axis (default 40)")
     ap.add_argument("--samples", type=int, default=None, help="Monte Carlo samples (default 10000)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--models", nargs="+", default=["kinematic", "dynamic"], choices=sorted(AXES),
+                    help="set-ups swept (default both)")
     args = ap.parse_args()
     size = args.size or (6 if args.quick else 40)
-    samples = args.samples or (200 if args.quick else 10_000)
-    s = bench_sweep(size, args.workers)
-    print(f"sweep {size} x {size} = {s['points']} certifications of the paper's kinematic set-up (c1, c2):")
-    print(f"  serial (this process)            {s['serial']:8.1f} s")
-    print(f"  {args.workers} local workers (incl. start-up) {s['dist']:8.1f} s   ratio {s['serial'] / s['dist']:.2f}x "
-          f"(target >= 1.7x)")
-    print(f"  identical grids; best rate {s['best'][2]:.6g} at c1 = {s['best'][0]:.4g}, c2 = {s['best'][1]:.4g}; "
-          f"{s['region']} points >= 1")
+    samples = args.samples if args.samples is not None else (200 if args.quick else 10_000)
+    for model in args.models:
+        s = bench_sweep(model, size, args.workers)
+        (xn, _, _), (yn, _, _) = AXES[model]
+        print(f"sweep {size} x {size} = {s['points']} certifications of the paper's {model} set-up ({xn}, {yn}):")
+        print(f"  serial (this process)            {s['serial']:8.1f} s")
+        print(f"  {args.workers} local workers (incl. start-up) {s['dist']:8.1f} s   ratio "
+              f"{s['serial'] / s['dist']:.2f}x (target >= 1.7x)")
+        print(f"  identical grids; best rate {s['best'][2]:.6g} at {xn} = {s['best'][0]:.4g}, {yn} = "
+              f"{s['best'][1]:.4g}; {s['region']} points >= 1")
+    if args.samples == 0:
+        return
     m = bench_monte_carlo(samples, args.workers)
     print(f"monte carlo of {m['samples']} initial conditions, paper kinematic scenario (120 s):")
     base = m["times"]["serial, 1 thread"]

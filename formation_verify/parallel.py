@@ -181,7 +181,9 @@ def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context:
                              desc=desc, on_result=on_result)
     items = list(items)
     with progress_bar(len(items), progress, desc, unit="task") as bar:
-        if isinstance(backend, Session) and backend.client is not None:
+        if isinstance(backend, Session) and not backend.backend.serial:
+            if backend.client is None:
+                raise ParallelError(f"the session on {backend.backend.describe()} is not open (use it in a with block)")
             return _map_on(backend.client, task, items, context, batch, bar, on_result)
         out = []
         for k, item in enumerate(items):

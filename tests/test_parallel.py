@@ -25,7 +25,7 @@ from formation_verify import scenarios
 from formation_verify.certification.sweep import grid, sweep
 from formation_verify.cli import main
 from formation_verify.errors import SpecError
-from formation_verify.parallel import Backend, ParallelError, map_tasks
+from formation_verify.parallel import Backend, ParallelError, Session, map_tasks
 from formation_verify.simulation import monte_carlo
 from formation_verify.spec import paper_spec
 
@@ -289,3 +289,13 @@ def test_sweep_selects_each_distinct_subsystem_once(monkeypatch):
     # heading (17b) depends on c1 only, nominal (20) on c2 only (and w0): 3 + 4 problems for 12 points x 5 robots
     assert len(calls) == 7 and res.size == 12
     assert sorted(c[1] for c in calls) == ["heading"] * 3 + ["nominal"] * 4
+
+
+def test_a_session_runs_only_while_open():
+    serial = Session(Backend())
+    with serial as s:
+        assert map_tasks(seeded_draw, [1, 2], context=0, backend=s) == [seeded_draw(0, 1), seeded_draw(0, 2)]
+    with pytest.raises(ParallelError, match="not open"):  # never silently serial
+        map_tasks(seeded_draw, [1], backend=Session(Backend(workers=2)))
+    with pytest.raises(SpecError, match="backend"):
+        map_tasks(seeded_draw, [1], backend="tcp://127.0.0.1:8786")

@@ -28,6 +28,7 @@ solve the same subsystem, and a sweep on a cluster returns exactly the serial nu
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import time
@@ -329,7 +330,8 @@ def _point_spec(spec: Spec, x: Axis, y: Axis, vx: sp.Rational, vy: sp.Rational,
 
 
 def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tuple[str, Sequence[sp.Rational]], *,
-          reference: Mapping[str, str] | None = None, target: float | None = None, backend: Backend | None = None,
+          reference: Mapping[str, str] | None = None, target: float | None = None,
+          backend: Backend | Session | None = None,
           progress: bool | None = None, on_result: Callable[[int, Any], None] | None = None) -> SweepResult:
     """Certified closed-loop rate of ``spec`` over the grid ``x`` x ``y`` (see the module docstring).
 
@@ -344,9 +346,10 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
         (e.g. ``{"w0": "a*sin(t)"}``); every parameter axis must appear in one of them.
     target : float, optional
         Target rate of the reported region (default: the spec's ``certify.target_rate``, else 0).
-    backend : Backend, optional
+    backend : Backend or Session, optional
         Serial (default), a local cluster or a running scheduler
-        (:class:`formation_verify.parallel.Backend`): the numbers are the same.
+        (:class:`formation_verify.parallel.Backend`), or an open
+        :class:`~formation_verify.parallel.Session` (kept open): the numbers are the same.
     progress : bool, optional
         Progress bar (None: only when stderr is a terminal).
     on_result : callable, optional
@@ -383,7 +386,7 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
     # stage 1: each distinct subsystem once (the expensive LMI / periodic solves), stage 2: the grid points
     # (one session: the same workers, with their warm caches, run both stages)
     problems = _problems(specs)
-    with Session(backend) as session:
+    with (contextlib.nullcontext(backend) if isinstance(backend, Session) else Session(backend)) as session:
         selections = map_tasks(_problem, problems, backend=session, progress=progress, desc="sweep: subsystems")
         shared = _Shared(replace(opts, target_rate=sp.Integer(0)), tuple(zip(problems, selections)),
                          uuid.uuid4().hex)
@@ -392,4 +395,5 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
     nx = len(x.values)
     grid_points = tuple(tuple(points[iy * nx:(iy + 1) * nx]) for iy in range(len(y.values)))
     ref = {k: reference[k] for k in templates} if templates else {}
-    return SweepResult(x, y, grid_points, tau, spec.model, ref, backend.describe(), time.perf_counter() - start)
+    where = (backend.backend if isinstance(backend, Session) else backend).describe()
+    return SweepResult(x, y, grid_points, tau, spec.model, ref, where, time.perf_counter() - start)
