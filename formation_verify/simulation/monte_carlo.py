@@ -17,7 +17,7 @@ from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS
 from formation_verify.parallel import Backend, map_tasks
 from formation_verify.scenarios import Scenario
 from formation_verify.simulation.run import (fixed_step_kernel, initial_state, record_columns,
-                                             record_grid, run_adaptive)
+                                             record_grid, run_adaptive_observed)
 from formation_verify.simulation.trajectory import formation_times, split_observations
 
 __all__ = ["MonteCarloResult", "monte_carlo"]
@@ -192,7 +192,7 @@ def _adaptive_batch(ctx: _Batch, chunk: np.ndarray) -> tuple[np.ndarray, np.ndar
     sc = ctx.scenario
 
     def one(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        Z, Y, _, _ = run_adaptive(sc, initial_state(sc, pose), progress=False)
+        Z, Y, _, _ = run_adaptive_observed(sc, initial_state(sc, pose), progress=False)
         return Y, Z[1:, -1]
 
     if ctx.threads > 1 and len(chunk) > 1:
