@@ -273,3 +273,19 @@ CONVERGING_MARGINS = ((0.02, 1.0), (0.05, 1.0), (0.1, 4.0))
 #: (spectral abscissa, Floquet multipliers, QR Lyapunov exponent, the limit's spectral abscissa) is
 #: labelled conservative in the text and in the JSON (``tightness``, informational).
 CONSERVATIVE_FRACTION = 0.5
+
+# -- parallel work (formation_verify.parallel: sweeps and Monte Carlo on dask.distributed; issue 10) ----
+#: Seconds to connect to a running scheduler (``--scheduler``) before giving up (exit 2).
+CONNECT_TIMEOUT = 10.0
+#: Seconds to wait for the first worker of a running scheduler before giving up (exit 2).
+WORKER_WAIT_TIMEOUT = 20.0
+#: Seconds a cluster may have no worker mid-run before the run fails instead of hanging.
+NO_WORKER_TIMEOUT = 60.0
+#: Seconds between checks of the cluster while waiting for results.
+POLL_INTERVAL = 1.0
+#: Most local worker processes ``--workers`` starts.
+MAX_LOCAL_WORKERS = 256
+#: Most grid points of one sweep axis (a 200 x 200 grid is 40 000 certifications).
+SWEEP_MAX_AXIS_POINTS = 200
+#: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
+SWEEP_BATCH = 4
