@@ -388,7 +388,9 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
     problems = _problems(specs)
     with (contextlib.nullcontext(backend) if isinstance(backend, Session) else Session(backend)) as session:
         selections = map_tasks(_problem, problems, backend=session, progress=progress, desc="sweep: subsystems")
-        shared = _Shared(replace(opts, target_rate=sp.Integer(0)), tuple(zip(problems, selections)),
+        # no separation per point (phases=()): a sweep reports rates and the certified region, and the
+        # separation's radius search recomputes the envelope several times (measured: 1.08 s -> 0.19 s a point)
+        shared = _Shared(replace(opts, target_rate=sp.Integer(0), phases=()), tuple(zip(problems, selections)),
                          uuid.uuid4().hex)
         points = map_tasks(_certify_point, specs, context=shared, backend=session, batch=SWEEP_BATCH,
                            progress=progress, desc="sweep: points", on_result=on_result)
