@@ -93,6 +93,14 @@ NECESSITY_CONVERGED = 1e-3
 #: Absolute and relative tolerances of the CVODES error simulation used by falsification.
 FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
 
+# -- certify: regions, gain tolerances, actuator limits, tuning (issue 13) --
+#: Deepest halving of the branch and bound of region certificates (a box is at least 2**-depth of the domain).
+REGION_MAX_DEPTH = 8
+#: Bisection steps on the rate of a box's common P when the rate just below the vertices' spectral bound fails.
+REGION_BISECTION_STEPS = 6
+#: A box whose sampled pointwise rates are all below this fraction of the target is dropped (search only).
+REGION_DROP_FRACTION = 0.9
+
 # -- certify: honest verdicts (issue 8) --
 #: Largest transient constant K reported as a certified transient bound [1] (|e_i(t)| <= K e^{-lambda t}
 #: |e_i(t0)|). A larger K (or one that overflows a float) says nothing a reviewer can use -- on a

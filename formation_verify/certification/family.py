@@ -30,7 +30,7 @@ from formation_verify.symbolic.cascade import f1_rows, f2_rows
 from formation_verify.symbolic.stacked import Stack, robot
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["SUBSYSTEMS", "Family", "family", "spectral_rate", "floquet_rate"]
+__all__ = ["SUBSYSTEMS", "Family", "family", "gain_dependence", "spectral_rate", "floquet_rate"]
 
 #: The two subsystems of the cascade split (4): x1 (``"nominal"``) and x2 (``"heading"``).
 SUBSYSTEMS = ("nominal", "heading")
@@ -137,6 +137,16 @@ def family(model: str, subsystem: str, gains: Mapping[str, object]) -> Family:
     sub = {s: values[n] for s, n in names.items() if n in values}
     return Family(model, subsystem, equation, state,
                   A0.xreplace(sub), A1.xreplace(sub), values)
+
+
+def gain_dependence(model: str, subsystem: str) -> tuple[sp.Matrix, sp.Matrix, dict[str, sp.Symbol]]:
+    """The derived ``A0(g), A1(g)`` of the subsystem with the gains left symbolic, and gain name -> symbol.
+
+    Region certificates (:mod:`formation_verify.certification.regions`) read the gain dependence
+    from here to decide multi-affinity on the derivation itself.
+    """
+    A0, A1, _, names = _symbolic(model, subsystem)
+    return A0, A1, {name: sym for sym, name in names.items()}
 
 
 def spectral_rate(A: np.ndarray) -> float:

@@ -37,6 +37,9 @@ def run(args: argparse.Namespace) -> int:
     from formation_verify.errors import SpecError
 
     _check_size(args.certificate)
+    from formation_verify.commands import _regions
+    if _regions.is_regions_file(args.certificate):
+        return _regions.check_file(args.certificate)
     try:
         certs = load_certificates(args.certificate)
     except MalformedCertificate as err:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from formation_verify.commands import _regions
 from formation_verify.commands._common import add_config_arguments, check_output_path, specs_from_args
 from formation_verify.errors import SpecError
 
@@ -46,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--y", default=None, metavar="GAIN=LO:HI:N", help="second gain and its grid (default c2 / c4)")
     parser.add_argument("--target", type=float, default=0.0, help="target rate for the reported region")
     parser.add_argument("--png", default="sweep.png", metavar="PATH", help="heatmap output (default sweep.png)")
+    _regions.add_arguments(parser)
 
 
 def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, float, int]]:
@@ -58,6 +60,8 @@ def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple[float, f
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.regions:
+        return _regions.run(args)
     from formation_verify.certification.sweep import sweep
     from formation_verify.report.plots import plot_sweep
 

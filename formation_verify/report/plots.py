@@ -21,12 +21,14 @@ a certified-rate sweep over two gains: :func:`plot_sweep`.
 """
 from __future__ import annotations
 
+from fractions import Fraction
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 __all__ = ["COMPONENTS", "FORMATS", "save", "setup_title", "plot_errors", "plot_error_norms", "plot_paths",
            "plot_overview", "plot_chain", "plot_pe", "plot_mu_curve", "plot_sweep"]
@@ -405,3 +407,49 @@ def plot_sweep(result: Any, path: str | Path | None = None, *, ax: Axes | None =
     ax.set_title(f"certified closed-loop rate, {result.model} model" if title is None else title, fontsize=9)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, framealpha=0.9)
     return _done(fig, path)
+
+
+def plot_regions(regions: Any, path: str | Path | None = None, *, sweep: Any = None, curve: Any = None,
+                 ax: Axes | None = None, title: str | None = None) -> Figure:
+    """Certified gain boxes of a regions file drawn over the sweep's heatmap (two gains) or rate curve (one).
+
+    ``regions`` is a :class:`formation_verify.certification.regions.RegionSet`.  Two gains: ``sweep``
+    (a ``SweepResult`` over the same two gains) is drawn by :func:`plot_sweep` and every box is a
+    white rectangle.  One gain: ``curve = (gains, certified point rates)`` is drawn as a line and every
+    box as a shaded span with its certified rate as a horizontal bar.
+    """
+    names = list(regions.domain)
+    target = float(Fraction(regions.target_rate))
+    boxes = [{k: (float(Fraction(lo)), float(Fraction(hi))) for k, (lo, hi) in b.gains.items()} for b in regions.boxes]
+    rates = [float(Fraction(b.rate)) for b in regions.boxes]
+    cover = float(Fraction(regions.covered))
+    if len(names) == 2 and sweep is not None:
+        fig = plot_sweep(sweep, None, ax=ax, title=title)
+        ax = fig.axes[0]
+        xn, yn = sweep.xname, sweep.yname
+        for k, b in enumerate(boxes):
+            (x0, x1), (y0, y1) = b[xn], b[yn]
+            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="w", lw=0.9, ls="--",
+                                   label=f"{len(boxes)} certified boxes (rate >= {target:g}), {100 * cover:.1f} % "
+                                         "of the domain" if k == 0 else None))
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), fontsize=7, framealpha=0.9)
+        return _done(fig, path)
+    fig, (ax,) = _axes(ax, 1, (6.2, 4.0))
+    (name,) = names[:1]
+    if curve is not None:
+        xs, ys = curve
+        ax.plot(xs, ys, "k.-", lw=1, ms=4, label="certified rate at grid points")
+    for k, (b, r) in enumerate(zip(boxes, rates)):
+        lo, hi = b[name]
+        ax.axvspan(lo, hi, color="tab:green", alpha=0.25, lw=0,
+                   label=f"{len(boxes)} certified boxes, {100 * cover:.1f} % of the domain" if k == 0 else None)
+        ax.plot([lo, hi], [r, r], color="tab:green", lw=2.5, label="box rate (every gain of the box)" if k == 0 else None)
+    ax.axhline(target, color="tab:red", ls=":", lw=1, label=f"target {target:g} 1/s")
+    ax.set_xlabel(f"gain {name}")
+    ax.set_ylabel("certified closed-loop rate [1/s]")
+    ax.set_title(f"region certificates, {regions.model} model" if title is None else title, fontsize=9)
+    ax.legend(loc="best", fontsize=7, framealpha=0.9)
+    return _done(fig, path)
+
+
+__all__ += ["plot_regions"]

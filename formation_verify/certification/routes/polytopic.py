@@ -40,6 +40,11 @@ def _box(w0: sp.Expr) -> tuple[sp.Expr, sp.Expr] | None:
     return None
 
 
+def enclosure(w0: sp.Expr) -> tuple[sp.Expr, sp.Expr] | None:
+    """Exact enclosure ``[min, max]`` of ``w_0`` over ``t >= 0`` (sympy ``AccumBounds``, sound), or None."""
+    return _box(w0)
+
+
 def accepts(fam: Family, w0: sp.Expr) -> Acceptance:
     """A depends on w, ``w_0`` is not a rational constant (route (a)), and ``w_0`` is enclosed away from 0."""
     w0 = sp.sympify(w0)
