@@ -50,8 +50,11 @@ def files():
     finally:
         routes.register(torus, before="pe-bound")
     assert {c.route for c in pe_bound.lyapunov.values()} >= {"pe-bound"}
+    # [certify] gain_tolerance (issue 13): two robots with different gains, so two boxes
+    tolerant = spec_from_dict({"model": "kinematic", "robots": 2, "gains": {"c1": [2, 3], "c2": 5},
+                               "reference": {"v0": "15", "w0": "3"}, "certify": {"gain_tolerance": "1/10"}})
     out = {"kinematic": certify(paper_spec("kinematic")), "dynamic": certify(paper_spec("dynamic")),
-           "periodic": per, "pe-bound": pe_bound}
+           "periodic": per, "pe-bound": pe_bound, "tolerance": certify(tolerant)}
     for name, c in out.items():
         assert c.certified, (name, c.reason)
     return {name: json.loads(json.dumps(c.to_json())) for name, c in out.items()}
@@ -279,7 +282,7 @@ def _must_reject(fld, label):
     return True
 
 
-@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic", "pe-bound"])
+@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic", "pe-bound", "tolerance"])
 def test_every_field_perturbed(files, name):
     data = files[name]
     undeclared, accepted = [], []

@@ -244,6 +244,7 @@ HYPOTHESIS_IDS: dict[str, str] = {
     "heading-lyapunov": r"heading subsystem( heading-\d+)? exponentially stable",
     "cascade-envelope": r"cascade envelope",
     "target-rate": r"rate >= target",
+    "gain-tolerance": r"gain tolerance",
 }
 
 
@@ -359,14 +360,16 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    tolerance: Mapping[str, Any] | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
                      "margins", "composition", "gains"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        if self.necessity is not None:
-            object.__setattr__(self, "necessity", freeze(self.necessity))
+        for name in ("necessity", "tolerance"):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, freeze(getattr(self, name)))
 
     def __repr__(self) -> str:
         head = f"Certificate({self.model}, {self.robots} robot(s), w0 = {self.reference.get('w0')}"
@@ -422,7 +425,8 @@ class Certificate:
         kwargs.setdefault("reason", None)  # a certified file has none (no null in a file)
         try:
             _typed(data.get("certified"), (bool,), "certified")
-            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains"):
+            for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
+                      "tolerance"):
                 if k in data:
                     _typed(data[k], (dict,), k)
             for k in ("hypotheses", "per_robot"):
@@ -553,6 +557,14 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # [certify] gain_tolerance (issue 13): region certificates of the boxes around each robot's gains
+    "tolerance.gain_tolerance": _IN_LO, "tolerance.closed_loop_rate": _RE_LO, "tolerance.per_robot.*": _ST,
+    "tolerance.boxes.*.gains.*.*": _RE, "tolerance.boxes.*.rate": _RE_LO,
+    **{f"tolerance.boxes.*.{s}.subsystem": _CHK for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.rate": Field("checked", "<=") for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.pmin": Field("checked", "<=") for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.pmax": Field("checked", ">=") for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.P.*.*": _CHK for s in ("nominal", "heading")},
 }
 
 

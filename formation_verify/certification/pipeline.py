@@ -42,6 +42,7 @@ from formation_verify.certification.reference import mu_curve, pe_constants, per
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
+from formation_verify.certification.tolerance import certify_tolerance, tolerance_hypothesis
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
 from formation_verify.errors import SpecError
@@ -54,7 +55,7 @@ __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe
            "lyapunov_hypothesis", "robustness_bounds"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
-CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound")
+CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "gain_tolerance")
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,7 @@ class CertifyOptions:
     target_rate: sp.Rational = sp.Integer(0)
     disturbance_robot: int | None = 2
     disturbance_bound: sp.Rational = sp.Rational(1, 2)
+    gain_tolerance: sp.Rational = sp.Integer(0)
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -94,6 +96,11 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["target_rate"] = _number(raw["target_rate"], "certify.target_rate", positive=False)
     if "disturbance_bound" in raw:
         opts["disturbance_bound"] = _number(raw["disturbance_bound"], "certify.disturbance_bound", positive=False)
+    if "gain_tolerance" in raw:
+        tau = _number(raw["gain_tolerance"], "certify.gain_tolerance", positive=True)
+        if tau >= 1:
+            raise SpecError("certify.gain_tolerance", f"expected a relative tolerance in (0, 1), got {raw['gain_tolerance']!r}")
+        opts["gain_tolerance"] = tau
     if "disturbance_robot" in raw:
         r = raw["disturbance_robot"]
         if isinstance(r, bool) or not isinstance(r, int) or not 1 <= r <= spec.robots:
@@ -122,7 +129,10 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
     """
     budget = _work_budget(spec)
-    cert = _certify(spec, options) if budget is None else budget
+    opts = options or options_from_spec(spec)
+    cert = _certify(spec, opts) if budget is None else budget
+    if cert.certified and opts.gain_tolerance > 0:
+        cert = _with_tolerance(cert, spec, opts.gain_tolerance)
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -131,6 +141,16 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
         cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
     return cert
+
+
+def _with_tolerance(cert: Certificate, spec: Spec, tau: sp.Rational) -> Certificate:
+    """Attach the gain-tolerance section (:mod:`~formation_verify.certification.tolerance`), or refuse."""
+    data, why = certify_tolerance(spec, tau)
+    hyps = tuple(cert.hypotheses) + (tolerance_hypothesis(data, why),)
+    if data is None:
+        return cert.with_(certified=False, reason=f"gain tolerance +-{float(tau):.4g} not certified: {why}",
+                          hypotheses=hyps)
+    return cert.with_(hypotheses=hyps, tolerance=data)
 
 
 def _frequencies(w0: sp.Expr) -> list[sp.Expr]:

@@ -41,6 +41,7 @@ from formation_verify.certification.family import family
 from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
                                                      pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
+from formation_verify.certification.tolerance import recompute_tolerance, tolerance_hypothesis
 from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.errors import SpecError
@@ -250,6 +251,12 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
         rec = rec.with_(pe={**dict(rec.pe), "curve": curve, "curve_note": note})
     if cert.necessity is not None:
         rec = rec.with_(necessity=cert.necessity)
+    if cert.tolerance is not None:
+        try:
+            tol = recompute_tolerance(spec, cert.tolerance)
+        except (ValueError, KeyError, TypeError) as err:
+            raise _Rejected(f"tolerance: {err}") from None
+        rec = rec.with_(tolerance=tol, hypotheses=tuple(rec.hypotheses) + (tolerance_hypothesis(tol, "recomputed"),))
     _compare(cert.to_json(), rec.to_json(), ())
     stated_k = [("overshoot", cert.overshoot)] + [(f"per_robot[{r.robot - 1}].overshoot", r.overshoot)
                                                   for r in cert.per_robot]
