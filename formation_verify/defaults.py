@@ -100,6 +100,14 @@ REGION_MAX_DEPTH = 8
 REGION_BISECTION_STEPS = 6
 #: A box whose sampled pointwise rates are all below this fraction of the target is dropped (search only).
 REGION_DROP_FRACTION = 0.9
+#: Range [m, rad] of the bisection on log rho for the largest ball on which the actuator limits hold.
+LIMITS_BALL_RANGE = (1e-9, 1e3)
+#: Bisection steps on log rho of the largest ball (40 steps: relative resolution about 1e-10 over that range).
+LIMITS_BISECTION_STEPS = 40
+#: Random initial errors (on the sphere max_j |e_j(0)| = rho) simulated by the search for a limit violation.
+LIMITS_SEARCH_SAMPLES = 8
+#: Horizon [s] and output step [s] of each simulation of the limit-violation search.
+LIMITS_SEARCH_T_END, LIMITS_SEARCH_DT = 5.0, 0.02
 
 # -- certify: honest verdicts (issue 8) --
 #: Largest transient constant K reported as a certified transient bound [1] (|e_i(t)| <= K e^{-lambda t}

@@ -55,7 +55,7 @@ __all__ = [
 #: Model of a config that names none: the kinematic loop (1) + (15).
 DEFAULT_MODEL = KINEMATIC.name
 #: Optional top-level sections kept verbatim in :attr:`Spec.extra` for later features.
-OPTIONAL_SECTIONS = ("simulation", "disturbance", "certify", "schedule")
+OPTIONAL_SECTIONS = ("simulation", "disturbance", "certify", "schedule", "limits")
 #: Every accepted top-level key of a spec file.
 TOP_LEVEL_KEYS = ("model", "robots", "reference", "gains", "formation") + OPTIONAL_SECTIONS
 

@@ -245,6 +245,7 @@ HYPOTHESIS_IDS: dict[str, str] = {
     "cascade-envelope": r"cascade envelope",
     "target-rate": r"rate >= target",
     "gain-tolerance": r"gain tolerance",
+    "actuator-limits": r"actuator limits",
 }
 
 
@@ -361,13 +362,14 @@ class Certificate:
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
     tolerance: Mapping[str, Any] | None = None
+    limits: Mapping[str, Any] | None = None
     format: str = FORMAT
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
                      "margins", "composition", "gains"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        for name in ("necessity", "tolerance"):
+        for name in ("necessity", "tolerance", "limits"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, freeze(getattr(self, name)))
 
@@ -426,7 +428,7 @@ class Certificate:
         try:
             _typed(data.get("certified"), (bool,), "certified")
             for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
-                      "tolerance"):
+                      "tolerance", "limits"):
                 if k in data:
                     _typed(data[k], (dict,), k)
             for k in ("hypotheses", "per_robot"):
@@ -565,6 +567,10 @@ SCHEMA: dict[str, Field] = {
     **{f"tolerance.boxes.*.{s}.pmin": Field("checked", "<=") for s in ("nominal", "heading")},
     **{f"tolerance.boxes.*.{s}.pmax": Field("checked", ">=") for s in ("nominal", "heading")},
     **{f"tolerance.boxes.*.{s}.P.*.*": _CHK for s in ("nominal", "heading")},
+    # [limits] (issue 13): command bounds through the envelope; the simulation search is informational
+    "limits.limits.*": _IN, "limits.largest_ball": _RE_LO, "limits.holds_on_certified_ball": _RE,
+    "limits.bounds_ball": _RE, "limits.bounds.*.*": _RE_UP,
+    "limits.search": _INFO, "limits.search.*": _INFO, "limits.search.*.*": _INFO,
 }
 
 

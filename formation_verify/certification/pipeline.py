@@ -42,6 +42,7 @@ from formation_verify.certification.reference import mu_curve, pe_constants, per
 from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
+from formation_verify.certification.limits import limits_from_spec, limits_section, search_violation
 from formation_verify.certification.tolerance import certify_tolerance, tolerance_hypothesis
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE, MIN_CERTIFY_FREQUENCY, TRANSIENT_K_MAX
@@ -52,7 +53,7 @@ from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "certify", "pe_curve_data", "assemble",
-           "lyapunov_hypothesis", "robustness_bounds"]
+           "lyapunov_hypothesis", "robustness_bounds", "limits_hypothesis"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
 CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "gain_tolerance")
@@ -67,6 +68,7 @@ class CertifyOptions:
     disturbance_robot: int | None = 2
     disturbance_bound: sp.Rational = sp.Rational(1, 2)
     gain_tolerance: sp.Rational = sp.Integer(0)
+    limits: tuple = ()
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -108,6 +110,9 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["disturbance_robot"] = r
     elif spec.robots < 2:
         opts["disturbance_robot"] = None
+    limits = limits_from_spec(spec)
+    if limits:
+        opts["limits"] = tuple(limits.items())
     return CertifyOptions(**opts)
 
 
@@ -133,6 +138,8 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     cert = _certify(spec, opts) if budget is None else budget
     if cert.certified and opts.gain_tolerance > 0:
         cert = _with_tolerance(cert, spec, opts.gain_tolerance)
+    if cert.certified and opts.limits:
+        cert = _with_limits(cert, spec, dict(opts.limits))
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -151,6 +158,34 @@ def _with_tolerance(cert: Certificate, spec: Spec, tau: sp.Rational) -> Certific
         return cert.with_(certified=False, reason=f"gain tolerance +-{float(tau):.4g} not certified: {why}",
                           hypotheses=hyps)
     return cert.with_(hypotheses=hyps, tolerance=data)
+
+
+def _with_limits(cert: Certificate, spec: Spec, limits: dict) -> Certificate:
+    """Attach the actuator-limits section (:mod:`~formation_verify.certification.limits`) and its search."""
+    data = limits_section(spec, cert.lyapunov, cert.per_robot, cert.composition, cert.ball_radius, limits)
+    if data["largest_ball"] != "none":
+        data["search"] = search_violation(spec, limits, float(Fraction(data["largest_ball"])))
+    hyp = limits_hypothesis(data, cert.ball_radius)
+    cert = cert.with_(hypotheses=tuple(cert.hypotheses) + (hyp,), limits=data)
+    if not data["holds_on_certified_ball"]:
+        return cert.with_(certified=False, reason=hyp.evidence)
+    return cert
+
+
+def limits_hypothesis(data: dict, ball_radius: str) -> Hypothesis:
+    """The ``actuator-limits`` hypothesis (pipeline and ``check``)."""
+    rho = data["largest_ball"]
+    lims = ", ".join(f"{k} = {v}" for k, v in data["limits"].items())
+    if data["holds_on_certified_ball"]:
+        chk = Check(VERIFIED, f"{lims}: every command bounded within its limit along every trajectory from the ball "
+                              f"{ball_radius} (largest ball found: {float(Fraction(rho)):.6g})")
+    elif rho == "none":
+        chk = Check(REFUTED, f"actuator limits {lims}: no ball found on which the certified command bounds stay "
+                             "within the limits")
+    else:
+        chk = Check(REFUTED, f"actuator limits {lims} certified only on the ball max_j |e_j(t0)| <= "
+                             f"{float(Fraction(rho)):.6g}, smaller than ball_radius = {ball_radius}")
+    return _hyp("actuator-limits", "actuator limits", "(15)/(26), [limits]", chk)
 
 
 def _frequencies(w0: sp.Expr) -> list[sp.Expr]:

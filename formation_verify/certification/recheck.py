@@ -38,8 +38,9 @@ from formation_verify.arith import parse_q
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, LyapunovCertificate,
                                                         field_of, useful_transient)
 from formation_verify.certification.family import family
-from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
-                                                     pe_curve_data)
+from formation_verify.certification.limits import limits_from_spec, limits_section
+from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, limits_hypothesis,
+                                                     lyapunov_hypothesis, pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
 from formation_verify.certification.tolerance import recompute_tolerance, tolerance_hypothesis
 from formation_verify.claims import REFUTED, Check
@@ -257,6 +258,18 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
         except (ValueError, KeyError, TypeError) as err:
             raise _Rejected(f"tolerance: {err}") from None
         rec = rec.with_(tolerance=tol, hypotheses=tuple(rec.hypotheses) + (tolerance_hypothesis(tol, "recomputed"),))
+    if cert.limits is not None:
+        stated = cert.limits.get("limits") if hasattr(cert.limits, "get") else None
+        if not hasattr(stated, "items") or not stated:
+            raise _Rejected("limits.limits: expected a table of limits")
+        try:
+            limits = limits_from_spec(spec, {str(k): v for k, v in stated.items()})
+        except SpecError as err:
+            raise _Rejected(f"limits: {err}") from None
+        lim = limits_section(spec, rec.lyapunov, rec.per_robot, rec.composition, rec.ball_radius, limits)
+        if "search" in cert.limits:
+            lim["search"] = cert.limits["search"]
+        rec = rec.with_(limits=lim, hypotheses=tuple(rec.hypotheses) + (limits_hypothesis(lim, rec.ball_radius),))
     _compare(cert.to_json(), rec.to_json(), ())
     stated_k = [("overshoot", cert.overshoot)] + [(f"per_robot[{r.robot - 1}].overshoot", r.overshoot)
                                                   for r in cert.per_robot]
