@@ -22,7 +22,7 @@ __all__ = ["main", "COMMANDS", "EXIT_INTERNAL", "internal_error_line"]
 # Subcommand modules under formation_verify/commands/, in the order --help lists them.
 # Each has HELP, add_arguments(parser) and run(args) -> int; a name whose module is not
 # part of this installation is left out of the parser.
-COMMANDS = ("prove", "simulate", "reproduce", "codegen", "certify", "check", "sweep", "init")
+COMMANDS = ("prove", "simulate", "reproduce", "codegen", "certify", "check", "sweep", "tune", "init")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -102,12 +102,20 @@ REGION_BISECTION_STEPS = 6
 REGION_DROP_FRACTION = 0.9
 #: Range [m, rad] of the bisection on log rho for the largest ball on which the actuator limits hold.
 LIMITS_BALL_RANGE = (1e-9, 1e3)
-#: Bisection steps on log rho of the largest ball (40 steps: relative resolution about 1e-10 over that range).
-LIMITS_BISECTION_STEPS = 40
+#: Bisection steps on log rho of the largest ball (30 steps: relative resolution about 3e-8 over that range).
+LIMITS_BISECTION_STEPS = 30
 #: Random initial errors (on the sphere max_j |e_j(0)| = rho) simulated by the search for a limit violation.
 LIMITS_SEARCH_SAMPLES = 8
 #: Horizon [s] and output step [s] of each simulation of the limit-violation search.
 LIMITS_SEARCH_T_END, LIMITS_SEARCH_DT = 5.0, 0.02
+#: Significant digits of the tuned gains written to the config (exact rationals).
+TUNE_DIGITS = 4
+#: Range of every tuned gain [1] (the search stays inside it).
+TUNE_GAIN_RANGE = (1e-2, 1e3)
+#: Objective evaluations per start of the tuning search (an eighth of it when every evaluation certifies).
+TUNE_MAX_EVALUATIONS = 400
+#: Extra starts of the tuning search: the configured gains scaled by these factors.
+TUNE_STARTS = (0.5, 2.0)
 
 # -- certify: honest verdicts (issue 8) --
 #: Largest transient constant K reported as a certified transient bound [1] (|e_i(t)| <= K e^{-lambda t}

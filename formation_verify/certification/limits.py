@@ -184,31 +184,44 @@ def command_bounds(spec: Spec, nominal: Mapping[int, Any], heading: Mapping[int,
     ``nominal``/``heading``: robot -> its exactly checked Lyapunov certificates; ``om, nu, bv0``
     as for :func:`~formation_verify.certification.envelope.compose_envelopes`.
     """
+    return _bounds_at(spec, _static(spec, heading), nominal, heading, om, nu, bv0, rho)
+
+
+def _static(spec: Spec, heading: Mapping[int, Any]) -> dict:
+    """What the bounds need that does not depend on rho: sup|l_0|, gain norms, scales, heading k2."""
+    refs = {"v0": spec.reference.v0_expr, "w0": spec.reference.w0_expr}
+    declared = get_model(spec.model)
+    out = {"k2": {i: _k2(heading[i]) for i in spec.formation.order}, "laws": []}
+    for law in command_laws(spec.model):
+        grads, scales = {}, {}
+        for i in spec.formation.order:
+            sub = {PAIR.gain(g): spec.gains.of(g, i) for g in declared.all_gains}
+            grads[i] = _frac(rational_upper(law.gradient.xreplace(sub)))
+            scales[i] = _frac(rational_upper(sp.Abs(law.scale.xreplace(sub))))
+        out["laws"].append((law, _root_bound(law.leader, refs), grads, scales))
+    return out
+
+
+def _bounds_at(spec: Spec, static: dict, nominal, heading, om, nu, bv0, rho: Any) -> dict[str, dict[int, Any]]:
     rho = rho if isinstance(rho, flint.fmpq) else parse_q(rho)
     env = {e.robot: e for e in compose_envelopes(spec.formation.leaders, spec.formation.order, nominal, heading,
                                                  om, nu, bv0, q_str(rho))}
     rho_f = _frac(rho)
-    refs = {"v0": spec.reference.v0_expr, "w0": spec.reference.w0_expr}
-    declared = get_model(spec.model)
     out: dict[str, dict[int, Fraction | None]] = {}
-    for law in command_laws(spec.model):
-        q0 = _root_bound(law.leader, refs)
+    for law, q0, grads, scales in static["laws"]:
         acc: dict[int, Fraction | None] = {0: q0}
         res: dict[int, Fraction | None] = {}
         for i in spec.formation.order:
             L = spec.formation.leaders[i - 1]
-            sub = {PAIR.gain(g): spec.gains.of(g, i) for g in declared.all_gains}
-            grad = _frac(rational_upper(law.gradient.xreplace(sub)))
             e = env[i]
             if law.part == "x1":
                 S = _upper_float(e.x1_sup)
             elif law.part == "x2":
-                S = _k2(heading[i]) * rho_f
+                S = static["k2"][i] * rho_f
             else:
                 S = None if _upper_float(e.overshoot) is None else _upper_float(e.overshoot) * rho_f
-            acc[i] = None if acc[L] is None or S is None else acc[L] + grad * S
-            scale = _frac(rational_upper(sp.Abs(law.scale.xreplace(sub))))
-            res[i] = None if acc[i] is None else scale * acc[i]
+            acc[i] = None if acc[L] is None or S is None else acc[L] + grads[i] * S
+            res[i] = None if acc[i] is None else scales[i] * acc[i]
         out[law.key] = {i: res[i] for i in sorted(res)}
     return out
 
@@ -226,9 +239,10 @@ def largest_ball(spec: Spec, nominal, heading, om, nu, bv0, limits: Mapping[str,
     """The largest rho found (bisection on log rho in :data:`~formation_verify.defaults.LIMITS_BALL_RANGE`) for
     which every bounded command stays within its limit, re-verified at the exact rational stated; None if none."""
     lo_e, hi_e = (math.log(x) for x in LIMITS_BALL_RANGE)
+    static = _static(spec, heading)
 
     def ok(rho: flint.fmpq) -> bool:
-        return _holds(command_bounds(spec, nominal, heading, om, nu, bv0, rho), limits)
+        return _holds(_bounds_at(spec, static, nominal, heading, om, nu, bv0, rho), limits)
 
     def q(x: float) -> flint.fmpq:
         return rational_down(x, 15) if x >= 1e-12 else flint.fmpq(0)

@@ -64,7 +64,7 @@ from formation_verify.files import write_text_atomic
 from formation_verify.models import get_model, model_names
 
 __all__ = ["FORMAT", "SCHEMA", "RegionsRefused", "BoxLyapunov", "Box", "RegionSet", "multi_affine", "w_interval",
-           "vertices", "propose_box", "check_box", "certify_box", "box_rate", "cover", "recheck_regions",
+           "vertices", "propose_box", "check_box", "certify_box", "box_rate", "point_rate", "cover", "recheck_regions",
            "regions_from_json", "load_regions", "save_regions", "is_regions_data", "field_of"]
 
 #: Format tag of a regions file (``sweep --regions --out DIR`` writes ``DIR/regions.json``).
@@ -356,7 +356,7 @@ def certify_box(model: str, box: Mapping[str, QPair], fixed: Mapping[str, Any], 
     return Box({k: (q_str(lo), q_str(hi)) for k, (lo, hi) in box.items()}, q_str(rate), nominal, heading)
 
 
-def _point_rate(model: str, gains: Mapping[str, Any], interval: tuple[Any, Any]) -> float:
+def point_rate(model: str, gains: Mapping[str, Any], interval: tuple[Any, Any]) -> float:
     """Upper bound of any common-P closed-loop rate at one gain point (spectral rates at the w vertices)."""
     rates = []
     for subsystem in ("nominal", "heading"):
@@ -378,7 +378,7 @@ def _samples(box: Mapping[str, QPair], fixed: Mapping[str, Any]) -> list[dict[st
 
 def _decide(setup: _Setup, box: dict[str, QPair]) -> Box | str:
     """One node of the branch and bound: a certified :class:`Box`, ``"split"`` or ``"drop"``."""
-    rates = [_point_rate(setup.model, g, setup.interval) for g in _samples(box, setup.fixed)]
+    rates = [point_rate(setup.model, g, setup.interval) for g in _samples(box, setup.fixed)]
     if max(rates) < REGION_DROP_FRACTION * setup.target:
         return "drop"  # a heuristic: it only steers the search (coverage), never what is certified
     if min(rates) < setup.target:
