@@ -94,8 +94,11 @@ NECESSITY_CONVERGED = 1e-3
 FALSIFY_ABSTOL, FALSIFY_RELTOL = 1e-10, 1e-9
 
 # -- certify: regions, gain tolerances, actuator limits, tuning (issue 13) --
-#: Deepest halving of the branch and bound of region certificates (a box is at least 2**-depth of the domain).
+#: Deepest halving of the branch and bound of region certificates over one gain (a box is at least 2**-depth
+#: of the domain) ...
 REGION_MAX_DEPTH = 8
+#: ... and the halvings added per further gain (two gains: 12 in all, 6 per axis).
+REGION_DEPTH_PER_AXIS = 4
 #: Bisection steps on the rate of a box's common P when the rate just below the vertices' spectral bound fails.
 REGION_BISECTION_STEPS = 6
 #: A box whose sampled pointwise rates are all below this fraction of the target is dropped (search only).

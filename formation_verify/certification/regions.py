@@ -57,7 +57,7 @@ from formation_verify.certification.routes.base import fail, matrix_text, ok, ro
 from formation_verify.certification.routes.polytopic import enclosure
 from formation_verify.claims import Check
 from formation_verify.defaults import (BISECTION_TOL, LAMBDA_FRACTION, RATE_BACKOFF, REGION_BISECTION_STEPS,
-                                       REGION_DROP_FRACTION, REGION_MAX_DEPTH)
+                                       REGION_DEPTH_PER_AXIS, REGION_DROP_FRACTION, REGION_MAX_DEPTH)
 from formation_verify.errors import SpecError
 from formation_verify.expr import T, parse_expression
 from formation_verify.files import write_text_atomic
@@ -419,12 +419,13 @@ def _premises(model: str, reference: Mapping[str, str], gains: Mapping[str, Any]
 
 
 def cover(model: str, reference: Mapping[str, str], fixed: Mapping[str, Any], domain: Mapping[str, tuple[Any, Any]],
-          target: float, *, max_depth: int = REGION_MAX_DEPTH,
+          target: float, *, max_depth: int | None = None,
           map_: Callable[[Callable, Iterable], Iterable] = map) -> RegionSet:
     """Branch and bound (module docstring): certified boxes at or above ``target`` inside ``domain``.
 
     ``domain``: gain name -> ``(lo, hi)`` (exact, ``0 < lo < hi``); ``fixed``: every other gain of
-    the model (exact).  ``map_`` evaluates the nodes of one level (the builtin ``map``, or a
+    the model (exact).  ``max_depth``: halvings in all (default :data:`~formation_verify.defaults.REGION_MAX_DEPTH`
+    for one gain, plus :data:`~formation_verify.defaults.REGION_DEPTH_PER_AXIS` per further gain).  ``map_`` evaluates the nodes of one level (the builtin ``map``, or a
     parallel engine's map with the same signature).  Raises :class:`RegionsRefused` when
     ``w_0`` has no interval enclosure or a premise fails, ``SpecError`` for bad names.
     """
@@ -450,6 +451,8 @@ def cover(model: str, reference: Mapping[str, str], fixed: Mapping[str, Any], do
     if not pre.holds:
         raise RegionsRefused(pre.evidence)
     setup = _Setup(model, w0, qfixed, interval, float(target))
+    if max_depth is None:
+        max_depth = REGION_MAX_DEPTH + REGION_DEPTH_PER_AXIS * (len(qdom) - 1)
     level, boxes = [(qdom, 0)], []
     while level:
         results = list(map_(_Decider(setup), [b for b, _ in level]))

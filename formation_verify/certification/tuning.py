@@ -12,7 +12,7 @@ The search (Nelder-Mead on the logarithms of the gains, from the configured gain
 * ``objective="rate"``, no limits: the closed-loop rate of the envelope, estimated by the
   spectral rates at the vertices of ``w_0``'s enclosure (an upper bound of any certified rate;
   :func:`~formation_verify.certification.regions.point_rate`) when ``w_0`` has one, otherwise the
-  certified rate of every point (:func:`~formation_verify.certification.sweep.pair_rate`);
+  certified rate of every point (:func:`certified_rate`);
 * ``objective="rate"`` with limits: the certified rate, penalized by ``rho* / rho`` when the
   largest ball ``rho*`` on which the limits hold (:mod:`~formation_verify.certification.limits`) is
   smaller than the configured ``ball_radius`` rho;
@@ -35,15 +35,16 @@ from scipy.optimize import minimize
 
 from formation_verify.certification.certificate import Certificate
 from formation_verify.certification.pipeline import CertifyOptions, certify, options_from_spec
+from formation_verify.certification.envelope import envelope_rate
 from formation_verify.certification.regions import point_rate, w_interval
-from formation_verify.certification.sweep import pair_rate
+from formation_verify.certification.subsystem import select_certificate
 from formation_verify.certification.limits import limits_section
 from formation_verify.defaults import TUNE_DIGITS, TUNE_GAIN_RANGE, TUNE_MAX_EVALUATIONS, TUNE_STARTS
 from formation_verify.errors import SpecError
 from formation_verify.models import get_model
 from formation_verify.spec import Gains, Spec
 
-__all__ = ["OBJECTIVES", "TuneResult", "tune", "with_gains"]
+__all__ = ["OBJECTIVES", "TuneResult", "tune", "with_gains", "certified_rate"]
 
 #: What :func:`tune` can maximize.
 OBJECTIVES = ("rate", "ball")
@@ -76,6 +77,19 @@ def with_gains(spec: Spec, gains: Mapping[str, Any], limits: Mapping[str, Any] |
                 source=spec.source, extra=extra)
 
 
+def certified_rate(model: str, gains: Mapping[str, Any], w0: sp.Expr) -> float:
+    """The closed-loop rate certified for a robot with ``gains``: exactly re-checked nominal and heading
+    certificates (:func:`~formation_verify.certification.subsystem.select_certificate`) combined by
+    :func:`~formation_verify.certification.envelope.envelope_rate`; 0 when either is not certified."""
+    if any(sp.Rational(str(v)) <= 0 for v in gains.values()):
+        return 0.0
+    nominal = select_certificate(model, "nominal", gains, w0).certificate
+    heading = select_certificate(model, "heading", gains, w0).certificate
+    if nominal is None or heading is None:
+        return 0.0
+    return float(envelope_rate(nominal.rate, heading.rate))
+
+
 def _rounded(x: float) -> sp.Rational:
     return sp.Rational(f"{x:.{TUNE_DIGITS}g}")
 
@@ -101,7 +115,7 @@ class _Objective:
         if self.fast and not self.limits:
             iv = w_interval(w0)
             return max(0.0, point_rate(model, {k: str(v) for k, v in gains.items()}, iv))
-        rate = pair_rate(model, gains, w0)
+        rate = certified_rate(model, gains, w0)
         if not self.limits or rate <= 0:
             return rate
         rho_star = self._ball(gains)

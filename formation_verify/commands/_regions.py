@@ -45,10 +45,23 @@ def check_out_dir(path: str | None, key: str = "--out") -> Path:
     return p
 
 
-def _axis(text: str | None, key: str):
-    from formation_verify.commands.sweep import _axis as sweep_axis
+def _axis(text: str, key: str) -> tuple[str, tuple]:
+    """``NAME=LO:HI:N`` with exact rational LO < HI and 2 <= N <= 60 (N: points of the background grid)."""
+    from formation_verify.defaults import MAX_MAGNITUDE
+    from formation_verify.expr import parse_constant
 
-    return sweep_axis(text, "", key)
+    name, eq, rng = text.partition("=")
+    parts = rng.split(":")
+    if not eq or not name.strip() or len(parts) != 3:
+        raise SpecError(key, f"expected GAIN=LO:HI:N, got {text!r}")
+    try:
+        lo, hi = (parse_constant(p.strip(), key=key) for p in parts[:2])
+        n = int(parts[2])
+    except ValueError:
+        raise SpecError(key, f"expected GAIN=LO:HI:N with exact rational LO, HI and an integer N, got {text!r}") from None
+    if not (lo.is_Rational and hi.is_Rational and 0 < lo < hi <= MAX_MAGNITUDE) or not 2 <= n <= 60:
+        raise SpecError(key, f"expected rationals 0 < LO < HI <= {MAX_MAGNITUDE:g} and 2 <= N <= 60, got {text!r}")
+    return name.strip(), (lo, hi, n)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     from formation_verify.certification.regions import RegionsRefused, cover, save_regions
     from formation_verify.report.plots import plot_regions
 
-    domain = {name: (sp.nsimplify(lo), sp.nsimplify(hi)) for name, (lo, hi, _) in axes}
+    domain = {name: (lo, hi) for name, (lo, hi, _) in axes}
     fixed = {g: spec.gains.of(g, 1) for g in gains if g not in domain}
     try:
         rs = cover(spec.model, spec.reference.as_dict(), fixed, domain, args.target)
@@ -99,23 +112,42 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _background(spec, axes, target):
-    """The heatmap (two gains) or the certified rate at the grid points (one gain) under the boxes."""
+    """The certified rate at the grid points under the boxes: a heatmap (two gains) or a curve (one gain)."""
     import numpy as np
     import sympy as sp
 
-    from formation_verify.certification import sweep as sweep_mod
-
-    if len(axes) == 2:
-        (xn, xr), (yn, yr) = axes
-        return sweep_mod.sweep(spec, xn, xr, yn, yr, target=target), None
+    from formation_verify.certification.tuning import certified_rate
     from formation_verify.models import get_model
 
-    (name, (lo, hi, n)), = axes
     base = {g: spec.gains.of(g, 1) for g in get_model(spec.model).gains}
-    xs = np.linspace(lo, hi, n)
-    ys = [sweep_mod.pair_rate(spec.model, {**base, name: sp.nsimplify(round(float(x), 6))}, spec.reference.w0_expr)
-          for x in xs]
-    return None, (xs, ys)
+    w0 = spec.reference.w0_expr
+
+    def rate(**point):
+        return certified_rate(spec.model, {**base, **{k: sp.Rational(str(round(float(v), 6))) for k, v in point.items()}},
+                              w0)
+
+    grids = [(name, np.linspace(float(lo), float(hi), n)) for name, (lo, hi, n) in axes]
+    if len(grids) == 1:
+        (name, xs), = grids
+        return None, (xs, [rate(**{name: x}) for x in xs])
+    (xn, xs), (yn, ys) = grids
+    rates = np.array([[rate(**{xn: x, yn: y}) for x in xs] for y in ys])
+    return _Heatmap(xn, yn, xs, ys, rates, float(target), spec.model), None
+
+
+class _Heatmap:
+    """What :func:`formation_verify.report.plots.plot_sweep` reads: the grid, its rates, target, best point."""
+
+    def __init__(self, xname, yname, xs, ys, rates, target, model):
+        self.xname, self.yname, self.xs, self.ys, self.rates, self.target, self.model = \
+            xname, yname, xs, ys, rates, target, model
+
+    @property
+    def best(self):
+        import numpy as np
+
+        iy, ix = np.unravel_index(int(np.argmax(self.rates)), self.rates.shape)
+        return float(self.xs[ix]), float(self.ys[iy]), float(self.rates[iy, ix])
 
 
 def is_regions_file(path: str) -> bool:
