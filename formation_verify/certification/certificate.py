@@ -68,6 +68,10 @@ class FrozenMap(Mapping):
     def __getitem__(self, key: Any) -> Any:
         return self._index[key]
 
+    def __reduce__(self) -> tuple:
+        """Pickle by its items (records travel to parallel workers and back)."""
+        return (FrozenMap, (self._items,))
+
     def __iter__(self) -> Iterator:
         return (k for k, _ in self._items)
 

@@ -57,7 +57,7 @@ from formation_verify.certification.routes.base import fail, matrix_text, ok, ro
 from formation_verify.certification.routes.polytopic import enclosure
 from formation_verify.claims import Check
 from formation_verify.defaults import (BISECTION_TOL, LAMBDA_FRACTION, RATE_BACKOFF, REGION_BISECTION_STEPS,
-                                       REGION_DEPTH_PER_AXIS, REGION_DROP_FRACTION, REGION_MAX_DEPTH)
+                                       REGION_DEPTH_PER_AXIS, REGION_DROP_DEPTH, REGION_DROP_FRACTION, REGION_MAX_DEPTH)
 from formation_verify.errors import SpecError
 from formation_verify.expr import T, parse_expression
 from formation_verify.files import write_text_atomic
@@ -65,7 +65,7 @@ from formation_verify.models import get_model, model_names
 
 __all__ = ["FORMAT", "SCHEMA", "RegionsRefused", "BoxLyapunov", "Box", "RegionSet", "multi_affine", "w_interval",
            "vertices", "propose_box", "check_box", "certify_box", "box_rate", "point_rate", "cover", "recheck_regions",
-           "regions_from_json", "load_regions", "save_regions", "is_regions_data", "field_of"]
+           "apply_task", "regions_from_json", "load_regions", "save_regions", "is_regions_data", "field_of"]
 
 #: Format tag of a regions file (``sweep --regions --out DIR`` writes ``DIR/regions.json``).
 FORMAT = "formation-verify-regions/1"
@@ -376,10 +376,11 @@ def _samples(box: Mapping[str, QPair], fixed: Mapping[str, Any]) -> list[dict[st
     return [{**base, **{n: q_str(x) for n, x in zip(names, pt)}} for pt in list(corners) + [centre]]
 
 
-def _decide(setup: _Setup, box: dict[str, QPair]) -> Box | str:
-    """One node of the branch and bound: a certified :class:`Box`, ``"split"`` or ``"drop"``."""
+def _decide(setup: _Setup, node: tuple[dict[str, QPair], int]) -> Box | str:
+    """One node ``(box, depth)`` of the branch and bound: a certified :class:`Box`, ``"split"`` or ``"drop"``."""
+    box, depth = node
     rates = [point_rate(setup.model, g, setup.interval) for g in _samples(box, setup.fixed)]
-    if max(rates) < REGION_DROP_FRACTION * setup.target:
+    if depth >= REGION_DROP_DEPTH * len(box) and max(rates) < REGION_DROP_FRACTION * setup.target:
         return "drop"  # a heuristic: it only steers the search (coverage), never what is certified
     if min(rates) < setup.target:
         return "split"
@@ -455,7 +456,7 @@ def cover(model: str, reference: Mapping[str, str], fixed: Mapping[str, Any], do
         max_depth = REGION_MAX_DEPTH + REGION_DEPTH_PER_AXIS * (len(qdom) - 1)
     level, boxes = [(qdom, 0)], []
     while level:
-        results = list(map_(_Decider(setup), [b for b, _ in level]))
+        results = list(map_(_Decider(setup), level))
         nxt = []
         for (box, depth), res in zip(level, results):
             if isinstance(res, Box):
@@ -476,8 +477,13 @@ class _Decider:
 
     setup: _Setup
 
-    def __call__(self, box: dict[str, QPair]) -> Box | str:
-        return _decide(self.setup, box)
+    def __call__(self, node: tuple[dict[str, QPair], int]) -> Box | str:
+        return _decide(self.setup, node)
+
+
+def apply_task(fn: Callable[[Any], Any], item: Any) -> Any:
+    """``fn(item)``: the module-level task through which a parallel engine maps a picklable callable."""
+    return fn(item)
 
 
 def _target_q(target: Any) -> flint.fmpq:

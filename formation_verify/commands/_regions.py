@@ -1,7 +1,9 @@
 """``sweep --regions --out DIR``: region certificates over the swept gains (not a command of its own).
 
-The hook into ``sweep`` is two calls: :func:`add_arguments` adds ``--regions`` and ``--out DIR``,
-and ``sweep``'s ``run`` hands over to :func:`run` when ``--regions`` is given.  ``check
+The hook into ``sweep`` is two calls: :func:`add_arguments` adds ``--regions`` (``sweep`` has
+``--x``, ``--y``, ``--target``, ``--out DIR``, ``--workers``, ``--scheduler``), and ``sweep``'s ``run``
+hands over to :func:`run` when ``--regions`` is given.  With ``--workers``/``--scheduler`` each
+level of the branch and bound runs on the parallel engine (:mod:`formation_verify.parallel`).  ``check
 DIR/regions.json`` re-checks the file (:func:`check_file`).
 """
 from __future__ import annotations
@@ -17,8 +19,7 @@ from formation_verify.errors import SpecError
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--regions", action="store_true",
                         help="certify boxes of gains (every gain in a box) at or above --target by branch and bound; "
-                             "writes DIR/regions.json and DIR/regions.png (needs --out DIR)")
-    parser.add_argument("--out", default=None, metavar="DIR", help="output folder of --regions")
+                             "writes DIR/regions.json and DIR/regions.png (needs --out DIR and a positive --target)")
 
 
 def check_out_dir(path: str | None, key: str = "--out") -> Path:
@@ -69,8 +70,11 @@ def run(args: argparse.Namespace) -> int:
     out = check_out_dir(args.out)
     if args.x is None:
         raise SpecError("--x", "--regions needs --x GAIN=LO:HI:N (and optionally --y)")
-    if not args.target > 0:
-        raise SpecError("--target", f"--regions needs a positive target rate, got {args.target:g}")
+    if args.target is None or not args.target > 0:
+        raise SpecError("--target", f"--regions needs a positive target rate, got {args.target}")
+    from formation_verify.parallel import Backend
+
+    backend = Backend(workers=args.workers, scheduler=args.scheduler)
     from formation_verify.commands._common import specs_from_args
 
     if args.model is None and args.config is None:
@@ -93,11 +97,11 @@ def run(args: argparse.Namespace) -> int:
     domain = {name: (lo, hi) for name, (lo, hi, _) in axes}
     fixed = {g: spec.gains.of(g, 1) for g in gains if g not in domain}
     try:
-        rs = cover(spec.model, spec.reference.as_dict(), fixed, domain, args.target)
+        rs = cover(spec.model, spec.reference.as_dict(), fixed, domain, args.target, map_=_engine(backend))
     except RegionsRefused as err:
         sys.stdout.write(f"NOT CERTIFIED: {err}\n")
         return 1
-    sweep_result, curve = _background(spec, axes, args.target)
+    sweep_result, curve = _background(spec, axes, args.target, backend)
     out.mkdir(exist_ok=True)
     path = save_regions(rs, out / "regions.json")
     plot_regions(rs, out / "regions.png", sweep=sweep_result, curve=curve)
@@ -111,43 +115,38 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _background(spec, axes, target):
-    """The certified rate at the grid points under the boxes: a heatmap (two gains) or a curve (one gain)."""
+def _engine(backend):
+    """``map_(fn, items)`` for :func:`~formation_verify.certification.regions.cover`: the builtin map when serial,
+    else the parallel engine's ``map_tasks`` with ``fn`` as the shared context."""
+    if backend.serial:
+        return map
+    from formation_verify.certification.regions import apply_task
+    from formation_verify.parallel import map_tasks
+
+    return lambda fn, items: map_tasks(apply_task, list(items), context=fn, backend=backend)
+
+
+def _background(spec, axes, target, backend):
+    """The certified rate at the grid points under the boxes: the sweep's heatmap (two gains, on the same
+    engine) or the rate curve (one gain)."""
     import numpy as np
     import sympy as sp
 
+    import formation_verify.certification.sweep as sweep_mod
     from formation_verify.certification.tuning import certified_rate
     from formation_verify.models import get_model
 
+    if len(axes) == 2:
+        (xn, (xlo, xhi, xnum)), (yn, (ylo, yhi, ynum)) = axes
+        x = (xn, sweep_mod.grid(xlo, xhi, xnum, "--x"))
+        y = (yn, sweep_mod.grid(ylo, yhi, ynum, "--y"))
+        return sweep_mod.sweep(spec, x, y, target=target, backend=backend, progress=False), None
     base = {g: spec.gains.of(g, 1) for g in get_model(spec.model).gains}
-    w0 = spec.reference.w0_expr
-
-    def rate(**point):
-        return certified_rate(spec.model, {**base, **{k: sp.Rational(str(round(float(v), 6))) for k, v in point.items()}},
-                              w0)
-
-    grids = [(name, np.linspace(float(lo), float(hi), n)) for name, (lo, hi, n) in axes]
-    if len(grids) == 1:
-        (name, xs), = grids
-        return None, (xs, [rate(**{name: x}) for x in xs])
-    (xn, xs), (yn, ys) = grids
-    rates = np.array([[rate(**{xn: x, yn: y}) for x in xs] for y in ys])
-    return _Heatmap(xn, yn, xs, ys, rates, float(target), spec.model), None
-
-
-class _Heatmap:
-    """What :func:`formation_verify.report.plots.plot_sweep` reads: the grid, its rates, target, best point."""
-
-    def __init__(self, xname, yname, xs, ys, rates, target, model):
-        self.xname, self.yname, self.xs, self.ys, self.rates, self.target, self.model = \
-            xname, yname, xs, ys, rates, target, model
-
-    @property
-    def best(self):
-        import numpy as np
-
-        iy, ix = np.unravel_index(int(np.argmax(self.rates)), self.rates.shape)
-        return float(self.xs[ix]), float(self.ys[iy]), float(self.rates[iy, ix])
+    (name, (lo, hi, n)), = axes
+    xs = np.linspace(float(lo), float(hi), n)
+    ys = [certified_rate(spec.model, {**base, name: sp.Rational(str(round(float(x), 6)))}, spec.reference.w0_expr)
+          for x in xs]
+    return None, (xs, ys)
 
 
 def is_regions_file(path: str) -> bool:
