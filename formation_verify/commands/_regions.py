@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     domain = {name: (lo, hi) for name, (lo, hi, _) in axes}
     fixed = {g: spec.gains.of(g, 1) for g in gains if g not in domain}
     try:
-        rs = cover(spec.model, spec.reference.as_dict(), fixed, domain, args.target, map_=_engine(backend))
+        rs = cover(spec.model, spec.reference.as_dict(), fixed, domain, args.target, map_=engine_map(backend))
     except RegionsRefused as err:
         sys.stdout.write(f"NOT CERTIFIED: {err}\n")
         return 1
@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _engine(backend):
+def engine_map(backend):
     """``map_(fn, items)`` for :func:`~formation_verify.certification.regions.cover`: the builtin map when serial,
     else the parallel engine's ``map_tasks`` with ``fn`` as the shared context."""
     if backend.serial:

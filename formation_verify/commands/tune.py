@@ -22,6 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limits", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
                         help="actuator limits overriding [limits], e.g. v_max=20,w_max=6 (kinematic) or "
                              "u1_max=50,u2_max=20 (dynamic)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="run the search's starts on a local Dask cluster of N worker processes")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run the search's starts on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
 
 
 def _limits(text: str | None) -> dict[str, str]:
@@ -51,6 +55,9 @@ def run(args: argparse.Namespace) -> int:
     check_output_path(args.out, "--out")  # before any computation
     cert_path = _cert_path(args.out, args.cert)
     check_output_path(cert_path, "--cert")
+    from formation_verify.parallel import Backend
+
+    backend = Backend(workers=args.workers, scheduler=args.scheduler)
     if args.model is None and args.config is None:
         args.model = "kinematic"
     (spec,) = specs_from_args(args, default_model="kinematic")
@@ -64,7 +71,9 @@ def run(args: argparse.Namespace) -> int:
     options_from_spec(merged)
     if args.objective == "ball" and not limits_from_spec(merged):
         raise SpecError("--objective", "objective ball needs actuator limits ([limits] or --limits)")
-    result = tune(spec, objective=args.objective, limits=overrides or None)
+    from formation_verify.commands._regions import engine_map
+
+    result = tune(spec, objective=args.objective, limits=overrides or None, map_=engine_map(backend))
     cert = result.certificate
     gains = ", ".join(f"{k} = {v}" for k, v in result.gains.items())
     if not cert.certified:
