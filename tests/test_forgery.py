@@ -50,9 +50,10 @@ def files():
     finally:
         routes.register(torus, before="pe-bound")
     assert {c.route for c in pe_bound.lyapunov.values()} >= {"pe-bound"}
-    # [certify] gain_tolerance (issue 13): two robots with different gains, so two boxes
+    # [certify] gain_tolerance and [limits] (issue 13): two robots with different gains, so two boxes
     tolerant = spec_from_dict({"model": "kinematic", "robots": 2, "gains": {"c1": [2, 3], "c2": 5},
-                               "reference": {"v0": "15", "w0": "3"}, "certify": {"gain_tolerance": "1/10"}})
+                               "reference": {"v0": "15", "w0": "3"}, "limits": {"v_max": 20, "w_max": 6},
+                               "certify": {"gain_tolerance": "1/10", "ball_radius": "1/1000"}})
     out = {"kinematic": certify(paper_spec("kinematic")), "dynamic": certify(paper_spec("dynamic")),
            "periodic": per, "pe-bound": pe_bound, "tolerance": certify(tolerant)}
     for name, c in out.items():
