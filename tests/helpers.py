@@ -98,3 +98,13 @@ def dask_cluster(n_workers: int, root, *, timeout: float = 120.0):
                 p.wait(timeout=15)
         import shutil
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def needs_compiler(test):
+    """Skip ``test`` (with the reason) where no C compiler is found (``$CC``, gcc or cc on PATH): it compiles C
+    itself (custom integrator coefficients, the build cache, the C export); simulations fall back without one."""
+    import pytest
+
+    from formation_verify.numeric.build import find_compiler
+    return pytest.mark.skipif(find_compiler() is None,
+                              reason="no C compiler ($CC, gcc or cc on PATH): this test compiles C")(test)
