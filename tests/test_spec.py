@@ -87,7 +87,7 @@ def test_numbers_accepted_as_reference(tmp_path):
 def test_optional_sections_are_kept(tmp_path):
     spec = load_spec(write(tmp_path, GOOD + "\n[simulation]\nt_final = 120\n[certify]\nmethod = 'lmi'\n"))
     assert spec.extra == {"simulation": {"t_final": 120}, "certify": {"method": "lmi"}}
-    assert set(OPTIONAL_SECTIONS) == {"simulation", "disturbance", "certify", "schedule"}
+    assert set(OPTIONAL_SECTIONS) == {"simulation", "disturbance", "certify", "schedule", "limits"}
 
 
 def test_dynamic_file_fills_mass_and_inertia(tmp_path):

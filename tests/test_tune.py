@@ -80,3 +80,25 @@ def test_bad_input_is_exit_2_before_any_work(tmp_path, capsys, monkeypatch, argv
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "error" in err
     assert not (tmp_path / "t.toml").exists()
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_written_config_reloads_to_the_same_set_up(tmp_path, model):
+    from formation_verify.spec import paper_spec, spec_from_dict
+    from formation_verify.spec_toml import spec_to_toml
+
+    base = paper_spec(model)
+    extra = {"certify": {"ball_radius": "1/1000", "gain_tolerance": 0.1},
+             "disturbance": {"seed": 3, "signals": [{"robot": 2, "channel": "v", "kind": "constant", "value": 0.5}]},
+             "limits": {"v_max": "20"} if model == "kinematic" else {"u1_max": 50}}
+    spec = spec_from_dict({"model": model, "robots": base.robots, "reference": base.reference.as_dict(),
+                           "gains": {k: [str(v) for v in base.gains[k]] for k in base.gains.names},
+                           "formation": {"leaders": list(base.formation.leaders),
+                                         "offsets": [[str(x) for x in row] for row in base.formation.offsets]},
+                           **extra})
+    path = tmp_path / "s.toml"
+    path.write_text(spec_to_toml(spec, "a header\nof two lines"))
+    back = load_spec(path)
+    assert (back.model, back.robots, back.reference, back.gains, back.formation) == \
+           (spec.model, spec.robots, spec.reference, spec.gains, spec.formation)
+    assert back.extra == spec.extra
