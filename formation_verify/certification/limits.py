@@ -125,9 +125,12 @@ def _key(u: Any) -> str:
 
 
 def limits_from_spec(spec: Spec, override: Mapping[str, Any] | None = None) -> dict[str, sp.Rational] | None:
-    """Validate ``[limits]`` (and command-line overrides): key -> positive exact bound; None when absent."""
+    """Validate ``[limits]`` (and command-line overrides): key -> positive exact bound; None when absent.
+
+    A value ``"none"`` (how a certificate states an unlimited input) is left out."""
     raw = dict(spec.extra.get("limits", {}))
     raw.update(override or {})
+    raw = {k: v for k, v in raw.items() if v != "none"}
     if not raw:
         return None
     keys = limit_keys(spec.model)
@@ -269,8 +272,9 @@ def limits_section(spec: Spec, lyapunov: Mapping[str, Any], per_robot: Sequence[
                    ball_radius: Any, limits: Mapping[str, Any]) -> dict:
     """The ``limits`` section of a certificate from its (checked) data: pipeline and ``check``.
 
-    ``largest_ball`` (exact text, or ``"none"``), ``holds_on_certified_ball`` and the per-robot
-    command bounds at ``min(largest_ball, ball_radius)`` (rationals rounded up to float text).
+    ``limits`` names every input of the model (``"none"`` for an unlimited one), ``largest_ball``
+    (exact text, or ``"none"``), ``holds_on_certified_ball`` and the per-robot command bounds at
+    ``min(largest_ball, ball_radius)`` (rationals rounded up to floats).
     """
     nominal = {r.robot: lyapunov[r.nominal] for r in per_robot}
     heading = {r.robot: lyapunov[r.heading] for r in per_robot}
@@ -281,7 +285,7 @@ def limits_section(spec: Spec, lyapunov: Mapping[str, Any], per_robot: Sequence[
     ball = parse_q(ball_radius)
     at = None if rho_star is None else min(rho_star, ball)
     bounds = {} if at is None else command_bounds(spec, nominal, heading, om, nu, bv0, at)
-    return {"limits": {k: sp.sstr(sp.Rational(str(v))) for k, v in limits.items()},
+    return {"limits": {k: sp.sstr(sp.Rational(str(limits[k]))) if k in limits else "none" for k in limit_keys(spec.model)},
             "largest_ball": "none" if rho_star is None else q_str(rho_star),
             "holds_on_certified_ball": rho_star is not None and rho_star >= ball,
             "bounds_ball": "none" if at is None else q_str(at),

@@ -175,7 +175,7 @@ def _with_limits(cert: Certificate, spec: Spec, limits: dict) -> Certificate:
 def limits_hypothesis(data: dict, ball_radius: str) -> Hypothesis:
     """The ``actuator-limits`` hypothesis (pipeline and ``check``)."""
     rho = data["largest_ball"]
-    lims = ", ".join(f"{k} = {v}" for k, v in data["limits"].items())
+    lims = ", ".join(f"{k} = {v}" for k, v in data["limits"].items() if v != "none")
     if data["holds_on_certified_ball"]:
         chk = Check(VERIFIED, f"{lims}: every command bounded within its limit along every trajectory from the ball "
                               f"{ball_radius} (largest ball found: {float(Fraction(rho)):.6g})")

@@ -38,7 +38,7 @@ from formation_verify.arith import parse_q
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, LyapunovCertificate,
                                                         field_of, useful_transient)
 from formation_verify.certification.family import family
-from formation_verify.certification.limits import limits_from_spec, limits_section
+from formation_verify.certification.limits import limit_keys, limits_from_spec, limits_section
 from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, limits_hypothesis,
                                                      lyapunov_hypothesis, pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
@@ -260,8 +260,8 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
         rec = rec.with_(tolerance=tol, hypotheses=tuple(rec.hypotheses) + (tolerance_hypothesis(tol, "recomputed"),))
     if cert.limits is not None:
         stated = cert.limits.get("limits") if hasattr(cert.limits, "get") else None
-        if not hasattr(stated, "items") or not stated:
-            raise _Rejected("limits.limits: expected a table of limits")
+        if not hasattr(stated, "items") or set(stated) != set(limit_keys(model)):
+            raise _Rejected(f"limits.limits: expected the keys {', '.join(limit_keys(model))}")
         try:
             limits = limits_from_spec(spec, {str(k): v for k, v in stated.items()})
         except SpecError as err:
