@@ -192,10 +192,14 @@ MIN_CERTIFY_FREQUENCY = 0.05
 MAX_CERTIFY_FREQUENCY = 1000.0
 
 # -- torus route (quasi-periodic w0 with two frequencies; issue 9) -------------------------------------
-#: Grids (N_s along the flow, N_phi across it) tried by the torus route, in order.
-TORUS_GRIDS = ((512, 96),)
+#: Grids (N_s along the flow, N_phi across it) tried by the torus route at each fraction, in order (the same
+#: number of cells: the flow direction limits the dynamic model, the phi direction does not; measured).
+TORUS_GRIDS = ((512, 96), (1024, 48))
+#: A finer grid is tried at a fraction only when the coarser grid's float flow margin is below this (and the
+#: jump passed): refining the flow direction divides a positive margin by about 4 (measured, dynamic (32)).
+TORUS_REFINE_BELOW = 0.01
 #: Fractions of the numeric Lyapunov-exponent estimate tried by the torus route, in order.
-TORUS_FRACTIONS = (0.88, 0.8, 0.6, 0.4, 0.3, 0.2)
+TORUS_FRACTIONS = (0.88, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2)
 #: Over-rates g tried by the torus proposal: P is generated for lam + g (estimate - lam).
 TORUS_OVERRATES = (0.5, 0.15)
 #: Share of the over-rate spent on the jump margin (weight exp(2 kappa s), kappa = share * (lam_gen - lam)).
@@ -220,3 +224,41 @@ MAX_LOCAL_WORKERS = 256
 SWEEP_MAX_AXIS_POINTS = 200
 #: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
 SWEEP_BATCH = 4
+
+# -- sampled-data certificate (certify --sample-time; issue 9 item 5) ------------------------------------
+#: Fractions of the numeric discrete rate -ln(rho(Phi))/H tried for the certified sampled rate, in order.
+SAMPLED_FRACTIONS = (0.995, 0.98, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2)
+#: Over-rate g: P solves the Stein equation for lam + g (estimate - lam), leaving an exact-check margin.
+SAMPLED_OVERRATE = 0.5
+#: Sub-intervals of [0, H] tried by the intersample check, in order (each an exact ball enclosure of Psi(s)).
+SAMPLED_PIECES = (16, 64)
+#: Relative widening of the numeric intersample factor gamma^2 before it is checked exactly.
+SAMPLED_GAMMA_MARGIN = (0.05, 0.3)
+#: Working precision [bits] of the ball-arithmetic matrix exponentials of the sampled check.
+SAMPLED_PRECISION = 192
+#: Decimal digits of a candidate sample time of the max_sample_time bisection (rounded down).
+SAMPLED_TIME_DIGITS = 6
+#: Bisection steps of max_sample_time (each candidate exactly checked).
+SAMPLED_BISECTION_STEPS = 12
+#: Growth factor of the numeric scan for the first sample time at which the linearized loop is unstable,
+#: and the longest sample time [s] scanned.
+SAMPLED_SCAN_FACTOR, SAMPLED_SCAN_MAX = 1.05, 100.0
+
+# -- converging route (w0 -> w_inf as t -> oo, e.g. 2 - exp(-t); issue 9) -------------------------------
+#: Join times T [s] tried by the converging route, in order (rational: the segment width T / N is exact).
+CONVERGING_JOINS = (2, 4, 8, 16, 32)
+#: The route accepts w0 when its enclosure on [CONVERGING_JOINS[-1], oo) is at most this wide [rad/s]
+#: (and less than half as wide as on [CONVERGING_JOINS[0], oo): a settling, not an oscillating, signal).
+CONVERGING_WIDTH = 0.05
+#: The first join time whose tail rate reaches this fraction of -alpha(A(w_inf)) is used.
+CONVERGING_TARGET = 0.99
+#: Segments per second of [0, T] tried by the converging route, in order.
+CONVERGING_STEPS = (64, 256)
+#: (g, q) tried by the converging proposal: P on [0, T] is generated for lam (1 + g) with residual q p_min(P_inf) I.
+CONVERGING_MARGINS = ((0.02, 1.0), (0.05, 1.0), (0.1, 4.0))
+
+# -- tightness labels (issue 9) ---------------------------------------------------------------------------
+#: A subsystem certificate whose rate is below this fraction of the numerical estimate of the true rate
+#: (spectral abscissa, Floquet multipliers, QR Lyapunov exponent, the limit's spectral abscissa) is
+#: labelled conservative in the text and in the JSON (``tightness``, informational).
+CONSERVATIVE_FRACTION = 0.5
