@@ -37,10 +37,10 @@ from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Cer
                                                         LyapunovCertificate, RobotEnvelope, SampledLoop,
                                                         useful_transient)
 from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
-from formation_verify.certification.falsify import necessity_demo
+from formation_verify.certification.falsify import falsification_search, necessity_demo
 from formation_verify.certification.family import family, rate_estimate
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
-from formation_verify.certification.robustness import disturbance_gains, ultimate_bound
+from formation_verify.certification.robustness import CHANNEL, RobustBound, ultimate_bounds
 from formation_verify.certification.sampled import sampled_loop, search_sampled, unsupported_reference
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.subsystem import Outcome, select_certificate
@@ -61,12 +61,19 @@ __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "sample_time_o
            "lyapunov_hypothesis", "robustness_bounds", "limits_hypothesis"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
-CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "sample_time", "gain_tolerance")
+CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "sample_time", "search",
+                "search_seed", "gain_tolerance")
 
 
 @dataclass(frozen=True)
 class CertifyOptions:
-    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), sample time H (or None)."""
+    """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), sample time H (or None),
+    search budget and seed.
+
+    ``search``: seconds of the falsification search run beside the certificate
+    (:func:`~formation_verify.certification.falsify.falsification_search`); None leaves it to the caller
+    (``certify --search``; the API: off).
+    """
 
     ball_radius: sp.Rational = sp.Integer(1)
     target_rate: sp.Rational = sp.Integer(0)
@@ -75,6 +82,8 @@ class CertifyOptions:
     gain_tolerance: sp.Rational = sp.Integer(0)
     limits: tuple = ()
     sample_time: sp.Rational | None = None
+    search: float | None = None
+    search_seed: int = 0
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -126,6 +135,13 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["disturbance_robot"] = r
     elif spec.robots < 2:
         opts["disturbance_robot"] = None
+    if "search" in raw:
+        opts["search"] = float(_number(raw["search"], "certify.search", positive=False))
+    if "search_seed" in raw:
+        r = raw["search_seed"]
+        if isinstance(r, bool) or not isinstance(r, int) or r < 0:
+            raise SpecError("certify.search_seed", f"expected a non-negative integer, got {r!r}")
+        opts["search_seed"] = r
     limits = limits_from_spec(spec)
     if limits:
         opts["limits"] = tuple(limits.items())
@@ -142,12 +158,14 @@ def _not_certified(spec: Spec, hyps: list, reason: str, **kw: Any) -> Certificat
 
 
 def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: bool | None = None,
-            pe_curve: bool = False) -> Certificate:
+            pe_curve: bool = False, search: float | None = None) -> Certificate:
     """Certify the closed loop of ``spec`` (see the module docstring); never raises for a failed hypothesis.
 
     ``necessity``: attach :func:`~formation_verify.certification.falsify.necessity_demo` (True: always;
     None: only when refusing because the reference is not PE; False: never).  ``pe_curve``:
-    attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.
+    attach the mu(T) curve (:func:`pe_curve_data`) as ``pe["curve"]``.  ``search``: seconds of
+    the falsification search beside a certified result (None: ``options.search``, else off),
+    attached as ``search`` (informational: its ``violations`` list any certified bound it broke).
     """
     budget = _work_budget(spec)
     opts = options or options_from_spec(spec)
@@ -158,6 +176,9 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         cert = _with_tolerance(cert, spec, opts.gain_tolerance)
     if cert.certified and opts.limits:
         cert = _with_limits(cert, spec, dict(opts.limits))
+    seconds = search if search is not None else (opts.search or 0.0)
+    if seconds > 0 and cert.certified:
+        cert = cert.with_(search=falsification_search(spec, cert, seconds, seed=opts.search_seed).to_json())
     pe = cert.hypothesis("pe-11")
     pe_refuted = pe is not None and pe.verdict == REFUTED
     if necessity or (necessity is None and pe_refuted):
@@ -406,15 +427,15 @@ def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
                                 f"k = {cert.overshoot:.4g}; exact re-check passed{note}"))
 
 
-def robustness_bounds(model: str, leaders: tuple[int, ...], nominal: dict, q: int | None,
-                      d: Any) -> dict[int, float]:
-    """Robot i -> ultimate bound of ``|x1_i|`` for ``|delta| <= d`` on robot q's velocity (pipeline and ``check``)."""
-    EF, EL = disturbance_gains(model)
-    out = {}
-    for i in sorted(nominal):
-        col = EF if i == q else (EL if q is not None and leaders[i - 1] == q else None)
-        out[i] = ultimate_bound(nominal[i], None if q is None else col, float(d))
-    return out
+def robustness_bounds(model: str, leaders: tuple[int, ...], nominal: dict, q: int | None, d: Any,
+                      w0: sp.Expr) -> dict[int, RobustBound]:
+    """Robot i -> ultimate bound of ``|x1_i|`` for ``|delta| <= d`` on robot q's velocity (pipeline and ``check``).
+
+    :func:`~formation_verify.certification.robustness.ultimate_bounds` (its soundness argument is
+    that module's docstring): the exact worst case of the linearized loop, bounded rigorously,
+    for constant ``w0``; from the nominal Lyapunov certificate otherwise.
+    """
+    return ultimate_bounds(model, leaders, nominal, q, d, w0)
 
 
 def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
@@ -483,7 +504,9 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
                             pre.om, pre.nu, pre.bv0, rho)
     # 8. robustness
     q = opts.disturbance_robot
-    ub = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound)
+    rb = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound,
+                           spec.reference.w0_expr)
+    ub = {i: b.bound for i, b in rb.items()}
     robots = []
     for e in env:
         i = e.robot
@@ -516,9 +539,12 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         hyps.append(_hyp("sampled-decay", SAMPLED_NAME, SAMPLED_EQ, chk))
         if certified and why is not None:
             certified, reason = False, why
-    robust = {"robot": q, "bound": float(opts.disturbance_bound),
+    robust = {"robot": q, "bound": float(opts.disturbance_bound), "channel": CHANNEL,
               "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
-              "note": "limsup of |x1_i| for |delta| <= bound on robot q's linear velocity; headings unaffected"}
+              "method": {str(i): b.method for i, b in rb.items()},
+              "note": "limsup of |x1_i| over every solution of the nonlinear loop (any initial error), and sup_t "
+                      "|x1_i(t)| from x1(0) = 0; impulse-l1: the exact worst case of the linearized loop, bounded "
+                      "above rigorously; lyapunov: from the nominal certificate; headings unaffected"}
     conservative = any(getattr(route_named(c.route), "conservative", False) for c in lyap.values())
     return Certificate(
         certified, model, n, spec.reference.as_dict(), reason, tuple(hyps), pre.pe, pre.bounds,
