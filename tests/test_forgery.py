@@ -406,6 +406,9 @@ def test_wrong_types_anywhere_never_crash(files):
         bad = copy.deepcopy(data)
         path = rng.choice(paths)
         new = rng.choice(junk)
+        old = _get(data, path)
+        if type(old) is type(new) and old == new:
+            continue  # the same value is no forgery (e.g. True put into pe.exact, which is True)
         _set(bad, path, new)
         got = outcome(json.loads(json.dumps(bad)))
         fld = field_of(path)
