@@ -89,6 +89,31 @@ EIGENVALUE_MARGIN = 1e-7
 RATE_DIGITS = 9
 #: Envelope rate lambda = min(l1, l2, LAMBDA_FRACTION max(l1, l2)) (exact rational, Theorem 6.1 made explicit).
 LAMBDA_FRACTION = (95, 100)
+#: Envelope comparison system (certification/envelope.py): time steps of the grid on [0, T_end] [1].
+ENVELOPE_STEPS = 256
+#: Envelope horizon T_end = ENVELOPE_HORIZON / min_i l2_i [1]: beyond it the upstream heading transients
+#: have decayed by e^-ENVELOPE_HORIZON and an analytic tail bound takes over.
+ENVELOPE_HORIZON = 12
+#: Candidate switch steps k0 (time k0 T_end / ENVELOPE_STEPS) from the non-expansive metric P0 to the
+#: nominal certificate's metric; every candidate is sound, the smallest K is kept.
+ENVELOPE_SWITCH_STEPS = (0, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96)
+#: Above this many robots the envelope uses the coarser grid and fewer switch candidates below (the cost
+#: is per robot; every choice is sound, only K grows a little).
+ENVELOPE_FULL_UP_TO = 60
+ENVELOPE_STEPS_LARGE = 64
+ENVELOPE_SWITCH_STEPS_LARGE = (0, 2, 8)
+#: Sub-intervals of each envelope step on which e^{F s} of a w-independent heading subsystem is enclosed [1].
+HEADING_SUBSTEPS = 8
+#: Certified separation (certification/separation.py): candidate radii rho (4/5)^k, k = 0..SEPARATION_RADII,
+#: searched for the largest collision-free ball (bisection; every stated radius is verified directly).
+SEPARATION_RADII = 48
+#: Largest number of robots for which the separation is computed (it bounds every pair: O(n^2) pairs, each
+#: summing tubes along the two paths); above it the certificate has no ``separation``.
+SEPARATION_MAX_ROBOTS = 60
+#: ``certify --separation-png``: simulations drawn (seeded, from the ball boundary) and seconds simulated after
+#: the last switch of the schedule.
+SEPARATION_PNG_RUNS = 4
+SEPARATION_PNG_AFTER = 10.0
 #: Relative slack when a saved certificate's float figures are compared with the recomputed ones.
 RECHECK_SLACK = 1e-12
 #: Robustness, method "impulse-l1" (constant w0; certification/robustness.py): the step D = 2^-p of the
@@ -240,22 +265,6 @@ TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
 #: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
 TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
 
-# -- parallel work (formation_verify.parallel: sweeps and Monte Carlo on dask.distributed; issue 10) ----
-#: Seconds to connect to a running scheduler (``--scheduler``) before giving up (exit 2).
-CONNECT_TIMEOUT = 10.0
-#: Seconds to wait for the first worker of a running scheduler before giving up (exit 2).
-WORKER_WAIT_TIMEOUT = 20.0
-#: Seconds a cluster may have no worker mid-run before the run fails instead of hanging.
-NO_WORKER_TIMEOUT = 60.0
-#: Seconds between checks of the cluster while waiting for results.
-POLL_INTERVAL = 1.0
-#: Most local worker processes ``--workers`` starts.
-MAX_LOCAL_WORKERS = 256
-#: Most grid points of one sweep axis (a 200 x 200 grid is 40 000 certifications).
-SWEEP_MAX_AXIS_POINTS = 200
-#: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
-SWEEP_BATCH = 4
-
 # -- sampled-data certificate (certify --sample-time; issue 9 item 5) ------------------------------------
 #: Fractions of the numeric discrete rate -ln(rho(Phi))/H tried for the certified sampled rate, in order.
 SAMPLED_FRACTIONS = (0.995, 0.98, 0.95, 0.9, 0.8, 0.6, 0.4, 0.2)
@@ -293,3 +302,19 @@ CONVERGING_MARGINS = ((0.02, 1.0), (0.05, 1.0), (0.1, 4.0))
 #: (spectral abscissa, Floquet multipliers, QR Lyapunov exponent, the limit's spectral abscissa) is
 #: labelled conservative in the text and in the JSON (``tightness``, informational).
 CONSERVATIVE_FRACTION = 0.5
+
+# -- parallel work (formation_verify.parallel: sweeps and Monte Carlo on dask.distributed; issue 10) ----
+#: Seconds to connect to a running scheduler (``--scheduler``) before giving up (exit 2).
+CONNECT_TIMEOUT = 10.0
+#: Seconds to wait for the first worker of a running scheduler before giving up (exit 2).
+WORKER_WAIT_TIMEOUT = 20.0
+#: Seconds a cluster may have no worker mid-run before the run fails instead of hanging.
+NO_WORKER_TIMEOUT = 60.0
+#: Seconds between checks of the cluster while waiting for results.
+POLL_INTERVAL = 1.0
+#: Most local worker processes ``--workers`` starts.
+MAX_LOCAL_WORKERS = 256
+#: Most grid points of one sweep axis (a 200 x 200 grid is 40 000 certifications).
+SWEEP_MAX_AXIS_POINTS = 200
+#: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
+SWEEP_BATCH = 4

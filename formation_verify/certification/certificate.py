@@ -65,6 +65,10 @@ class FrozenMap(Mapping):
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("FrozenMap is immutable")
 
+    def __reduce__(self) -> tuple:
+        """Pickle as its pairs (a parallel sweep ships certificates between processes)."""
+        return (FrozenMap, (self._items,))
+
     def __getitem__(self, key: Any) -> Any:
         return self._index[key]
 
@@ -483,6 +487,8 @@ class Certificate:
     necessity: Mapping[str, Any] | None = None
     tolerance: Mapping[str, Any] | None = None
     limits: Mapping[str, Any] | None = None
+    separation: Mapping[str, Any] | None = None
+    schedule: tuple = ()
     sampled: SampledLoop | None = None
     tightness: Mapping[str, Any] | None = None
     search: Mapping[str, Any] | None = None
@@ -490,9 +496,9 @@ class Certificate:
 
     def __post_init__(self) -> None:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
-                     "margins", "composition", "gains"):
+                     "margins", "composition", "gains", "schedule"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        for name in ("necessity", "tightness", "search", "tolerance", "limits"):
+        for name in ("necessity", "tightness", "search", "separation", "tolerance", "limits"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, freeze(getattr(self, name)))
 
@@ -551,10 +557,10 @@ class Certificate:
         try:
             _typed(data.get("certified"), (bool,), "certified")
             for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
-                      "tightness", "tolerance", "limits"):
+                      "separation", "tightness", "tolerance", "limits"):
                 if k in data:
                     _typed(data[k], (dict,), k)
-            for k in ("hypotheses", "per_robot"):
+            for k in ("hypotheses", "per_robot", "schedule"):
                 if k in data:
                     _typed(data[k], (list,), k)
             for k in ("nominal_rate", "heading_rate", "closed_loop_rate", "log10_overshoot"):
@@ -696,6 +702,13 @@ SCHEMA: dict[str, Field] = {
     "limits.limits.*": _IN, "limits.largest_ball": _RE_LO, "limits.holds_on_certified_ball": _RE,
     "limits.bounds_ball": _RE, "limits.bounds.*.*": _RE_UP,
     "limits.search": _INFO, "limits.search.*": _INFO, "limits.search.*.*": _INFO,
+    # the offset schedule (13): the formation's offsets from t0, then every switch (input) ...
+    "schedule.*.start": _IN, "schedule.*.offsets.*.*": _IN,
+    # ... and the certified separation over it (certification/separation.py), recomputed
+    "separation.phases.*.start": _RE, "separation.phases.*.offsets.*.*": _RE,
+    "separation.phases.*.ball_radius": _RE_UP, "separation.phases.*.min_distance": _RE_LO,
+    "separation.phases.*.closest_pair.*": _RE, "separation.collision_free": _RE,
+    "separation.collision_free_radius": _RE_LO, "separation.first_phase_radius": _RE_LO, "separation.note": _INFO,
     # the sampled-data section (certify --sample-time): H is an input, the certificates are checked exactly
     # (certification/sampled.py), the rates and max_sample_time recomputed from them
     "sampled.sample_time": _IN, "sampled.rate": _RE_LO, "sampled.nominal_rate": _RE_LO,
@@ -717,9 +730,19 @@ def field_of(path: tuple) -> Field | None:
     """The :class:`Field` of a leaf path (a tuple of keys and list indices), or None if undeclared.
 
     The most specific pattern wins (fewest ``*``); a pattern whose field is informational
-    also covers everything below it.
+    also covers everything below it.  A key that is no literal component of any pattern (a
+    robot number, a list index, a certificate id) can only be matched by ``*``, so it is looked
+    up as ``*``: the answer is the same, and the lookups of a 10 000-robot file are a few dozen
+    distinct ones instead of one scan of the schema per leaf.
     """
-    return _field_of(tuple(str(p) for p in path))
+    literals = _schema_literals()
+    return _field_of(tuple(p if p in literals else "*" for p in map(str, path)))
+
+
+@lru_cache(maxsize=1)
+def _schema_literals() -> frozenset[str]:
+    """Every non-``*`` component of a :data:`SCHEMA` pattern."""
+    return frozenset(c for pattern in SCHEMA for c in pattern.split(".") if c != "*")
 
 
 @lru_cache(maxsize=1 << 16)

@@ -15,7 +15,8 @@
    (:func:`~formation_verify.certification.subsystem.select_certificate`: the routes propose,
    :func:`~formation_verify.certification.routes.check_lyapunov` decides);
 7. ``cascade-envelope``: :func:`~formation_verify.certification.envelope.compose_envelopes`;
-   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set.
+   robustness (:mod:`formation_verify.certification.robustness`); ``target-rate`` when a target is set;
+   the certified separation over the offset schedule (:mod:`formation_verify.certification.separation`).
 
 Route for the dynamic model: the paper's V (33) and Theorem 2.1 are not used (the proofs
 show (33) fails unless C3 = I and no P with PB = C gives A^T P + P A < 0); the nominal
@@ -32,17 +33,20 @@ from typing import Any, Mapping
 import flint
 import sympy as sp
 
+from formation_verify import scenarios
 from formation_verify.arith import q_str, rational_upper
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, Hypothesis,
                                                         LyapunovCertificate, RobotEnvelope, SampledLoop,
                                                         useful_transient)
-from formation_verify.certification.envelope import compose_envelopes, interconnection_structure
+from formation_verify.certification.envelope import (compose_envelopes, heading_outputs, interconnection_structure,
+                                                     velocity_gradient)
 from formation_verify.certification.falsify import falsification_search, necessity_demo
 from formation_verify.certification.family import family, rate_estimate
 from formation_verify.certification.reference import mu_curve, pe_constants, period_of, sup_bound
 from formation_verify.certification.robustness import CHANNEL, RobustBound, ultimate_bounds
 from formation_verify.certification.sampled import sampled_loop, search_sampled, unsupported_reference
 from formation_verify.certification.routes import route_named
+from formation_verify.certification.separation import Phase, separation
 from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.certification.limits import limits_from_spec, limits_section, search_violation
 from formation_verify.certification.tolerance import certify_tolerance, tolerance_hypothesis
@@ -56,7 +60,7 @@ from formation_verify.models import get_model
 from formation_verify.spec import Spec
 from formation_verify.symbolic.symbols import PAIR
 
-__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "sample_time_option", "certify",
+__all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "schedule_phases", "sample_time_option", "certify",
            "pe_curve_data", "assemble", "tightness",
            "lyapunov_hypothesis", "robustness_bounds", "limits_hypothesis"]
 
@@ -68,11 +72,13 @@ CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_
 @dataclass(frozen=True)
 class CertifyOptions:
     """``[certify]`` settings: ball radius rho, target rate, disturbance (robot, bound), sample time H (or None),
-    search budget and seed.
+    search budget and seed; the offset schedule.
 
     ``search``: seconds of the falsification search run beside the certificate
     (:func:`~formation_verify.certification.falsify.falsification_search`); None leaves it to the caller
     (``certify --search``; the API: off).
+    ``phases``: the phases of the offset schedule (:class:`~formation_verify.certification.separation.Phase`,
+    the first one the formation's offsets) for the certified separation; empty: no separation.
     """
 
     ball_radius: sp.Rational = sp.Integer(1)
@@ -84,6 +90,7 @@ class CertifyOptions:
     sample_time: sp.Rational | None = None
     search: float | None = None
     search_seed: int = 0
+    phases: tuple = ()
 
 
 def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
@@ -145,7 +152,22 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
     limits = limits_from_spec(spec)
     if limits:
         opts["limits"] = tuple(limits.items())
+    opts["phases"] = schedule_phases(spec)
     return CertifyOptions(**opts)
+
+
+def schedule_phases(spec: Spec) -> tuple[Phase, ...]:
+    """The offset schedule as phases: the formation's offsets (13) from t0, then every switch of the scenario.
+
+    The scenario is the paper's (triangle -> line at 70 s) for the paper set-up, else the spec's
+    ``[schedule]`` (:func:`formation_verify.scenarios.scenario_from_spec`); switch offsets given as
+    floats are taken as the exact rationals they are.
+    """
+    sc = scenarios.paper(spec.model) if spec.source == "paper" else scenarios.scenario_from_spec(spec)
+    out = [Phase(sp.Integer(0), tuple(tuple(sp.sympify(v) for v in row) for row in spec.formation.offsets))]
+    for sw in sc.switches:
+        out.append(Phase(sp.Rational(sw.time), tuple(tuple(sp.Rational(v) for v in row) for row in sw.offsets)))
+    return tuple(out)
 
 
 def _hyp(hid: str, name: str, eq: str, chk: Check) -> Hypothesis:
@@ -343,6 +365,8 @@ class _Premises:
     nu: dict
     bv0: Any
     failure: Certificate | None = None
+    outputs: dict | None = None
+    ygrad: dict | None = None
 
 
 def _premises(spec: Spec) -> _Premises:
@@ -358,8 +382,11 @@ def _premises(spec: Spec) -> _Premises:
 
     # 1. gains (and physical parameters such as m, j): exact rationals, positive
     names = tuple(declared.gains) + tuple(declared.parameters)
+    # each distinct value is classified once (a 10 000-robot chain has a handful of distinct gains)
+    rational = _memo(lambda v: bool(sp.sympify(v).is_Rational))
+    positive = _memo(lambda v: bool(sp.sympify(v).is_positive))
     irrational = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
-                  if not sp.sympify(g.of(name, i)).is_Rational]
+                  if not rational(g.of(name, i))]
     if irrational:
         name, i, v = irrational[0]
         chk = Check(INCONCLUSIVE, f"gain {name} of robot {i} is {v}, not an exact rational (certificates hold "
@@ -367,7 +394,7 @@ def _premises(spec: Spec) -> _Premises:
         hyps.append(_hyp("gains-positive", "gains positive", prop, chk))
         return fail(f"gain not an exact rational: gains.{name}[{i - 1}] = {v}")
     bad = [(name, i, g.of(name, i)) for name in names for i in range(1, n + 1)
-           if not sp.sympify(g.of(name, i)).is_positive]
+           if not positive(g.of(name, i))]
     if bad:
         name, i, v = bad[0]
         chk = Check(REFUTED, f"gain {name} of robot {i} is {v} <= 0 ({prop} needs positive gains)")
@@ -408,12 +435,53 @@ def _premises(spec: Spec) -> _Premises:
                      f"{declared.equations.get('nominal', '(nominal)')}, (38)", chk))
     if not chk.holds:
         return fail("interconnection structure", pe=pe_json, bounds=bounds)
-    om, nu = {}, {}
+    om, nu, outputs, ygrad = {}, {}, {}, {}
+    hout, vgrad = heading_outputs(model), velocity_gradient(model)
+    gain_symbols = tuple(PAIR.gains[k] for k in declared.gains)
+
+    def exact_rows(rows, sub) -> tuple | None:
+        vals = [sp.sympify(x).xreplace(sub) for x in rows]
+        return tuple(sp.sstr(x) for x in vals) if all(x.is_Rational for x in vals) else None
+
+    # once per distinct gain set (a 10 000-robot chain has two or three): bounds (38), heading outputs,
+    # velocity-error gradient
+    @_memo
+    def per_gains(gains: tuple) -> tuple:
+        sub = dict(zip(gain_symbols, gains))
+        o, v = tuple(rational_upper(e.xreplace(sub)) for e in (om_expr, nu_expr))
+        return (o, v, None if hout is None else exact_rows(hout[0], sub),
+                None if vgrad is None else exact_rows(vgrad, sub))
+
     for i in range(1, n + 1):
-        sub = {PAIR.gains[k]: g.of(k, i) for k in declared.gains}
-        om[i] = rational_upper(om_expr.xreplace(sub))
-        nu[i] = rational_upper(nu_expr.xreplace(sub))
-    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]))
+        om[i], nu[i], gw, nv = per_gains(tuple(g.of(k, i) for k in declared.gains))
+        if gw is not None:
+            outputs[i] = (gw, hout[1])
+        if nv is not None:
+            ygrad[i] = nv
+    return _Premises(tuple(hyps), bounds, pe_json, om, nu, rational_upper(parts["v0"][1]), outputs=outputs,
+                     ygrad=ygrad)
+
+
+def _ranges(robots: list[int]) -> str:
+    """Ascending robot numbers as runs, ``"1, 3-5, 9"`` (a 10 000-robot chain: ``"2-10000"``, not 50 kB)."""
+    runs: list[list[int]] = []
+    for r in robots:
+        if runs and r == runs[-1][1] + 1:
+            runs[-1][1] = r
+        else:
+            runs.append([r, r])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def _memo(fn: Any) -> Any:
+    """``fn`` memoized on its (hashable, exact) argument: one evaluation per distinct gain value or gain set."""
+    seen: dict = {}
+
+    def call(arg: Any) -> Any:
+        if arg not in seen:
+            seen[arg] = fn(arg)
+        return seen[arg]
+    return call
 
 
 def lyapunov_hypothesis(cid: str, cert: LyapunovCertificate) -> Hypothesis:
@@ -456,11 +524,22 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
     lyap: dict[str, LyapunovCertificate] = {}
     ids: dict[tuple, str] = {}
     per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
+    # robots with the same exact gains have the same families, hence the same certificates: each
+    # distinct gain set is derived and decided once (equal gains, equal A(w), equal w0)
+    keys_of: dict[tuple, dict[str, tuple]] = {}
+    count: dict[str, int] = {}
     for i in range(1, n + 1):
-        gi = {name: g.of(name, i) for name in declared.gains}
+        raw = tuple(g.of(name, i) for name in declared.gains)
+        if raw in keys_of:
+            for subsystem, k in keys_of[raw].items():
+                per_id[subsystem][i] = ids[k]
+            continue
+        keys_of[raw] = {}
+        gi = dict(zip(declared.gains, raw))
         for subsystem in ("nominal", "heading"):
             fam = family(model, subsystem, gi)
             k = (subsystem, tuple(sorted(fam.gains.items())))
+            keys_of[raw][subsystem] = k
             if k not in ids:
                 sel = select_certificate(model, subsystem, gi, w0)
                 if sel.certificate is None:
@@ -469,7 +548,8 @@ def _certify(spec: Spec, options: CertifyOptions | None = None) -> Certificate:
                     lead = "no certificate" if sel.outcome is Outcome.REFUSED else "solver could not certify"
                     return _not_certified(spec, hyps, f"{lead} {fam.equation} for robot {i}: {sel.reason}",
                                           pe=pre.pe, bounds=pre.bounds)
-                ids[k] = f"{subsystem}-{len([x for x in ids if x[0] == subsystem]) + 1}"
+                count[subsystem] = count.get(subsystem, 0) + 1
+                ids[k] = f"{subsystem}-{count[subsystem]}"
                 cert = sel.certificate
                 if not fam.depends_on_w and cert.w0 != sp.sstr(w0):
                     # selection shares w-independent certificates between references: state this file's w0
@@ -501,7 +581,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     # 7. envelope
     rho = q_str(flint.fmpq(int(opts.ball_radius.p), int(opts.ball_radius.q)))
     env = compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
-                            pre.om, pre.nu, pre.bv0, rho)
+                            pre.om, pre.nu, pre.bv0, rho, pre.outputs, pre.ygrad)
     # 8. robustness
     q = opts.disturbance_robot
     rb = robustness_bounds(model, spec.formation.leaders, per["nominal"], q, opts.disturbance_bound,
@@ -523,7 +603,7 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
     margins = {"target_rate": target, "rate_margin": cl - target}
     kpart = (f"max K = {worst.overshoot:.4g}" if worst is not None else
              f"{NO_USEFUL_TRANSIENT} (K > {TRANSIENT_K_MAX:g}) for robot(s) "
-             + ", ".join(str(r.robot) for r in robots if r.overshoot is None))
+             + _ranges([r.robot for r in robots if r.overshoot is None]))
     hyps.append(_hyp("cascade-envelope", "cascade envelope", "Theorem 6.1", Check(
         VERIFIED if finite else INCONCLUSIVE,
         f"|e_i(t)| <= K_i e^(-lambda_i (t-t0)) |e_i(t0)| for max_j |e_j(t0)| <= {opts.ball_radius}; "
@@ -539,6 +619,13 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         hyps.append(_hyp("sampled-decay", SAMPLED_NAME, SAMPLED_EQ, chk))
         if certified and why is not None:
             certified, reason = False, why
+    sep = None
+    if opts.phases and all(math.isfinite(e.overshoot) and math.isfinite(e.x1_sup) for e in env):
+        def envelope_on(radius: str) -> tuple:
+            return compose_envelopes(spec.formation.leaders, spec.formation.order, per["nominal"], per["heading"],
+                                     pre.om, pre.nu, pre.bv0, radius, pre.outputs, pre.ygrad)
+        found = separation(model, spec.formation.leaders, opts.phases, rho, envelope_on)
+        sep = None if found is None else found.to_json()
     robust = {"robot": q, "bound": float(opts.disturbance_bound), "channel": CHANNEL,
               "ultimate_bounds": {str(r.robot): r.ultimate_bound for r in robots},
               "method": {str(i): b.method for i, b in rb.items()},
@@ -555,7 +642,11 @@ def assemble(spec: Spec, opts: CertifyOptions, pre: _Premises, hyps: tuple, lyap
         per_robot=tuple(robots), lyapunov=lyap, robustness=robust, margins=margins, conservative=conservative,
         composition={"bv0": q_str(pre.bv0), "om": {str(i): q_str(v) for i, v in pre.om.items()},
                      "nu": {str(i): q_str(v) for i, v in pre.nu.items()}, "leaders": list(spec.formation.leaders)},
-        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, sampled=sampled)
+        gains={name: [sp.sstr(v) for v in g[name]] for name in g.names}, sampled=sampled, separation=sep,
+        # the schedule is stated with the separation it is the input of (none: nothing depends on it)
+        schedule=() if sep is None else tuple(
+            {"start": sp.sstr(ph.start), "offsets": [[sp.sstr(sp.sympify(v)) for v in row] for row in ph.offsets]}
+            for ph in opts.phases))
 
 
 #: Display name and equations of the sampled-data hypothesis (id ``sampled-decay``).

@@ -43,11 +43,12 @@ from formation_verify.certification.pipeline import (CertifyOptions, _premises, 
                                                      lyapunov_hypothesis, pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
 from formation_verify.certification.tolerance import recompute_tolerance, tolerance_hypothesis
+from formation_verify.certification.separation import Phase
 from formation_verify.certification.sampled import check_sampled, sampled_loop, unsupported_reference
 from formation_verify.claims import REFUTED, Check
 from formation_verify.defaults import RECHECK_SLACK
 from formation_verify.errors import SpecError
-from formation_verify.expr import parse_expression
+from formation_verify.expr import parse_constant, parse_expression
 from formation_verify.models import get_model, model_names
 from formation_verify.spec import spec_from_dict
 
@@ -146,6 +147,7 @@ def _setup(cert: Certificate):
     names = tuple(declared.gains) + tuple(declared.parameters)
     if set(cert.gains) != set(names):
         raise _Rejected(f"gains: expected the keys {', '.join(names)}, got {', '.join(map(str, cert.gains))}")
+    exact: set[str] = set()  # gain texts already read as exact rationals (a chain repeats a few values)
     for k in names:
         row = cert.gains[k]
         if not isinstance(row, tuple) or len(row) != n:
@@ -153,10 +155,13 @@ def _setup(cert: Certificate):
         for i, v in enumerate(row):
             if not isinstance(v, str):
                 raise _Rejected(f"gains.{k}[{i}]: expected rational text, got {v!r:.40}")
+            if v in exact:
+                continue
             try:
                 parse_q(v)
             except (ValueError, ZeroDivisionError):
                 raise _Rejected(f"gains.{k}[{i}] = {v!r:.40} is not an exact rational") from None
+            exact.add(v)
     robots = [r.robot for r in cert.per_robot]
     if robots != list(range(1, n + 1)):
         raise _Rejected(f"per_robot: expected the robots 1..{n} once each, in order, got {robots[:12]}")
@@ -190,11 +195,33 @@ def _setup(cert: Certificate):
         if Hq <= 0:
             raise _Rejected(f"sampled.sample_time = {cert.sampled.sample_time} is not positive")
         H = sp.Rational(int(Hq.p), int(Hq.q))
-    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), sample_time=H,
+    phases = _phases(cert.schedule, n)
+    opts = CertifyOptions(ball_radius=sp.Rational(int(rho.p), int(rho.q)), sample_time=H, phases=phases,
                           target_rate=sp.Rational(_number(mg.get("target_rate"), "margins.target_rate")),
                           disturbance_robot=q,
                           disturbance_bound=sp.Rational(_number(rb.get("bound"), "robustness.bound")))
     return spec, opts
+
+
+def _phases(phases: Any, n: int) -> tuple[Phase, ...]:
+    """The offset schedule stated in the file (input), validated; () without one."""
+    if not isinstance(phases, tuple):
+        raise _Rejected("schedule: expected a list")
+    out: list[Phase] = []
+    for k, ph in enumerate(phases):
+        where = f"schedule[{k}]"
+        if not hasattr(ph, "get") or not isinstance(ph.get("start"), str) or not isinstance(ph.get("offsets"), tuple):
+            raise _Rejected(f"{where}: expected start (text) and offsets (rows)")
+        start = parse_constant(ph["start"], key=f"{where}.start")
+        rows = ph["offsets"]
+        if len(rows) != n or any(not isinstance(r, tuple) or len(r) != 3 or not all(isinstance(v, str) for v in r)
+                                 for r in rows):
+            raise _Rejected(f"{where}.offsets: expected {n} rows of 3 exact texts")
+        offs = tuple(tuple(parse_constant(v, key=f"{where}.offsets") for v in r) for r in rows)
+        if (k == 0 and start != 0) or (k > 0 and not bool(start > out[-1].start)):
+            raise _Rejected(f"{where}.start: phases start at 0 and at increasing times")
+        out.append(Phase(start, offs))
+    return tuple(out)
 
 
 def _recheck(cert: Certificate, msgs: list[str]) -> None:
@@ -207,14 +234,22 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
     declared = get_model(model)
     lyap: dict[str, LyapunovCertificate] = {}
     per_id: dict[str, dict[int, str]] = {"nominal": {}, "heading": {}}
+    # (subsystem, certificate id, exact gains) already shown to belong together: every test below
+    # depends only on these (and on the file's model and w0), so a robot whose triple was checked
+    # for an earlier robot passes the same tests; each robot's own triple is still formed and checked
+    belongs: set[tuple] = set()
     for r in cert.per_robot:
         i = r.robot
-        gi = {k: spec.gains.of(k, i) for k in declared.gains}
+        raw = tuple(spec.gains.of(k, i) for k in declared.gains)
+        gi = dict(zip(declared.gains, raw))
         for subsystem in ("nominal", "heading"):
             cid = r[subsystem]
             lc = cert.lyapunov.get(cid)
             if lc is None:
                 raise _Rejected(f"robot {i}: {subsystem} certificate {cid!r:.40} is not in the file")
+            if (subsystem, cid, raw) in belongs:
+                per_id[subsystem][i] = cid
+                continue
             where = f"robot {i}: {subsystem} certificate {cid}"
             if lc.subsystem != subsystem:
                 raise _Rejected(f"{where} is a certificate of the {lc.subsystem!r:.20} subsystem")
@@ -249,6 +284,7 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
                 if not chk.holds:
                     raise _Rejected(f"{cid}: {chk.evidence}")
                 lyap[cid] = lc
+            belongs.add((subsystem, cid, raw))
             per_id[subsystem][i] = cid
     unused = [k for k in cert.lyapunov if k not in lyap]
     if unused:
