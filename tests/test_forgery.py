@@ -410,11 +410,7 @@ def test_wrong_types_anywhere_never_crash(files):
         new = rng.choice(junk)
         old = _get(data, path)
         if type(old) is type(new) and old == new:
-<<<<<<< HEAD
-            continue  # the same value is no forgery (e.g. True put into pe.exact, which is True)
-=======
             continue  # not a change (e.g. True put where True already was)
->>>>>>> main
         _set(bad, path, new)
         got = outcome(json.loads(json.dumps(bad)))
         fld = field_of(path)
