@@ -174,6 +174,35 @@ SEARCH_SAMPLE_SHARE = 0.3
 #: ... and the frequency grid [rad/s] of the sinusoidal and square-wave disturbances (beside the reference's).
 SEARCH_FREQUENCIES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
 
+# -- certify: regions, gain tolerances, actuator limits, tuning (issue 13) --
+#: Deepest halving of the branch and bound of region certificates over one gain (a box is at least 2**-depth
+#: of the domain) ...
+REGION_MAX_DEPTH = 8
+#: ... and the halvings added per further gain (two gains: 12 in all, 6 per axis).
+REGION_DEPTH_PER_AXIS = 4
+#: Bisection steps on the rate of a box's common P when the rate just below the vertices' spectral bound fails.
+REGION_BISECTION_STEPS = 6
+#: A box whose sampled pointwise rates are all below this fraction of the target is dropped (search only) ...
+REGION_DROP_FRACTION = 0.9
+#: ... once it has been halved at least this many times per gain (large boxes are sampled too sparsely).
+REGION_DROP_DEPTH = 3
+#: Range [m, rad] of the bisection on log rho for the largest ball on which the actuator limits hold.
+LIMITS_BALL_RANGE = (1e-9, 1e3)
+#: Bisection steps on log rho of the largest ball (30 steps: relative resolution about 3e-8 over that range).
+LIMITS_BISECTION_STEPS = 30
+#: Random initial errors (on the sphere max_j |e_j(0)| = rho) simulated by the search for a limit violation.
+LIMITS_SEARCH_SAMPLES = 8
+#: Horizon [s] and output step [s] of each simulation of the limit-violation search.
+LIMITS_SEARCH_T_END, LIMITS_SEARCH_DT = 5.0, 0.02
+#: Significant digits of the tuned gains written to the config (exact rationals).
+TUNE_DIGITS = 4
+#: Range of every tuned gain [1] (the search stays inside it).
+TUNE_GAIN_RANGE = (1e-2, 1e3)
+#: Objective evaluations per start of the tuning search (an eighth of it when every evaluation certifies).
+TUNE_MAX_EVALUATIONS = 400
+#: Extra starts of the tuning search: the configured gains scaled by these factors.
+TUNE_STARTS = (0.5, 2.0)
+
 # -- certify: honest verdicts (issue 8) --
 #: Largest transient constant K reported as a certified transient bound [1] (|e_i(t)| <= K e^{-lambda t}
 #: |e_i(t0)|). A larger K (or one that overflows a float) says nothing a reviewer can use -- on a

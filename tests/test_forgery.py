@@ -52,8 +52,12 @@ def files():
     one = _kin(robots=1)
     sampled = certify(one, replace(options_from_spec(one), sample_time=sp.Rational(1, 10)))
     assert sampled.sampled is not None and sampled.sampled.certificates
+    # [certify] gain_tolerance and [limits] (issue 13): two robots with different gains, so two boxes
+    tolerant = spec_from_dict({"model": "kinematic", "robots": 2, "gains": {"c1": [2, 3], "c2": 5},
+                               "reference": {"v0": "15", "w0": "3"}, "limits": {"v_max": 20, "w_max": 6},
+                               "certify": {"gain_tolerance": "1/10", "ball_radius": "1/1000"}})
     out = {"kinematic": certify(paper_spec("kinematic")), "dynamic": certify(paper_spec("dynamic")),
-           "periodic": per, "pe-bound": pe_bound, "sampled": sampled}
+           "periodic": per, "pe-bound": pe_bound, "sampled": sampled, "tolerance": certify(tolerant)}
     for name, c in out.items():
         assert c.certified, (name, c.reason)
     return {name: json.loads(json.dumps(c.to_json())) for name, c in out.items()}
@@ -306,7 +310,7 @@ def _must_reject(fld, label):
     return True
 
 
-@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic", "pe-bound", "sampled"])
+@pytest.mark.parametrize("name", ["kinematic", "dynamic", "periodic", "pe-bound", "sampled", "tolerance"])
 def test_every_field_perturbed(files, name):
     data = files[name]
     undeclared, accepted = [], []

@@ -72,6 +72,10 @@ class FrozenMap(Mapping):
     def __getitem__(self, key: Any) -> Any:
         return self._index[key]
 
+    def __reduce__(self) -> tuple:
+        """Pickle by its items (records travel to parallel workers and back)."""
+        return (FrozenMap, (self._items,))
+
     def __iter__(self) -> Iterator:
         return (k for k, _ in self._items)
 
@@ -363,6 +367,8 @@ HYPOTHESIS_IDS: dict[str, str] = {
     "heading-lyapunov": r"heading subsystem( heading-\d+)? exponentially stable",
     "cascade-envelope": r"cascade envelope",
     "target-rate": r"rate >= target",
+    "gain-tolerance": r"gain tolerance",
+    "actuator-limits": r"actuator limits",
     "sampled-decay": r"sampled-data loop exponentially stable",
 }
 
@@ -479,6 +485,8 @@ class Certificate:
     gains: Mapping[str, tuple[str, ...]] = field(default_factory=FrozenMap)
     conservative: bool = False
     necessity: Mapping[str, Any] | None = None
+    tolerance: Mapping[str, Any] | None = None
+    limits: Mapping[str, Any] | None = None
     separation: Mapping[str, Any] | None = None
     schedule: tuple = ()
     sampled: SampledLoop | None = None
@@ -490,7 +498,7 @@ class Certificate:
         for name in ("reference", "hypotheses", "pe", "bounds", "per_robot", "lyapunov", "robustness",
                      "margins", "composition", "gains", "schedule"):
             object.__setattr__(self, name, freeze(getattr(self, name)))
-        for name in ("necessity", "tightness", "search", "separation"):
+        for name in ("necessity", "tightness", "search", "separation", "tolerance", "limits"):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, freeze(getattr(self, name)))
 
@@ -549,7 +557,7 @@ class Certificate:
         try:
             _typed(data.get("certified"), (bool,), "certified")
             for k in ("lyapunov", "pe", "bounds", "reference", "robustness", "margins", "composition", "gains",
-                      "separation", "tightness"):
+                      "separation", "tightness", "tolerance", "limits"):
                 if k in data:
                     _typed(data[k], (dict,), k)
             for k in ("hypotheses", "per_robot", "schedule"):
@@ -682,6 +690,18 @@ SCHEMA: dict[str, Field] = {
     "composition.leaders.*": _IN,
     "gains.*.*": _IN, "conservative": _RE,
     "necessity": _INFO, "necessity.*": _INFO, "necessity.*.*": _INFO,
+    # [certify] gain_tolerance (issue 13): region certificates of the boxes around each robot's gains
+    "tolerance.gain_tolerance": _IN_LO, "tolerance.closed_loop_rate": _RE_LO, "tolerance.per_robot.*": _ST,
+    "tolerance.boxes.*.gains.*.*": _RE, "tolerance.boxes.*.rate": _RE_LO,
+    **{f"tolerance.boxes.*.{s}.subsystem": _CHK for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.rate": Field("checked", "<=") for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.pmin": Field("checked", "<=") for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.pmax": Field("checked", ">=") for s in ("nominal", "heading")},
+    **{f"tolerance.boxes.*.{s}.P.*.*": _CHK for s in ("nominal", "heading")},
+    # [limits] (issue 13): command bounds through the envelope; the simulation search is informational
+    "limits.limits.*": _IN, "limits.largest_ball": _RE_LO, "limits.holds_on_certified_ball": _RE,
+    "limits.bounds_ball": _RE, "limits.bounds.*.*": _RE_UP,
+    "limits.search": _INFO, "limits.search.*": _INFO, "limits.search.*.*": _INFO,
     # the offset schedule (13): the formation's offsets from t0, then every switch (input) ...
     "schedule.*.start": _IN, "schedule.*.offsets.*.*": _IN,
     # ... and the certified separation over it (certification/separation.py), recomputed

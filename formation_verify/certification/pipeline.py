@@ -48,6 +48,8 @@ from formation_verify.certification.sampled import sampled_loop, search_sampled,
 from formation_verify.certification.routes import route_named
 from formation_verify.certification.separation import Phase, separation
 from formation_verify.certification.subsystem import Outcome, select_certificate
+from formation_verify.certification.limits import limits_from_spec, limits_section, search_violation
+from formation_verify.certification.tolerance import certify_tolerance, tolerance_hypothesis
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
 from formation_verify.defaults import (CONSERVATIVE_FRACTION, MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE,
                                        MIN_CERTIFY_FREQUENCY, SAMPLED_SCAN_MAX, TRANSIENT_K_MAX)
@@ -60,11 +62,11 @@ from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "schedule_phases", "sample_time_option", "certify",
            "pe_curve_data", "assemble", "tightness",
-           "lyapunov_hypothesis", "robustness_bounds"]
+           "lyapunov_hypothesis", "robustness_bounds", "limits_hypothesis"]
 
 #: Keys accepted in the optional ``[certify]`` section of a spec.
 CERTIFY_KEYS = ("ball_radius", "target_rate", "disturbance_robot", "disturbance_bound", "sample_time", "search",
-                "search_seed")
+                "search_seed", "gain_tolerance")
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,8 @@ class CertifyOptions:
     target_rate: sp.Rational = sp.Integer(0)
     disturbance_robot: int | None = 2
     disturbance_bound: sp.Rational = sp.Rational(1, 2)
+    gain_tolerance: sp.Rational = sp.Integer(0)
+    limits: tuple = ()
     sample_time: sp.Rational | None = None
     search: float | None = None
     search_seed: int = 0
@@ -124,6 +128,11 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         opts["target_rate"] = _number(raw["target_rate"], "certify.target_rate", positive=False)
     if "disturbance_bound" in raw:
         opts["disturbance_bound"] = _number(raw["disturbance_bound"], "certify.disturbance_bound", positive=False)
+    if "gain_tolerance" in raw:
+        tau = _number(raw["gain_tolerance"], "certify.gain_tolerance", positive=True)
+        if tau >= 1:
+            raise SpecError("certify.gain_tolerance", f"expected a relative tolerance in (0, 1), got {raw['gain_tolerance']!r}")
+        opts["gain_tolerance"] = tau
     if "sample_time" in raw:
         opts["sample_time"] = sample_time_option(raw["sample_time"], "certify.sample_time")
     if "disturbance_robot" in raw:
@@ -140,6 +149,9 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
         if isinstance(r, bool) or not isinstance(r, int) or r < 0:
             raise SpecError("certify.search_seed", f"expected a non-negative integer, got {r!r}")
         opts["search_seed"] = r
+    limits = limits_from_spec(spec)
+    if limits:
+        opts["limits"] = tuple(limits.items())
     opts["phases"] = schedule_phases(spec)
     return CertifyOptions(**opts)
 
@@ -182,6 +194,10 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
     cert = _certify(spec, opts) if budget is None else budget
     if cert.lyapunov:
         cert = cert.with_(tightness=tightness(cert.lyapunov))
+    if cert.certified and opts.gain_tolerance > 0:
+        cert = _with_tolerance(cert, spec, opts.gain_tolerance)
+    if cert.certified and opts.limits:
+        cert = _with_limits(cert, spec, dict(opts.limits))
     seconds = search if search is not None else (opts.search or 0.0)
     if seconds > 0 and cert.certified:
         cert = cert.with_(search=falsification_search(spec, cert, seconds, seed=opts.search_seed).to_json())
@@ -193,6 +209,44 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
         cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
     return cert
+
+
+def _with_tolerance(cert: Certificate, spec: Spec, tau: sp.Rational) -> Certificate:
+    """Attach the gain-tolerance section (:mod:`~formation_verify.certification.tolerance`), or refuse."""
+    data, why = certify_tolerance(spec, tau)
+    hyps = tuple(cert.hypotheses) + (tolerance_hypothesis(data, why),)
+    if data is None:
+        return cert.with_(certified=False, reason=f"gain tolerance +-{float(tau):.4g} not certified: {why}",
+                          hypotheses=hyps)
+    return cert.with_(hypotheses=hyps, tolerance=data)
+
+
+def _with_limits(cert: Certificate, spec: Spec, limits: dict) -> Certificate:
+    """Attach the actuator-limits section (:mod:`~formation_verify.certification.limits`) and its search."""
+    data = limits_section(spec, cert.lyapunov, cert.per_robot, cert.composition, cert.ball_radius, limits)
+    if data["largest_ball"] != "none":
+        data["search"] = search_violation(spec, limits, float(Fraction(data["largest_ball"])))
+    hyp = limits_hypothesis(data, cert.ball_radius)
+    cert = cert.with_(hypotheses=tuple(cert.hypotheses) + (hyp,), limits=data)
+    if not data["holds_on_certified_ball"]:
+        return cert.with_(certified=False, reason=hyp.evidence)
+    return cert
+
+
+def limits_hypothesis(data: dict, ball_radius: str) -> Hypothesis:
+    """The ``actuator-limits`` hypothesis (pipeline and ``check``)."""
+    rho = data["largest_ball"]
+    lims = ", ".join(f"{k} = {v}" for k, v in data["limits"].items() if v != "none")
+    if data["holds_on_certified_ball"]:
+        chk = Check(VERIFIED, f"{lims}: every command bounded within its limit along every trajectory from the ball "
+                              f"{ball_radius} (largest ball found: {float(Fraction(rho)):.6g})")
+    elif rho == "none":
+        chk = Check(REFUTED, f"actuator limits {lims}: no ball found on which the certified command bounds stay "
+                             "within the limits")
+    else:
+        chk = Check(REFUTED, f"actuator limits {lims} certified only on the ball max_j |e_j(t0)| <= "
+                             f"{float(Fraction(rho)):.6g}, smaller than ball_radius = {ball_radius}")
+    return _hyp("actuator-limits", "actuator limits", "(15)/(26), [limits]", chk)
 
 
 def tightness(lyap: Mapping[str, LyapunovCertificate]) -> dict[str, Any]:

@@ -38,9 +38,11 @@ from formation_verify.arith import parse_q, q_str
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, Certificate, LyapunovCertificate,
                                                         SampledCertificate, field_of, useful_transient)
 from formation_verify.certification.family import family
-from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, lyapunov_hypothesis,
-                                                     pe_curve_data)
+from formation_verify.certification.limits import limit_keys, limits_from_spec, limits_section
+from formation_verify.certification.pipeline import (CertifyOptions, _premises, assemble, limits_hypothesis,
+                                                     lyapunov_hypothesis, pe_curve_data)
 from formation_verify.certification.routes import check_lyapunov, route_named
+from formation_verify.certification.tolerance import recompute_tolerance, tolerance_hypothesis
 from formation_verify.certification.separation import Phase
 from formation_verify.certification.sampled import check_sampled, sampled_loop, unsupported_reference
 from formation_verify.claims import REFUTED, Check
@@ -297,6 +299,24 @@ def _recheck(cert: Certificate, msgs: list[str]) -> None:
         rec = rec.with_(pe={**dict(rec.pe), "curve": curve, "curve_note": note})
     if cert.necessity is not None:
         rec = rec.with_(necessity=cert.necessity)
+    if cert.tolerance is not None:
+        try:
+            tol = recompute_tolerance(spec, cert.tolerance)
+        except (ValueError, KeyError, TypeError) as err:
+            raise _Rejected(f"tolerance: {err}") from None
+        rec = rec.with_(tolerance=tol, hypotheses=tuple(rec.hypotheses) + (tolerance_hypothesis(tol, "recomputed"),))
+    if cert.limits is not None:
+        stated = cert.limits.get("limits") if hasattr(cert.limits, "get") else None
+        if not hasattr(stated, "items") or set(stated) != set(limit_keys(model)):
+            raise _Rejected(f"limits.limits: expected the keys {', '.join(limit_keys(model))}")
+        try:
+            limits = limits_from_spec(spec, {str(k): v for k, v in stated.items()})
+        except SpecError as err:
+            raise _Rejected(f"limits: {err}") from None
+        lim = limits_section(spec, rec.lyapunov, rec.per_robot, rec.composition, rec.ball_radius, limits)
+        if "search" in cert.limits:
+            lim["search"] = cert.limits["search"]
+        rec = rec.with_(limits=lim, hypotheses=tuple(rec.hypotheses) + (limits_hypothesis(lim, rec.ball_radius),))
     _compare(cert.to_json(), rec.to_json(), ())
     stated_k = [("overshoot", cert.overshoot)] + [(f"per_robot[{r.robot - 1}].overshoot", r.overshoot)
                                                   for r in cert.per_robot]

@@ -15,6 +15,7 @@ import io
 import json
 import sys
 
+from formation_verify.commands import _regions
 from formation_verify.commands._common import add_config_arguments, check_output_path, specs_from_args
 from formation_verify.errors import SpecError
 
@@ -61,6 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="run on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar (none is shown when not a terminal)")
+    _regions.add_arguments(parser)
 
 
 def _axis(text: str | None, default: str, key: str) -> tuple[str, tuple]:
@@ -88,6 +90,8 @@ def _csv(rows: list[dict]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.regions:
+        return _regions.run(args)
     import formation_verify.certification.sweep as sweep_mod
     from formation_verify.commands.simulate import atomic_output_dir
     from formation_verify.files import write_text_atomic
