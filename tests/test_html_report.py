@@ -1,4 +1,5 @@
 """``certify --report FILE.html``: one self-contained page, the certificate's numbers, escaping, a real render."""
+import html
 import re
 import shutil
 import subprocess
@@ -72,7 +73,7 @@ def test_one_file_with_both_models_and_the_certificate_numbers(report):
         for h in c.hypotheses:
             assert f">{h.verdict}</span>" in text
         assert f"|delta| &lt;= {c.robustness['bound']} on robot {c.robustness['robot']}" in text
-        assert c.verdict()["transient"] in text
+        assert html.escape(c.verdict()["transient"], quote=True) in text
     assert text.count("data:image/png;base64,") == 4  # mu(T) and envelope, per model
     js = d / "cert.json"
     assert f"formation-verify certify --json {js}\nformation-verify check {js}" in text

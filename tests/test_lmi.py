@@ -64,8 +64,11 @@ def test_heading_rates(model, gains):
 
 
 def test_polytopic_route_sound():
+    from formation_verify.certification import routes
+
     w0 = parse_expression("3 + exp(-t)", key="w0")  # in [3, 4], not periodic: route (b)
-    cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5}, w0)
+    with routes.without("converging"):  # route (f) takes a settling reference when it is registered
+        cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5}, w0)
     assert cert is not None and cert.route == "polytopic", why
     for w in (3.0, 3.5, 4.0):  # every constant signal in [3, 4] is admissible
         assert cert.rate_float <= -np.max(np.linalg.eigvals(kin(5)(w)).real)

@@ -191,6 +191,10 @@ def _sum_abs_upper(P: np.ndarray, mid: np.ndarray, rad: np.ndarray) -> np.ndarra
     return np.nextafter(np.nextafter(total * grow, np.inf), np.inf)
 
 
+class NoImpulseBound(ArithmeticError):
+    """The float stage of :func:`impulse_l1` cannot bound the sums (overflow): use the Lyapunov bound."""
+
+
 @lru_cache(maxsize=64)
 def impulse_l1(A: tuple[tuple, ...], E: tuple, kappa: str, rate: str) -> tuple[float, float, int]:
     """A rigorous upper bound of ``J = sup_{|u|=1} int_0^oo |u^T e^{A s} E| ds`` (module docstring).
@@ -245,6 +249,10 @@ def _impulse_l1(A: tuple[tuple, ...], E: tuple, kappa: str, rate: str) -> tuple[
     r2 = np.sum(P * P, axis=1)  # exact: at most m terms of a few bits each
     j = int(np.argmax(sums / np.sqrt(r2)))
     cands = np.flatnonzero(sums / np.sqrt(r2) >= (sums / np.sqrt(r2))[j] * (1 - 1e-6))
+    if cands.size == 0 or not np.all(np.isfinite(sums)):
+        # overflowed float sums (e.g. c2 = 1/1000: a very slow, very long impulse response): no bound here;
+        # the caller falls back to the Lyapunov-certificate bound, which is sound for every reference
+        raise NoImpulseBound("impulse-response sums are not finite in floats")
     best = max(_upper(flint.arb(flint.fmpq(*Fraction(float(sums[k])).as_integer_ratio()))
                       / flint.arb(flint.fmpq(*Fraction(float(r2[k])).as_integer_ratio())).sqrt()) for k in cands)
     best = flint.arb(flint.fmpq(*Fraction(best).as_integer_ratio()))
@@ -285,11 +293,16 @@ def ultimate_bounds(model: str, leaders: Sequence[int], nominal: Mapping[int, Ly
             out[i] = RobustBound(i, UNAFFECTED, 0.0)
             continue
         cert = nominal[i]
+        J = None
         if not w0.has(t):
             fam = family(model, "nominal", dict(cert.gains))
             A = fam.A0 + w0 * fam.A1
-            J, _, _ = impulse_l1(tuple(tuple(A[r, c] for c in range(A.shape[1])) for r in range(A.shape[0])),
-                                 tuple(E), _ratio(cert.pmax, cert.pmin), cert.rate)
+            try:
+                J, _, _ = impulse_l1(tuple(tuple(A[r, c] for c in range(A.shape[1])) for r in range(A.shape[0])),
+                                     tuple(E), _ratio(cert.pmax, cert.pmin), cert.rate)
+            except NoImpulseBound:
+                J = None
+        if J is not None:
             bound = flint.arb(flint.fmpq(*Fraction(J).as_integer_ratio())) * arb_of(flint.fmpq(int(d.p), int(d.q)))
             out[i] = RobustBound(i, IMPULSE_L1, _upper(bound))
         else:
