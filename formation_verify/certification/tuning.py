@@ -128,7 +128,9 @@ class _Objective:
 
     def _ball(self, gains: Mapping[str, Any]) -> float:
         spec = with_gains(self.spec, gains)
-        cert = certify(spec, CertifyOptions(**{**_opts_dict(options_from_spec(spec)), "limits": ()}))
+        # no separation radius search per candidate (phases=()): the ball only needs the envelope, and the
+        # search recomputes it several times (measured 1.08 s -> 0.19 s a certify on the paper set-up)
+        cert = certify(spec, CertifyOptions(**{**_opts_dict(options_from_spec(spec)), "limits": (), "phases": ()}))
         if not cert.certified:
             return 0.0
         data = limits_section(spec, cert.lyapunov, cert.per_robot, cert.composition, cert.ball_radius,
