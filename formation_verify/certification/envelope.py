@@ -342,12 +342,49 @@ class _Run:
     switch: int
 
 
-def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, hth: list, upstream: list, up_tail: flint.arb,
-         bv0: flint.arb, rho: flint.arb, lam: flint.arb, l1: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb,
-         ny: tuple, P: tuple, P0: tuple | None, dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
+@dataclass(frozen=True)
+class _Steps:
+    """Robot i's per-step data shared by every switch candidate of :func:`_run` (internal).
+
+    ``ea[k] = e^{a_k h}`` and ``g[k] = int_0^h e^{a_k u} du`` with ``a_k = m d_k - l1`` (the P
+    metric's growth on step k), ``bP[k]``/``b0[k]`` the input term ``sqrt(mmax) (bv0 + up_k) hth_k``
+    in the P / P0 metric, ``wexp[k] = e^{lam s_{k+1}}``.  Computed once per robot: they do not
+    depend on the switch step, and the exponentials are most of the cost at 10^4 robots.
+    """
+
+    ea: list
+    g: list
+    bP: list
+    b0: list | None
+    wexp: list
+
+
+def _steps(*, N: int, h: flint.arb, d: list, hth: list, upstream: list, bv0: flint.arb, l1: flint.arb,
+           m: flint.arb, P: tuple, P0: tuple | None, wexp: list) -> _Steps:
+    """The switch-independent per-step balls of :func:`_run` (same operations, same order)."""
+    ea, g = [], []
+    sP = P[1].sqrt()
+    s0 = None if P0 is None else P0[1].sqrt()
+    bP, b0 = [], None if P0 is None else []
+    for k in range(N):
+        a = m * d[k] - l1
+        e = (a * h).exp()
+        ea.append(e)
+        # int_0^h e^{a u} du = (e^{a h} - 1)/a; when the ball a may contain 0, h e^{|a| h} is above it
+        g.append((e - 1) / a if (a > 0 or a < 0) else h * (abs(a) * h).exp())
+        u = bv0 + upstream[k]
+        bP.append(sP * u * hth[k])
+        if b0 is not None:
+            b0.append(s0 * u * hth[k])
+    return _Steps(ea, g, bP, b0, wexp)
+
+
+def _run(k0: int, *, N: int, h: flint.arb, st: _Steps, up_tail: flint.arb, bv0: flint.arb, rho: flint.arb,
+         lam: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb, ny: tuple, P: tuple, P0: tuple | None,
+         dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
     """The comparison bound of the module docstring with the switch at step ``k0`` (P0 metric before it).
 
-    ``ny = (ny_P, ny_P0)``: ``|y_i| <= ny |z|_M`` in the metric in use.
+    ``ny = (ny_P, ny_P0)``: ``|y_i| <= ny |z|_M`` in the metric in use; ``st``: :func:`_steps`.
     """
     pmin, pmax = P
     in0 = P0 is not None and k0 > 0
@@ -356,27 +393,23 @@ def _run(k0: int, *, N: int, h: flint.arb, s_arb: list, d: list, hth: list, upst
     smin = mmin.sqrt()
     Ka, Kb, M = al / smin, flint.arb(0), rho * al / smin
     ysup = []
-    zero = flint.arb(0)
+    ea, g, bP, b0, wexp = st.ea, st.g, st.bP, st.b0, st.wexp
     for k in range(N):
         if in0 and k >= k0:
             f = (pmax / P0[0]).sqrt()
             al, be, in0 = al * f, be * f, False
             mmin, mmax = P
             smin = mmin.sqrt()
-        a = zero if in0 else m * d[k] - l1
-        b = mmax.sqrt() * (bv0 + upstream[k]) * hth[k]
         if in0:
-            al1, be1 = al, be + b * h
+            # the P0 metric is non-expansive for the nominal part: a = 0 on these steps
+            al1, be1 = al, be + b0[k] * h
         else:
-            ea = (a * h).exp()
-            # int_0^h e^{a u} du = (e^{a h} - 1)/a; when the ball a may contain 0, h e^{|a| h} is above it
-            g = (ea - 1) / a if (a > 0 or a < 0) else h * (abs(a) * h).exp()
-            al1, be1 = ea * al, ea * be + b * g
-        amax, bmax = _max(al, al1), _max(be, be1)
-        w = (lam * s_arb[k + 1]).exp() / smin
-        Ka, Kb = _max(Ka, w * amax), _max(Kb, w * bmax)
+            al1, be1 = ea[k] * al, ea[k] * be + bP[k] * g[k]
+        amax, bmax = al.max(al1), be.max(be1)  # _max, inlined: this loop runs 10^6 times at 10^4 robots
+        w = wexp[k] / smin
+        Ka, Kb = Ka.max(w * amax), Kb.max(w * bmax)
         norm = (amax * amax + bmax * bmax).sqrt()
-        M = _max(M, rho * norm / smin)
+        M = M.max(rho * norm / smin)
         ysup.append((ny[1] if in0 else ny[0]) * rho * norm)
         al, be = al1, be1
     if in0:
@@ -444,6 +477,7 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
     h = flint.arb(Tq / N)
     s_arb = [flint.arb(Tq * k / N) for k in range(N + 1)]
     decay: dict = {}
+    growth: dict = {}  # lam -> [e^{lam s_{k+1}}]: shared by robots with equal rates
 
     def eL(l2q: flint.fmpq) -> list:
         if l2q not in decay:
@@ -487,9 +521,12 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
             ny_P = ny_P if dn is None else min(ny_P, dn, key=_up)
             if P0 is not None:
                 ny_0 = min(ny_0, _dual_norm((tuple(tuple(q_str(x) for x in r) for r in p0[0]),), ygrad[i]), key=_up)
-        common = dict(N=N, h=h, s_arb=s_arb, d=d[i], hth=hth, upstream=ysum[L], up_tail=ytail[L], bv0=bv0_a,
-                      rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m, ny=(ny_P, ny_0), P=P, P0=P0, dint=dint[i],
-                      gap=gap, T=T)
+        if lamq not in growth:
+            growth[lamq] = [(lam * s_arb[k + 1]).exp() for k in range(N)]
+        st = _steps(N=N, h=h, d=d[i], hth=hth, upstream=ysum[L], bv0=bv0_a, l1=l1, m=m, P=P, P0=P0,
+                    wexp=growth[lamq])
+        common = dict(N=N, h=h, st=st, up_tail=ytail[L], bv0=bv0_a, rho=rho_a, lam=lam, l2=l2, k2=k2, m=m,
+                      ny=(ny_P, ny_0), P=P, P0=P0, dint=dint[i], gap=gap, T=T)
         runs = [_run(k0, **common) for k0 in (tuple(k for k in switches if k < N) + (N,) if P0 is not None else (0,))]
         best = min(runs, key=lambda r: _up(r.K))
         # every run bounds the same trajectories: the pointwise least bound is a bound (sup over steps)
