@@ -50,6 +50,7 @@ __all__ = [
     "load_spec",
     "paper_spec",
     "chain_spec",
+    "number_option",
 ]
 
 #: Model of a config that names none: the kinematic loop (1) + (15).
@@ -149,6 +150,35 @@ def _exact_gain(value: Any, key: str) -> sympy.Expr:
         raise SpecError(key, f"expected an exact rational number (an integer, a decimal or a fraction such as "
                              f"\"3/2\"), got {_got(value) if not isinstance(value, sympy.Basic) else value}")
     return number
+
+
+def number_option(value: Any, key: str, *, positive: bool, state_range: bool = False) -> sympy.Rational:
+    """An optional section's number (``[certify]``, ``[limits]``, their command-line overrides), read exactly.
+
+    ``value`` must be an ``int``, ``float`` or ``str`` (not a ``bool``) that reads as a rational,
+    positive (``positive``) or non-negative, at most ``MAX_MAGNITUDE``; otherwise ``SpecError(key)``.
+    The messages name what failed (``expected a number``, ``expected a positive number``, ``... exceeds``);
+    with ``state_range`` every message states the whole accepted range instead
+    (``expected a positive number[ at most ...], got ...``, the ``[limits]`` wording).
+    """
+    kind = "positive" if positive else "non-negative"
+    wanted = f"a {kind} number" if state_range else "a number"
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise SpecError(key, f"expected {wanted}, got {value!r}")
+    try:
+        q = sympy.Rational(str(value))
+    except (TypeError, ValueError):
+        raise SpecError(key, f"expected {wanted}, got {value!r}") from None
+    below = q <= 0 if positive else q < 0
+    if state_range:
+        if below or q > MAX_MAGNITUDE:
+            raise SpecError(key, f"expected a {kind} number at most {MAX_MAGNITUDE:g}, got {value!r}")
+        return q
+    if below:
+        raise SpecError(key, f"expected a {kind} number, got {value!r}")
+    if q > MAX_MAGNITUDE:
+        raise SpecError(key, f"{value!r} exceeds {MAX_MAGNITUDE:g}")
+    return q
 
 
 def _check_limits(data: Any, source: str) -> None:

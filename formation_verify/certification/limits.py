@@ -44,12 +44,12 @@ from formation_verify.certification.envelope import compose_envelopes
 from formation_verify.certification.falsify import error_size, simulate_errors
 from formation_verify.certification.reference import sup_bound
 from formation_verify.defaults import (LIMITS_BALL_RANGE, LIMITS_BISECTION_STEPS, LIMITS_SEARCH_DT, LIMITS_SEARCH_SAMPLES,
-                                       LIMITS_SEARCH_T_END, MAX_MAGNITUDE)
+                                       LIMITS_SEARCH_T_END)
 from formation_verify.errors import SpecError
 from formation_verify.expr import T
 from formation_verify.models import get_model
 from formation_verify.models.base import unicycle
-from formation_verify.spec import Spec
+from formation_verify.spec import Spec, number_option
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CommandLaw", "command_laws", "limit_keys", "limits_from_spec", "command_bounds", "largest_ball",
@@ -139,15 +139,7 @@ def limits_from_spec(spec: Spec, override: Mapping[str, Any] | None = None) -> d
         where = f"limits.{key}"
         if key not in keys:
             raise SpecError(where, f"unknown key; the {spec.model} model has the inputs {', '.join(keys)}")
-        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-            raise SpecError(where, f"expected a positive number, got {value!r}")
-        try:
-            q = sp.Rational(str(value))
-        except (TypeError, ValueError):
-            raise SpecError(where, f"expected a positive number, got {value!r}") from None
-        if not 0 < q <= MAX_MAGNITUDE:
-            raise SpecError(where, f"expected a positive number at most {MAX_MAGNITUDE:g}, got {value!r}")
-        out[key] = q
+        out[key] = number_option(value, where, positive=True, state_range=True)
     try:
         command_laws(spec.model)
     except ValueError as err:

@@ -51,13 +51,13 @@ from formation_verify.certification.subsystem import Outcome, select_certificate
 from formation_verify.certification.limits import limits_from_spec, limits_section, search_violation
 from formation_verify.certification.tolerance import certify_tolerance, tolerance_hypothesis
 from formation_verify.claims import INCONCLUSIVE, REFUTED, VERIFIED, Check
-from formation_verify.defaults import (CONSERVATIVE_FRACTION, MAX_CERTIFY_FREQUENCY, MAX_MAGNITUDE,
-                                       MIN_CERTIFY_FREQUENCY, SAMPLED_SCAN_MAX, TRANSIENT_K_MAX)
+from formation_verify.defaults import (CONSERVATIVE_FRACTION, MAX_CERTIFY_FREQUENCY, MIN_CERTIFY_FREQUENCY,
+                                       SAMPLED_SCAN_MAX, TRANSIENT_K_MAX)
 from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.expr import parse_expression
 from formation_verify.models import get_model
-from formation_verify.spec import Spec
+from formation_verify.spec import Spec, number_option
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "schedule_phases", "sample_time_option", "certify",
@@ -93,23 +93,9 @@ class CertifyOptions:
     phases: tuple = ()
 
 
-def _number(value: Any, key: str, *, positive: bool) -> sp.Rational:
-    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-        raise SpecError(key, f"expected a number, got {value!r}")
-    try:
-        q = sp.Rational(str(value))
-    except (TypeError, ValueError):
-        raise SpecError(key, f"expected a number, got {value!r}") from None
-    if (positive and q <= 0) or q < 0:
-        raise SpecError(key, f"expected a {'positive' if positive else 'non-negative'} number, got {value!r}")
-    if q > MAX_MAGNITUDE:
-        raise SpecError(key, f"{value!r} exceeds {MAX_MAGNITUDE:g}")
-    return q
-
-
 def sample_time_option(value: Any, key: str) -> sp.Rational:
     """A sample time H [s]: a positive number up to ``SAMPLED_SCAN_MAX``, read exactly (``SpecError(key)`` otherwise)."""
-    H = _number(value, key, positive=True)
+    H = number_option(value, key, positive=True)
     if H > SAMPLED_SCAN_MAX:
         raise SpecError(key, f"{value!r} exceeds {SAMPLED_SCAN_MAX:g} s")
     return H
@@ -123,13 +109,13 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
             raise SpecError(f"certify.{key}", f"unknown key; expected one of {', '.join(CERTIFY_KEYS)}")
     opts = {}
     if "ball_radius" in raw:
-        opts["ball_radius"] = _number(raw["ball_radius"], "certify.ball_radius", positive=True)
+        opts["ball_radius"] = number_option(raw["ball_radius"], "certify.ball_radius", positive=True)
     if "target_rate" in raw:
-        opts["target_rate"] = _number(raw["target_rate"], "certify.target_rate", positive=False)
+        opts["target_rate"] = number_option(raw["target_rate"], "certify.target_rate", positive=False)
     if "disturbance_bound" in raw:
-        opts["disturbance_bound"] = _number(raw["disturbance_bound"], "certify.disturbance_bound", positive=False)
+        opts["disturbance_bound"] = number_option(raw["disturbance_bound"], "certify.disturbance_bound", positive=False)
     if "gain_tolerance" in raw:
-        tau = _number(raw["gain_tolerance"], "certify.gain_tolerance", positive=True)
+        tau = number_option(raw["gain_tolerance"], "certify.gain_tolerance", positive=True)
         if tau >= 1:
             raise SpecError("certify.gain_tolerance", f"expected a relative tolerance in (0, 1), got {raw['gain_tolerance']!r}")
         opts["gain_tolerance"] = tau
@@ -143,7 +129,7 @@ def options_from_spec(spec: Spec) -> CertifyOptions:
     elif spec.robots < 2:
         opts["disturbance_robot"] = None
     if "search" in raw:
-        opts["search"] = float(_number(raw["search"], "certify.search", positive=False))
+        opts["search"] = float(number_option(raw["search"], "certify.search", positive=False))
     if "search_seed" in raw:
         r = raw["search_seed"]
         if isinstance(r, bool) or not isinstance(r, int) or r < 0:
