@@ -25,9 +25,10 @@ from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family
 from formation_verify.claims import REFUTED, VERIFIED, Check
 from formation_verify.defaults import EIGENVALUE_MARGIN, RATE_DIGITS
+from formation_verify.expr import parse_constant, parse_expression
 
 __all__ = ["Acceptance", "Proposal", "Route", "fail", "ok", "matrix_text", "round_nodes", "check_nodes",
-           "constant_vertex_lmis"]
+           "check_timed_nodes", "node_terms", "constant_vertex_lmis"]
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,40 @@ def check_single_node(cert: LyapunovCertificate, fam, name: str) -> tuple[flint.
     if len(nodes) != 1:
         return lam, None, fail(f"route {name} has exactly one P")
     return lam, nodes[0], None
+
+
+def check_timed_nodes(cert: LyapunovCertificate, fam: Family,
+                      missing_period: str) -> tuple[flint.fmpq, list, sp.Expr | None, sp.Expr | None, Check | None]:
+    """Exact: the opening of the routes with a time-varying ``P(t)`` (periodic, converging).
+
+    The rate, the nodes (:func:`check_nodes`), ``w_0`` and the stored period (the converging
+    route's join time), both read by the whitelist parser.  Returns ``(rate, nodes, w0, period, None)``,
+    or the refuted check last: that of :func:`check_nodes`, or ``fail(missing_period)`` when no period is stored.
+    """
+    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
+    nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
+    if bad is not None:
+        return lam, nodes, None, None, bad
+    # the certificate is user input: its expressions go through the whitelist parser, never sympify
+    w0 = parse_expression(str(cert.w0), key="certificate.w0")
+    if cert.period is None:
+        return lam, nodes, w0, None, fail(missing_period)
+    period = parse_constant(str(cert.period), key="certificate.period")
+    return lam, nodes, w0, period, None
+
+
+def node_terms(A0: list, A1: list, nodes: Sequence[list], lam: flint.fmpq) -> list[tuple[list, list]]:
+    """Exact ``B(P) = A0^T P + P A0 + 2 lambda P`` and ``C(P) = A1^T P + P A1`` for every node P.
+
+    ``A(w)^T P + P A(w) + 2 lambda P = B(P) + w C(P)``: computed once per node, reused by the
+    vertex LMIs of the segments next to it.
+    """
+    BC = []
+    for P in nodes:
+        B = qlin((1, qmul(qT(A0), P)), (1, qmul(P, A0)), (2 * lam, P))
+        C = qlin((1, qmul(qT(A1), P)), (1, qmul(P, A1)))
+        BC.append((B, C))
+    return BC
 
 
 def constant_vertex_lmis(A0: list, A1: list, P: list, lam: flint.fmpq, ws: Sequence[flint.fmpq]) -> Check | None:

@@ -49,17 +49,18 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from formation_verify.arith import grid_down, grid_up, parse_q, principal_minors_nonneg, q_str, qlin, qmat, qmul, qneg, qT
+from formation_verify.arith import grid_down, grid_up, parse_q, principal_minors_nonneg, q_str, qlin, qmat, qneg
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family, spectral_rate
 from formation_verify.certification.reference import settling_limit, tail_enclosure
 from formation_verify.certification.routes._sdp import DecayProblem, maximize_rate
-from formation_verify.certification.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
+from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_timed_nodes, fail,
+                                                        node_terms, ok, round_nodes)
 from formation_verify.certification.routes.periodic import segment_enclosures
 from formation_verify.claims import Check
 from formation_verify.defaults import (BISECTION_TOL, CONVERGING_JOINS, CONVERGING_MARGINS, CONVERGING_STEPS,
                                        CONVERGING_TARGET, CONVERGING_WIDTH, PERIODIC_ATOL, PERIODIC_RTOL)
-from formation_verify.expr import T, parse_constant, parse_expression
+from formation_verify.expr import T
 
 NAME = "converging"
 
@@ -188,14 +189,9 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a converging certificate (the module docstring's inequalities)."""
     if not fam.depends_on_w:
         return fail(f"route {NAME} needs a family that depends on w, {fam.equation} does not")
-    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
-    nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
+    lam, nodes, w0, join, bad = check_timed_nodes(cert, fam, f"route {NAME} needs the join time T (stored as period)")
     if bad is not None:
         return bad
-    w0 = parse_expression(str(cert.w0), key="certificate.w0")
-    if cert.period is None:
-        return fail(f"route {NAME} needs the join time T (stored as period)")
-    join = parse_constant(str(cert.period), key="certificate.period")
     if not (join.is_Rational and join.is_positive):
         return fail(f"join time {join} is not a positive rational")
     N = len(nodes) - 2
@@ -215,11 +211,7 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     A0, A1 = qmat(cert.A0), qmat(cert.A1)
     n = len(A0)
     h = flint.fmpq(int(join.p), int(join.q)) / N
-    BC = []
-    for P in nodes:
-        B = qlin((1, qmul(qT(A0), P)), (1, qmul(P, A0)), (2 * lam, P))
-        C = qlin((1, qmul(qT(A1), P)), (1, qmul(P, A1)))
-        BC.append((B, C))
+    BC = node_terms(A0, A1, nodes, lam)
     for k in range(N):
         dP = qlin((1, nodes[k + 1]), (-1, nodes[k]))
         lo, hi = segs[k]

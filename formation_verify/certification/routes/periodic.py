@@ -40,15 +40,16 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import solve_discrete_lyapunov
 
 from formation_verify.arith import (arb_eval, ball_bounds, grid_down, grid_up, parse_q, principal_minors_nonneg,
-                                    q_str, qlin, qmat, qmul, qneg, qT)
+                                    q_str, qlin, qmat, qneg)
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family, floquet_rate
 from formation_verify.certification.reference import period_of
-from formation_verify.certification.routes.base import Acceptance, Proposal, Route, check_nodes, fail, ok, round_nodes
+from formation_verify.certification.routes.base import (Acceptance, Proposal, Route, check_timed_nodes, fail,
+                                                        node_terms, ok, round_nodes)
 from formation_verify.claims import Check
 from formation_verify.defaults import (PERIODIC_ATOL, PERIODIC_FRACTIONS, PERIODIC_GRIDS, PERIODIC_OVERRATES,
                                        PERIODIC_RTOL)
-from formation_verify.expr import T, parse_constant, parse_expression
+from formation_verify.expr import T
 
 NAME = "periodic"
 
@@ -195,15 +196,9 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
 
 def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a periodic certificate (the module docstring's inequalities)."""
-    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
-    nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
+    lam, nodes, w0, period, bad = check_timed_nodes(cert, fam, f"route {NAME} needs a period")
     if bad is not None:
         return bad
-    # the certificate is user input: its expressions go through the whitelist parser, never sympify
-    w0 = parse_expression(str(cert.w0), key="certificate.w0")
-    if cert.period is None:
-        return fail(f"route {NAME} needs a period")
-    period = parse_constant(str(cert.period), key="certificate.period")
     if not period.is_positive:
         return fail(f"period {period} is not positive")
     if sp.simplify(w0.subs(T, T + period) - w0) != 0:
@@ -222,12 +217,7 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
         return fail("the step T/N is not enclosed away from 0")
     A0, A1 = qmat(cert.A0), qmat(cert.A1)
     n = len(A0)
-    # B(P) = A0^T P + P A0 + 2 lam P and C(P) = A1^T P + P A1 for every node, reused by two segments
-    BC = []
-    for P in nodes:
-        B = qlin((1, qmul(qT(A0), P)), (1, qmul(P, A0)), (2 * lam, P))
-        C = qlin((1, qmul(qT(A1), P)), (1, qmul(P, A1)))
-        BC.append((B, C))
+    BC = node_terms(A0, A1, nodes, lam)  # B(P), C(P) of every node, reused by two segments
     for k in range(N):
         k1 = (k + 1) % N
         dP = qlin((1, nodes[k1]), (-1, nodes[k]))
