@@ -12,7 +12,7 @@ import math
 import time
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -159,8 +159,27 @@ def necessity_demo(spec: Spec, t_end: float = NECESSITY_T_END, dt: float = NECES
 # ---------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class _SearchRun:
+    """What every search reports: robot -> the worst value found (:attr:`worst`), and its cost.
+
+    ``simulations``: trajectories simulated; ``seconds``: wall time (the simulator's set-up not counted).
+    """
+
+    simulations: int
+    seconds: float
+
+    @property
+    def worst(self) -> Mapping[int, float]:
+        raise NotImplementedError
+
+    def summary(self, robot: Callable[[int, float], dict]) -> dict:
+        """The report's section: the simulations, and ``robot(i, worst[i])`` under ``str(i)`` for every robot."""
+        return {"simulations": self.simulations, "robots": {str(i): robot(i, r) for i, r in self.worst.items()}}
+
+
 @dataclass(frozen=True)
-class TransientSearch:
+class TransientSearch(_SearchRun):
     """Worst transient ratios found, robot -> ``max_t |e_i(t)| e^{lambda_i t} / |e_i(0)|``, and the witnesses.
 
     ``witnesses[i]`` is the initial error (one row per robot) of the worst ratio of robot i.
@@ -168,18 +187,22 @@ class TransientSearch:
 
     ratios: Mapping[int, float]
     witnesses: Mapping[int, tuple]
-    simulations: int
-    seconds: float
+
+    @property
+    def worst(self) -> Mapping[int, float]:
+        return self.ratios
 
 
 @dataclass(frozen=True)
-class DisturbanceSearch:
+class DisturbanceSearch(_SearchRun):
     """Worst disturbance responses found, robot -> ``max_t |x1_i(t)|`` from ``e(0) = 0``, and how they were found."""
 
     responses: Mapping[int, float]
     kinds: Mapping[int, str]
-    simulations: int
-    seconds: float
+
+    @property
+    def worst(self) -> Mapping[int, float]:
+        return self.responses
 
 
 @dataclass(frozen=True)
@@ -211,16 +234,12 @@ class SearchReport:
         if self.skipped:
             out["skipped"] = self.skipped
         if self.transient is not None:
-            out["transient"] = {
-                "simulations": self.transient.simulations,
-                "robots": {str(i): {"worst_ratio": r, "certified_K": self.certified_K.get(i)}
-                           for i, r in self.transient.ratios.items()}}
+            out["transient"] = self.transient.summary(
+                lambda i, r: {"worst_ratio": r, "certified_K": self.certified_K.get(i)})
         if self.disturbance is not None:
-            out["disturbance"] = {
-                "simulations": self.disturbance.simulations,
-                "robots": {str(i): {"worst_response": r, "certified_ultimate_bound": self.certified_ultimate.get(i),
-                                    "found_by": self.disturbance.kinds[i]}
-                           for i, r in self.disturbance.responses.items()}}
+            out["disturbance"] = self.disturbance.summary(
+                lambda i, r: {"worst_response": r, "certified_ultimate_bound": self.certified_ultimate.get(i),
+                              "found_by": self.disturbance.kinds[i]})
         return out
 
 
@@ -415,7 +434,7 @@ def worst_transient_ratios(spec: Spec, rates: Mapping[int, float], rho: float, s
                 val[i] = float(ratios(batch.run(inc[i][None]))[0][0, i - 1])
                 sigma[i] = 0.3 * rho
     return TransientSearch(dict(best), {i: tuple(map(tuple, wit[i].reshape(n, ns).tolist())) for i in best},
-                           batch.count, time.monotonic() - start)
+                           simulations=batch.count, seconds=time.monotonic() - start)
 
 
 def _frequency_grid(spec: Spec) -> list[float]:
@@ -540,7 +559,7 @@ def worst_disturbance_responses(spec: Spec, q: int, d: float, robots: Sequence[i
         evaluate(rest[lo: lo + SEARCH_BATCH])
         optimize()
     del rng
-    return DisturbanceSearch(best, kinds, batch.count, time.monotonic() - start)
+    return DisturbanceSearch(best, kinds, simulations=batch.count, seconds=time.monotonic() - start)
 
 
 def falsification_search(spec: Spec, cert: Certificate, seconds: float, *, seed: int = 0) -> SearchReport:
