@@ -73,7 +73,15 @@ def x1_columns(model: str) -> list[int]:
 
 
 def ratios(spec, X0: np.ndarray, lam: np.ndarray, t_end: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``ratio[b, i]`` and ``x1_sup[b, i]`` of the batch ``X0`` (RK4, step dt)."""
+    """``ratio[b, i]`` and ``x1_sup[b, i]`` of the batch ``X0`` (RK4, step dt).
+
+    The RK4 loop is written out here on purpose, not taken from the package
+    (:func:`formation_verify.certification.family.rk4`): this search is the tests' independent
+    check of the certified envelope, so it shares no numerical code with the tool it checks.  It is
+    also not the same computation: ``family.rk4`` returns only the end state (the torus route's QR
+    Lyapunov-exponent estimate, :func:`~formation_verify.certification.family.torus_lyapunov_rate`,
+    on the linear families), while the ratios here are taken after every step of the nonlinear loop.
+    """
     rhs, ns, _ = batch_rhs(spec)
     cols = x1_columns(spec.model)
     X = np.array(X0, dtype=float)
