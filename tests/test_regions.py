@@ -42,6 +42,24 @@ def paper_regions():
     return R.cover("kinematic", {"v0": "15", "w0": "3"}, {"c1": 10}, {"c2": (1, 12)}, TARGET)
 
 
+@pytest.fixture
+def paper_data(paper_regions):
+    """The regions file of ``paper_regions`` as read back from JSON text (a fresh dict per test: tests may edit it)."""
+    return json.loads(json.dumps(paper_regions.to_json()))
+
+
+def _leaves(obj, path=()):
+    """Every leaf of a JSON tree with its path of keys and list indices."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from _leaves(v, path + (k,))
+    elif isinstance(obj, list):
+        for k, v in enumerate(obj):
+            yield from _leaves(v, path + (k,))
+    else:
+        yield path, obj
+
+
 def _f(text) -> float:
     return float(Fraction(text))
 
@@ -68,25 +86,15 @@ def test_boxes_inside_the_true_interval_and_cover_most_of_it(paper_regions):
     assert R.recheck_regions(rs).holds
 
 
-def test_regions_file_is_exact_text_and_every_leaf_is_declared(paper_regions):
-    data = json.loads(json.dumps(paper_regions.to_json()))
+def test_regions_file_is_exact_text_and_every_leaf_is_declared(paper_data):
+    data = paper_data
     assert data["format"] == R.FORMAT and data["model"] == "kinematic" and data["target_rate"] == "2"
     for box in data["boxes"]:
         for lo_hi in box["gains"].values():
             assert all(isinstance(x, str) and Fraction(x) == Fraction(x) for x in lo_hi)
         assert isinstance(box["rate"], str)
 
-    def leaves(obj, path=()):
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                yield from leaves(v, path + (k,))
-        elif isinstance(obj, list):
-            for k, v in enumerate(obj):
-                yield from leaves(v, path + (k,))
-        else:
-            yield path, obj
-
-    undeclared = [p for p, _ in leaves(data) if R.field_of(p) is None]
+    undeclared = [p for p, _ in _leaves(data) if R.field_of(p) is None]
     assert not undeclared
 
 
@@ -98,22 +106,12 @@ def _outcome(data) -> str:
     return "valid" if R.recheck_regions(rs).holds else "rejected"
 
 
-def test_every_checked_leaf_perturbed_is_rejected(paper_regions):
-    data = json.loads(json.dumps(paper_regions.to_json()))
+def test_every_checked_leaf_perturbed_is_rejected(paper_data):
+    data = paper_data
     accepted, tried = [], 0
 
-    def leaves(obj, path=()):
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                yield from leaves(v, path + (k,))
-        elif isinstance(obj, list):
-            for k, v in enumerate(obj):
-                yield from leaves(v, path + (k,))
-        else:
-            yield path, obj
-
     seen = set()
-    for path, value in leaves(data):
+    for path, value in _leaves(data):
         fld = R.field_of(path)
         pattern = ".".join("*" if isinstance(p, int) else str(p) for p in path)
         if fld.kind == "input" or (pattern, path[1] if len(path) > 1 else None) in seen:
@@ -141,8 +139,8 @@ def _lowest(data):
     return min(range(len(data["boxes"])), key=lambda k: Fraction(data["boxes"][k]["gains"]["c2"][0]))
 
 
-def test_widened_box_rejected(paper_regions):
-    data = json.loads(json.dumps(paper_regions.to_json()))
+def test_widened_box_rejected(paper_data):
+    data = paper_data
     k = _lowest(data)
     box = data["boxes"][k]
     rate = Fraction(box["rate"])
@@ -168,8 +166,8 @@ def test_widened_box_rejected(paper_regions):
     assert _outcome(narrow) == "valid"
 
 
-def test_other_forgeries_rejected(paper_regions):
-    data = json.loads(json.dumps(paper_regions.to_json()))
+def test_other_forgeries_rejected(paper_data):
+    data = paper_data
     k = _lowest(data)
 
     def edited(fn):
