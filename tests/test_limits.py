@@ -128,3 +128,17 @@ def test_bad_limits_are_exit_2_before_any_work(tmp_path, capsys, limits):
     err = capsys.readouterr().err
     assert "limits" in err and err.count("\n") == 1
     assert not (tmp_path / "x.json").exists()
+
+
+def test_limits_hold_on_ball_agrees_with_the_largest_ball_and_rejects_broken_limits(limited):
+    """The one-envelope test tune asks first: true on rho*, false past it, false for limits far below the bounds."""
+    from formation_verify.certification.limits import limits_hold_on_ball
+
+    spec, cert, data = limited
+    rho_star = Fraction(data["limits"]["largest_ball"])
+    lim = dict(SETUPS[spec.model][1])
+    args = (spec, cert.lyapunov, cert.per_robot, cert.composition)
+    assert limits_hold_on_ball(*args, str(rho_star), lim)
+    assert not limits_hold_on_ball(*args, str(rho_star * 4), lim)  # the bisection's bracket is much finer than 4x
+    broken = {k: Fraction(1, 10**12) for k in lim}  # far below the commands' bounds on that ball
+    assert not limits_hold_on_ball(*args, str(rho_star), broken)

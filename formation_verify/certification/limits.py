@@ -53,7 +53,7 @@ from formation_verify.spec import Spec, number_option
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CommandLaw", "command_laws", "limit_keys", "limits_from_spec", "command_bounds", "largest_ball",
-           "limits_section", "commands_along", "search_violation"]
+           "limits_hold_on_ball", "limits_section", "commands_along", "search_violation"]
 
 #: The leader quantities a law may read: symbol -> (velocity, derivative order).
 _LEADER = {PAIR.vL: (PAIR.v, 0), PAIR.wL: (PAIR.w, 0), PAIR.vL_dot: (PAIR.v, 1), PAIR.wL_dot: (PAIR.w, 1)}
@@ -260,6 +260,26 @@ def _text(b: Fraction | None) -> str:
     return "none" if b is None else (str(b.numerator) if b.denominator == 1 else f"{b.numerator}/{b.denominator}")
 
 
+def _envelope_inputs(lyapunov: Mapping[str, Any], per_robot: Sequence[Any], composition: Mapping[str, Any]) -> tuple:
+    """``(nominal, heading, om, nu, bv0)`` of :func:`command_bounds` from a certificate's checked data."""
+    nominal = {r.robot: lyapunov[r.nominal] for r in per_robot}
+    heading = {r.robot: lyapunov[r.heading] for r in per_robot}
+    om = {int(k): parse_q(v) for k, v in composition["om"].items()}
+    nu = {int(k): parse_q(v) for k, v in composition["nu"].items()}
+    return nominal, heading, om, nu, parse_q(composition["bv0"])
+
+
+def limits_hold_on_ball(spec: Spec, lyapunov: Mapping[str, Any], per_robot: Sequence[Any],
+                        composition: Mapping[str, Any], rho: Any, limits: Mapping[str, Any]) -> bool:
+    """Whether every bounded command stays within ``limits`` on the ball ``rho`` (one envelope, no search).
+
+    What :func:`largest_ball` decides at each bisection step; :mod:`~formation_verify.certification.tuning`
+    asks it first, since a candidate whose limits hold on the configured ball needs no bisection.
+    """
+    nominal, heading, om, nu, bv0 = _envelope_inputs(lyapunov, per_robot, composition)
+    return _holds(command_bounds(spec, nominal, heading, om, nu, bv0, rho), limits)
+
+
 def limits_section(spec: Spec, lyapunov: Mapping[str, Any], per_robot: Sequence[Any], composition: Mapping[str, Any],
                    ball_radius: Any, limits: Mapping[str, Any]) -> dict:
     """The ``limits`` section of a certificate from its (checked) data: pipeline and ``check``.
@@ -268,11 +288,7 @@ def limits_section(spec: Spec, lyapunov: Mapping[str, Any], per_robot: Sequence[
     (exact text, or ``"none"``), ``holds_on_certified_ball`` and the per-robot command bounds at
     ``min(largest_ball, ball_radius)`` (rationals rounded up to floats).
     """
-    nominal = {r.robot: lyapunov[r.nominal] for r in per_robot}
-    heading = {r.robot: lyapunov[r.heading] for r in per_robot}
-    om = {int(k): parse_q(v) for k, v in composition["om"].items()}
-    nu = {int(k): parse_q(v) for k, v in composition["nu"].items()}
-    bv0 = parse_q(composition["bv0"])
+    nominal, heading, om, nu, bv0 = _envelope_inputs(lyapunov, per_robot, composition)
     rho_star = largest_ball(spec, nominal, heading, om, nu, bv0, limits)
     ball = parse_q(ball_radius)
     at = None if rho_star is None else min(rho_star, ball)

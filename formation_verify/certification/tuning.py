@@ -38,7 +38,7 @@ from formation_verify.certification.pipeline import CertifyOptions, certify, opt
 from formation_verify.certification.envelope import envelope_rate
 from formation_verify.certification.regions import point_rate, w_interval
 from formation_verify.certification.subsystem import select_certificate
-from formation_verify.certification.limits import limits_section
+from formation_verify.certification.limits import limits_hold_on_ball, limits_section
 from formation_verify.defaults import TUNE_DIGITS, TUNE_GAIN_RANGE, TUNE_MAX_EVALUATIONS, TUNE_STARTS
 from formation_verify.errors import SpecError
 from formation_verify.models import get_model
@@ -133,6 +133,11 @@ class _Objective:
         cert = certify(spec, CertifyOptions(**{**_opts_dict(options_from_spec(spec)), "limits": (), "phases": ()}))
         if not cert.certified:
             return 0.0
+        if self.objective == "rate" and limits_hold_on_ball(spec, cert.lyapunov, cert.per_robot, cert.composition,
+                                                             cert.ball_radius, dict(self.limits)):
+            # the rate objective's penalty is min(1, rho*/rho): 1 once the limits hold on rho itself, so the
+            # bisection for rho* (about 30 envelopes, most of tune's time) is needed only when they do not
+            return float(Fraction(str(cert.ball_radius)))
         data = limits_section(spec, cert.lyapunov, cert.per_robot, cert.composition, cert.ball_radius,
                               dict(self.limits))
         return 0.0 if data["largest_ball"] == "none" else float(Fraction(data["largest_ball"]))
