@@ -167,7 +167,7 @@ def number_option(value: Any, key: str, *, positive: bool, state_range: bool = F
         raise SpecError(key, f"expected {wanted}, got {value!r}")
     try:
         q = sympy.Rational(str(value))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, ZeroDivisionError):
         raise SpecError(key, f"expected {wanted}, got {value!r}") from None
     below = q <= 0 if positive else q < 0
     if state_range:

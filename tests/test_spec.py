@@ -345,3 +345,15 @@ def test_specs_are_frozen_and_hashable():
         spec.robots = 3  # type: ignore[misc]
     assert hash(spec) == hash(paper_spec())
     assert spec == paper_spec()
+
+
+@pytest.mark.parametrize("value", ["1/0", "0/0", "nan", "inf", True, None])
+@pytest.mark.parametrize("state_range", [False, True])
+def test_number_option_refuses_what_is_not_a_finite_rational(value, state_range):
+    """``[certify]``/``[limits]`` numbers: a division by zero is a SpecError naming the key, not a traceback."""
+    from formation_verify.spec import number_option
+
+    with pytest.raises(SpecError) as err:
+        number_option(value, "certify.ball_radius", positive=True, state_range=state_range)
+    assert "certify.ball_radius" in str(err.value)
+    assert number_option("1/4", "certify.ball_radius", positive=True, state_range=state_range) == sympy.Rational(1, 4)
