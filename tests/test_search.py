@@ -19,7 +19,7 @@ from formation_verify.certification.falsify import (error_size, falsification_se
                                                     simulate_errors, worst_disturbance_responses,
                                                     worst_transient_ratios)
 from formation_verify.certification.family import family
-from formation_verify.certification.robustness import impulse_l1
+from formation_verify.certification.robustness import disturbance_column, impulse_l1
 from formation_verify.cli import main
 from formation_verify.spec import paper_spec, spec_from_dict
 
@@ -110,6 +110,30 @@ def test_impulse_l1_is_an_upper_bound_of_a_rotation_system():
     exact = exact_linearized_worst_case(np.array([[-1.0, 3.0], [-3.0, -1.0]]), np.array([1.0, 0.0]), 1.0)
     assert exact <= J <= 1.02 * exact and J <= 1.0 + 1e-9
 
+
+def test_an_impulse_enclosure_that_outgrows_floats_falls_back_to_the_lyapunov_bound():
+    """Dynamic c3 = 74/9, c4 = 1 (a point of the benchmark's 40 x 40 sweep): the ball recursion's enclosure is not
+    finite; impulse_l1 says so (NoImpulseBound, not a ValueError, which was an internal error of certify), and
+    certify states the Lyapunov-certificate bound instead."""
+    import dataclasses
+
+    import sympy as sp
+
+    from formation_verify.certification.robustness import NoImpulseBound
+    from formation_verify.spec import Gains
+    base = paper_spec("dynamic")
+    values = {name: list(row) for name, row in base.gains.values.items()}
+    values["c3"], values["c4"] = [sp.Rational(74, 9)] * 5, [sp.Integer(1)] * 5
+    cert = certify(dataclasses.replace(base, gains=Gains(values, 5)), necessity=False)
+    assert cert.certified
+    lyap = cert.lyapunov[cert.per_robot[1].nominal]
+    A = [[sp.Rational(a) + 3 * sp.Rational(b) for a, b in zip(r0, r1)] for r0, r1 in zip(lyap.A0, lyap.A1)]
+    E = disturbance_column("dynamic", base.formation.leaders, 2, 2)
+    with pytest.raises(NoImpulseBound):
+        impulse_l1(tuple(map(tuple, A)), tuple(E), str(sp.Rational(lyap.pmax) / sp.Rational(lyap.pmin)), lyap.rate)
+    rb = cert.robustness
+    assert rb["method"]["2"] == rb["method"]["3"] == "lyapunov"
+    assert 0 < rb["ultimate_bounds"]["2"] < float("inf")
 
 def test_search_simulator_matches_cvodes():
     """The batched RK4 of the search against the CVODES error simulation (both from the same derived closed loop)."""

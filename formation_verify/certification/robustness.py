@@ -241,18 +241,21 @@ def _impulse_l1(A: tuple[tuple, ...], E: tuple, kappa: str, rate: str) -> tuple[
     lo = np.array([[float(v[i, 0].lower()) for i in range(m)] for v in hs])
     hi = np.array([[float(v[i, 0].upper()) for i in range(m)] for v in hs])
     lo, hi = _out(lo, hi)
-    mid = 0.5 * lo + 0.5 * hi  # any float inside the box; the radius below is rounded up
-    rad = np.nextafter(np.maximum(hi - mid, mid - lo), np.inf)
-    P, c = _face_directions(m, ROBUSTNESS_DIRECTION_GRID)
-    sums = _sum_abs_upper(P, mid, rad)
+    with np.errstate(over="ignore", invalid="ignore"):  # a non-finite box or sum is detected below
+        mid = 0.5 * lo + 0.5 * hi  # any float inside the box; the radius below is rounded up
+        rad = np.nextafter(np.maximum(hi - mid, mid - lo), np.inf)
+        P, c = _face_directions(m, ROBUSTNESS_DIRECTION_GRID)
+        sums = _sum_abs_upper(P, mid, rad)
+    if not np.all(np.isfinite(sums)):
+        # overflowed float sums (e.g. c2 = 1/1000: a very slow, very long impulse response): no bound here;
+        # the caller falls back to the Lyapunov-certificate bound, which is sound for every reference
+        raise NoImpulseBound("impulse-response sums are not finite in floats")
     # max_j F(p_j) / |p_j| / D: |p_j|^2 = sum of squares of exact dyadic floats, computed exactly
     r2 = np.sum(P * P, axis=1)  # exact: at most m terms of a few bits each
     j = int(np.argmax(sums / np.sqrt(r2)))
     cands = np.flatnonzero(sums / np.sqrt(r2) >= (sums / np.sqrt(r2))[j] * (1 - 1e-6))
-    if cands.size == 0 or not np.all(np.isfinite(sums)):
-        # overflowed float sums (e.g. c2 = 1/1000: a very slow, very long impulse response): no bound here;
-        # the caller falls back to the Lyapunov-certificate bound, which is sound for every reference
-        raise NoImpulseBound("impulse-response sums are not finite in floats")
+    if cands.size == 0:  # pragma: no cover - finite sums always have a maximum
+        raise NoImpulseBound("no direction attains the maximum of the impulse-response sums")
     best = max(_upper(flint.arb(flint.fmpq(*Fraction(float(sums[k])).as_integer_ratio()))
                       / flint.arb(flint.fmpq(*Fraction(float(r2[k])).as_integer_ratio())).sqrt()) for k in cands)
     best = flint.arb(flint.fmpq(*Fraction(best).as_integer_ratio()))
@@ -260,6 +263,10 @@ def _impulse_l1(A: tuple[tuple, ...], E: tuple, kappa: str, rate: str) -> tuple[
     remainder = Da ** 3 / 12 * fro ** 2 * (fro * Da).exp() * total
     c_lo = flint.arb(flint.fmpq(*Fraction(c).as_integer_ratio()))  # c = 1 - (m-1)/(2 g^2) is exact dyadic
     J = (Da * best + remainder) / c_lo + sq_kap * norm(hs[-1]) / l1
+    if not J.is_finite():
+        # the balls of a long, slowly decaying recursion outgrew every bound (dynamic c3 = 74/9, c4 = 1 of a
+        # sweep: found by benchmarks/bench_sweep.py): no bound here, the caller uses the Lyapunov bound
+        raise NoImpulseBound("the impulse-response enclosure is not finite")
     return _upper(J), float(N * D), N
 
 
