@@ -262,16 +262,20 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
     start_of = {f.key: start for f, (start, _) in zip(futures, chunks)}
     out: list = [None] * len(items)
     filled = [False] * len(items)
+    # as_completed is fed by callbacks on the client's event loop: waiting costs nothing per pending future
+    # (distributed.wait(pending, FIRST_COMPLETED) in a loop re-registered every pending future on each call:
+    # quadratic in the number of tasks, measured 8.7 s of the client's CPU for a 40 x 40 sweep in 400 tasks,
+    # taken from the two workers on a 2-core machine)
+    completed = distributed.as_completed(futures, loop=client.loop)
     pending = set(futures)
     no_worker_since: float | None = None
     try:
         while pending:
-            try:
-                with client.as_current():  # distributed.wait asks for the current client
-                    done, pending = distributed.wait(pending, timeout=POLL_INTERVAL, return_when="FIRST_COMPLETED")
-            except distributed.client.FuturesCancelledError as err:
-                raise ParallelError(f"the cluster cancelled tasks: {' '.join(str(err).split())[:200]}") from None
-            except (TimeoutError, distributed.TimeoutError):
+            with completed.thread_condition:  # checked under the lock the notifier takes: no lost wake-up
+                if not completed.has_ready():
+                    completed.thread_condition.wait(timeout=POLL_INTERVAL)
+            done = completed.next_batch(block=False)
+            if not done:
                 if client.scheduler_info().get("workers"):
                     no_worker_since = None
                 else:
@@ -281,6 +285,7 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
                                             f"{sum(filled)} of {len(items)} tasks done") from None
                 continue
             for fut in done:
+                pending.discard(fut)
                 if fut.status == "cancelled":
                     raise ParallelError(f"the cluster cancelled a task ({fut.key}); {sum(filled)} of {len(items)} "
                                         "tasks done")
