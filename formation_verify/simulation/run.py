@@ -163,7 +163,7 @@ def record_columns(scenario: Scenario, record_step: float, steps: int, total: in
     phase = np.zeros(total, dtype=int)
     for k, sw in enumerate(scenario.switches, start=1):
         phase[starts >= sw.time - GRID_TOL * max(1.0, sw.time)] = k
-    P = np.column_stack([params[k] for k in phase]) if total else np.zeros((params[0].size, 0))
+    P = np.column_stack(params)[:, phase]  # one column per record interval (an index, not `total` arrays)
     nd = len(disturbance_channels(scenario.model)) * scenario.n
     if scenario.disturbances:
         step_t = np.arange(total * steps) * scenario.step
