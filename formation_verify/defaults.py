@@ -27,6 +27,14 @@ OBSERVE_CHUNK = 16
 #: Threads that reconstruct the global states of an error-coordinate run (blocks of output times in parallel;
 #: at most the machine's cores).
 SIMULATION_THREADS = 2
+#: Fewest robot poses (robots x output times) reconstructed in threads: below it one thread is faster (thread
+#: start-up and hand-over cost more than they save; measured on 2 cores: 5-robot paper scenario 13.3 -> 5.4 ms
+#: in one thread, chain of 20 15.5 -> 10.6 ms, 50 24.7 -> 19.8 ms, equal at 100 robots x 2401 times, and
+#: threads faster from there: 300 robots 72 -> 60 ms, 1000 robots 211 -> 164 ms).
+RECONSTRUCT_THREADED_MIN_POSES = 200_000
+#: Blocks of :data:`RECONSTRUCT_WIDTH` output times per compiled call when the reconstruction runs in one thread
+#: (a loop in C; fewer calls from Python).
+RECONSTRUCT_SERIAL_BLOCKS = 16
 #: Output times per call of the compiled reconstruction of global states from errors (error coordinates).
 RECONSTRUCT_WIDTH = 32
 #: Most integrator steps one scenario may ask for (``duration / step``).

@@ -429,11 +429,20 @@ def paper(model: str = DEFAULT_MODEL, disturbance: bool = False) -> Scenario:
     ``v``: x_2' = (v_2 + delta_v) cos th_2, y_2' = (v_2 + delta_v) sin th_2), std 0.5/3,
     clipped to +-0.5, held over 0.01 s, seed 0; the integrator step is then 0.01 s so
     that each sample is held exactly.
+
+    Integrated as :func:`chain` is, with ``"dop853-adaptive"`` in error coordinates (rtol
+    :data:`~formation_verify.defaults.ADAPTIVE_RTOL`, outputs every 0.05 s from the dense output, the
+    switch an event): the fastest path at that accuracy (measured: 2-2.5x the fixed 0.05 s DOP853 step,
+    max state error 8.8e-8 kinematic, 9.7e-8 dynamic, against a 1e-13 reference;
+    ``benchmarks/bench_simulate.py``).  The disturbed run keeps the fixed step (a sample every 0.01 s
+    would be an event, a restart, of the adaptive run).  ``.with_options(method="dop853", step=0.05)``
+    gives the fixed-step run.
     """
     spec = paper_spec(model)
     line = tuple(tuple(float(v) for v in row) for row in PAPER_LINE_OFFSETS)
     sc = Scenario(spec, PAPER_INITIAL_POSES, switches=(Switch(PAPER_SWITCH_TIME, line),),
-                  name=f"paper-{model}" + ("-disturbed" if disturbance else ""))
+                  name=f"paper-{model}" + ("-disturbed" if disturbance else ""),
+                  method="dop853" if disturbance else "dop853-adaptive")
     return with_paper_disturbance(sc) if disturbance else sc
 
 

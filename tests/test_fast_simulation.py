@@ -117,7 +117,7 @@ def test_coordinates_are_validated():
     with pytest.raises(SpecError, match="^simulation.coordinates: expected one of"):
         sc.with_options(coordinates="polar")
     with pytest.raises(SpecError, match="need method"):
-        S.paper("kinematic").with_options(coordinates="errors")
+        S.paper("kinematic").with_options(method="dop853", step=0.05, coordinates="errors")
     with pytest.raises(SpecError, match="disturbances"):
         S.with_paper_disturbance(sc).with_options(coordinates="errors")
     assert S.with_paper_disturbance(sc).integration_coordinates == "global"

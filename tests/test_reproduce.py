@@ -35,8 +35,8 @@ def test_reproduce_quick_writes_figures_and_comparison(tmp_path, capsys):
 def short_runs():
     runs = {}
     for model in ("kinematic", "dynamic"):
-        runs[model] = simulate(paper(model))
-        runs[model + "+d"] = simulate(paper(model, disturbance=True))
+        runs[model] = simulate(figures.paper_run_scenario(model))
+        runs[model + "+d"] = simulate(figures.paper_run_scenario(model, disturbance=True))
     return runs
 
 

@@ -14,6 +14,13 @@ from formation_verify.simulation import (NPZ_LAYOUT, disturbance_samples, format
 
 @pytest.fixture(scope="module")
 def kin():
+    """The fixed-step DOP853 run (0.05 s, error ~2e-10): the cross-checks below compare it with cvodes at 1e-7."""
+    return simulate(S.paper("kinematic").with_options(method="dop853", step=0.05), estimate_error=True)
+
+
+@pytest.fixture(scope="module")
+def kin_default():
+    """The paper scenario as users run it: adaptive DOP853 in error coordinates (rtol 1e-8)."""
     return simulate(S.paper("kinematic"), estimate_error=True)
 
 
@@ -22,14 +29,26 @@ def dyn():
     return simulate(S.paper("dynamic"))
 
 
-def test_shapes(kin, dyn):
+def test_shapes(kin_default, dyn):
+    kin = kin_default
     T = 120 / 0.05 + 1
     assert kin.t.shape == (T,) and kin.states.shape == (T, 6, 3) and kin.errors.shape == (T, 5, 3)
     assert kin.commands.shape == kin.velocities.shape == (T, 5, 2)
     assert dyn.states.shape == (T, 6, 5)
     np.testing.assert_allclose(dyn.states[:, 0, 3:], np.tile([15.0, 3.0], (int(T), 1)))
     np.testing.assert_array_equal(dyn.velocities, dyn.states[:, 1:, 3:5])
-    np.testing.assert_array_equal(kin.states[0, 1:], np.array(S.PAPER_INITIAL_POSES))
+    np.testing.assert_array_equal(kin.states[0, 1:], np.array(S.PAPER_INITIAL_POSES))  # exactly as given
+
+
+def test_the_default_is_adaptive_and_its_error_estimate_is_the_error(kin_default, kin):
+    """The documented default (issue 10): adaptive in error coordinates; its reported error estimate (a run at
+    tolerances / 1000) is the actual difference to the fixed-step run (itself accurate to ~2e-10)."""
+    integ = kin_default.integrator
+    assert integ["method"] == "dop853-adaptive" and integ["coordinates"] == "errors" and integ["rtol"] == 1e-8
+    assert integ["steps"] < 500  # the fixed-step run takes 2400
+    actual = float(np.max(np.abs(kin_default.errors - kin.errors)))
+    assert 0 < integ["error_estimate_errors"] < 1e-6 and actual <= 1.5 * integ["error_estimate_errors"]
+    assert S.paper("kinematic", disturbance=True).method == "dop853"  # samples every 0.01 s: fixed step
 
 
 @pytest.mark.parametrize("which", ["kin", "dyn"])

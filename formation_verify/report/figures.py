@@ -15,13 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from formation_verify.defaults import FIXED_STEP
 from formation_verify.models import DYNAMIC, KINEMATIC
 from formation_verify.report import plots
 from formation_verify.scenarios import Scenario, chain, paper
 from formation_verify.simulation import Trajectory, simulate, summarize
 from formation_verify.spec import Reference, Spec
 
-__all__ = ["Outcome", "PAPER_MODELS", "PAPER_STEADY_STATE", "paper_runs", "compare", "reproduce",
+__all__ = ["Outcome", "PAPER_MODELS", "PAPER_STEADY_STATE", "paper_run_scenario", "paper_runs", "compare", "reproduce",
            "format_outcomes"]
 
 #: The models simulated in Section 4, in the paper's order (Figs 3-8, then 9-13).
@@ -47,12 +48,26 @@ class Outcome:
                 "note": self.note}
 
 
+def paper_run_scenario(model: str, disturbance: bool = False) -> Scenario:
+    """The scenario of one run of Section 4 as :func:`compare` needs it.
+
+    The disturbed run is :func:`~formation_verify.scenarios.paper`'s (fixed DOP853 step 0.01 s); the
+    undisturbed one is the same fixed-step method at 0.05 s, not the adaptive default: :func:`compare`
+    checks "R1's response does not change" and "the headings are unaffected" as differences of the two
+    runs below 1e-9, which must then be the disturbance's, not two integrators' (the adaptive run at
+    rtol 1e-8 differs from the fixed-step one by about 1e-7).
+    """
+    sc = paper(model, disturbance=disturbance)
+    return sc if disturbance else sc.with_options(method="dop853", step=FIXED_STEP)
+
+
 def paper_runs(progress: bool | None = False) -> dict[str, Trajectory]:
     """The four runs of Section 4: ``kinematic``, ``kinematic+d``, ``dynamic``, ``dynamic+d``."""
     out = {}
     for model in PAPER_MODELS:
-        out[model] = simulate(paper(model), estimate_error=True, progress=progress)
-        out[model + "+d"] = simulate(paper(model, disturbance=True), estimate_error=True, progress=progress)
+        for disturbance in (False, True):
+            out[model + ("+d" if disturbance else "")] = simulate(paper_run_scenario(model, disturbance),
+                                                                 estimate_error=True, progress=progress)
     return out
 
 

@@ -29,7 +29,8 @@ import casadi as ca
 import numpy as np
 
 from formation_verify.defaults import (ADAPTIVE_ESTIMATE_FACTOR, ADAPTIVE_FIRST_STEP, EXPAND_UP_TO, GRID_TOL, OBSERVE_CHUNK,
-                                       OUTPUT_GRID_TOL, RECONSTRUCT_WIDTH, REFERENCE_TOLERANCE_FACTOR,
+                                       OUTPUT_GRID_TOL, RECONSTRUCT_SERIAL_BLOCKS, RECONSTRUCT_THREADED_MIN_POSES,
+                                       RECONSTRUCT_WIDTH, REFERENCE_TOLERANCE_FACTOR,
                                        SIMULATION_MEMORY_BUDGET, SIMULATION_THREADS)
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_expression
@@ -90,11 +91,23 @@ def fixed_step_kernel(leaders: tuple[int, ...], model: NumericModel, v0: str, w0
     return compile_function(run)
 
 
-def _reference_function(scenario: Scenario) -> ca.Function:
+@lru_cache(maxsize=32)
+def _reference_map(v0: str, w0: str, count: int) -> ca.Function:
+    """``(v0(t), w0(t))`` at ``count`` times (1 x count) in one call; cached (building the map per run cost
+    about 0.5 ms, a tenth of a 5-robot adaptive run)."""
     t = ca.SX.sym("t")
+    out = [to_casadi(parse_expression(text, key=key), {T_SYMBOL: t})
+           for text, key in ((v0, "reference.v0"), (w0, "reference.w0"))]
+    return ca.Function("reference", [t], [ca.vertcat(*[ca.SX(o) for o in out])]).map(count)
+
+
+def _reference_values(scenario: Scenario, times: np.ndarray) -> np.ndarray:
+    """The reference velocities ``(v0, w0)`` of the scenario at ``times``, shape (2, len(times))."""
     ref = scenario.spec.reference
-    out = [to_casadi(e, {T_SYMBOL: t}) for e in (ref.v0_expr, ref.w0_expr)]
-    return ca.Function("reference", [t], [ca.vertcat(*[ca.SX(o) for o in out])])
+    times = np.asarray(times, float)
+    if not (ref.v0_expr.has(T_SYMBOL) or ref.w0_expr.has(T_SYMBOL)):  # constant: the same doubles at every time
+        return np.repeat(np.array(_reference_map(ref.v0, ref.w0, 1)(0.0)).reshape(2, 1), len(times), axis=1)
+    return np.array(_reference_map(ref.v0, ref.w0, len(times))(times[None, :]))
 
 
 @lru_cache(maxsize=64)
@@ -363,21 +376,32 @@ def _error_kernels(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: s
 
 
 @lru_cache(maxsize=32)
-def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int) -> Any:
-    """:func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide`, compiled."""
-    return compile_function(formation_from_errors_wide(leaders, model, width), flags=default_flags())
+def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int, blocks: int = 1) -> Any:
+    """:func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide`, compiled; ``blocks > 1``:
+    that many consecutive blocks of ``width`` times per call (a loop in C, CasADi's serial ``map`` sharing the
+    parameters: the code stays that of one block, whereas a wider block's expanded code grows with the width,
+    measured 14 s of gcc at width 256)."""
+    wide = formation_from_errors_wide(leaders, model, width)
+    if blocks > 1:
+        wide = wide.map(f"{wide.name()}_x{blocks}", "serial", blocks, [3], [])
+    return compile_function(wide, flags=default_flags())
 
 
 def _from_errors(scenario: Scenario, R0: np.ndarray, V: np.ndarray, E: np.ndarray, phase: np.ndarray, P: np.ndarray,
                  out: np.ndarray) -> None:
     """Global states (into ``out``, nx x T) from R0's poses, the reference velocities and the errors at T times,
     column k with the parameters ``P[:, phase[k]]``; one compiled call per phase and block of
-    :data:`~formation_verify.defaults.RECONSTRUCT_WIDTH` times."""
+    :data:`~formation_verify.defaults.RECONSTRUCT_WIDTH` times, in threads for large runs; small runs in one
+    thread, :data:`~formation_verify.defaults.RECONSTRUCT_SERIAL_BLOCKS` blocks per call (a call's fixed cost
+    in Python, about 30 us, was half of a 5-robot run's reconstruction)."""
     model = numeric_model(scenario.model)
     n, ne, ns = scenario.n, error_state_size(model), len(state_names(model))
     T = E.shape[1]
-    C = max(1, min(RECONSTRUCT_WIDTH, T))
-    rec = _reconstructor(tuple(scenario.spec.formation.leaders), model, C)
+    threaded = n * T >= RECONSTRUCT_THREADED_MIN_POSES
+    width = max(1, min(RECONSTRUCT_WIDTH, T))
+    blocks = RECONSTRUCT_SERIAL_BLOCKS if not threaded and T >= width * RECONSTRUCT_SERIAL_BLOCKS else 1
+    C = width * blocks
+    rec = _reconstructor(tuple(scenario.spec.formation.leaders), model, width, blocks)
     out[:3] = R0
 
     def block(k: int, cols: np.ndarray) -> None:
@@ -396,7 +420,7 @@ def _from_errors(scenario: Scenario, R0: np.ndarray, V: np.ndarray, E: np.ndarra
         if len(idx) >= C and len(idx) % C:  # the last block ends at the phase's end (overlapping the previous)
             starts[-1] = len(idx) - C
         jobs += [(k, idx[a:a + C]) for a in starts]
-    threads = min(SIMULATION_THREADS, os.cpu_count() or 1, len(jobs))
+    threads = min(SIMULATION_THREADS, os.cpu_count() or 1, len(jobs)) if threaded else 1
     if threads > 1:  # the compiled calls release the GIL; the blocks write disjoint columns
         with ThreadPoolExecutor(max_workers=threads) as pool:
             list(pool.map(lambda job: block(*job), jobs))
@@ -442,7 +466,7 @@ def run_error_coordinates(scenario: Scenario, z0: np.ndarray, *, progress: bool 
     _, _, ref_stats = ref_kernel.run(0.0, z0[1:4], tgrid[1:], zeros, zeros, ones, np.zeros((0, 1), order="F"), none,
                                      rtol=rtol / REFERENCE_TOLERANCE_FACTOR, atol=atol / REFERENCE_TOLERANCE_FACTOR,
                                      h0=h0, hmax=hmax, out=R0[:, 1:])
-    V = np.asfortranarray(np.array(_reference_function(sc).map(M + 1)(tgrid[None, :])))
+    V = np.asfortranarray(_reference_values(sc, tgrid))
     # the robots' errors, phase by phase
     n, ne = sc.n, error_state_size(model)
     E = np.empty((ne * n, M + 1), order="F")
@@ -473,6 +497,7 @@ def run_error_coordinates(scenario: Scenario, z0: np.ndarray, *, progress: bool 
     Z = np.empty((1 + 3 + len(state_names(model)) * n, M + 1), order="F")
     Z[0] = tgrid
     _from_errors(sc, R0, V, E, integrated, P, Z[1:])
+    Z[1:, 0] = z0[1:]  # the initial state as given (its reconstruction from its own errors rounds, ~1e-16)
     for b, e in restarts:  # right-continuous: the errors at a switch are those with the new offsets
         E[:, b] = e
     stats["reference_steps"] = ref_stats["accepted_steps"]
@@ -596,7 +621,7 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
             return X.reshape(T, n + 1, k)
         out = np.empty((T, n + 1, k), dtype)
         out[:, 0, :3] = X[:, :3]  # R0 moves with the reference velocities
-        out[:, 0, 3:] = np.array(_reference_function(scenario).map(T)(t[None, :])).T
+        out[:, 0, 3:] = _reference_values(scenario, t).T
         out[:, 1:] = X[:, 3:].reshape(T, n, k)
         return out
 
