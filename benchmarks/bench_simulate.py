@@ -4,10 +4,10 @@ Run with ``python benchmarks/bench_simulate.py [--sizes 100,1000] [--repeat 5]``
 scenario (5 robots, kinematic, triangle -> line at 70 s, 120 s) and chains of n robots (120 s)
 it times, side by side in one process:
 
-* the toolkit, exactly as the README shows it: ``fv.simulate(fv.scenarios.chain(n))`` (the
-  default: adaptive DOP853 in error coordinates, rtol 1e-8, atol 1e-10, outputs every 0.05 s)
-  and ``fv.simulate(fv.scenarios.paper("kinematic"))`` (the default: fixed-step DOP853,
-  0.05 s), plus the paper scenario on the adaptive error-coordinate path; the timed call
+* the toolkit, exactly as the README shows it: ``fv.simulate(fv.scenarios.chain(n))`` and
+  ``fv.simulate(fv.scenarios.paper("kinematic"))`` (the default of both: adaptive DOP853 in error
+  coordinates, rtol 1e-8, atol 1e-10, outputs every 0.05 s), plus the paper scenario with the
+  fixed-step DOP853 at 0.05 s (``method="dop853"``, the default before issue 10); the timed call
   includes reading ``traj.states`` (the quantity the baseline produces; the other arrays of a
   trajectory are built on first access).  Compilation is timed separately (cached on disk,
   paid once);
@@ -144,8 +144,7 @@ def main() -> None:
         print("paper scenario (5 robots, kinematic, 120 s, outputs every 0.05 s):")
         paper = fv.scenarios.paper("kinematic")
         results += bench_case("paper", {"README default": paper,
-                                        "adaptive, error coordinates": paper.with_options(method="dop853-adaptive",
-                                                                                          step=None)},
+                                        "fixed step 0.05 s": paper.with_options(method="dop853", step=0.05)},
                               paper, args.repeat)
     for n in [int(v) for v in args.sizes.split(",") if v]:
         print(f"chain of {n} robots (kinematic, 120 s, outputs every 0.05 s):")
