@@ -14,7 +14,7 @@ Run with ``python benchmarks/bench_sweep.py [--quick] [--size N] [--samples M] [
    paper's kinematic scenario (120 s, recorded every 5 s), serially with 1 and 2 threads and on
    ``workers`` local workers, again checked equal.
 
-``--samples 0`` skips the Monte Carlo.  ``--quick`` runs a 6 x 6 grid and 200 samples (to show that it works; the figures quoted in
+``--samples 0`` skips the Monte Carlo, ``--size 0`` the sweeps.  ``--quick`` runs a 6 x 6 grid and 200 samples (to show that it works; the figures quoted in
 the README are from the full size on an idle machine).
 """
 from __future__ import annotations
@@ -72,15 +72,15 @@ def bench_monte_carlo(samples: int, workers: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="6 x 6 grid, 200 samples")
-    ap.add_argument("--size", type=int, default=None, help="grid points per axis (default 40)")
+    ap.add_argument("--size", type=int, default=None, help="grid points per axis (default 40; 0: no sweep)")
     ap.add_argument("--samples", type=int, default=None, help="Monte Carlo samples (default 10000)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--models", nargs="+", default=["kinematic", "dynamic"], choices=sorted(AXES),
                     help="set-ups swept (default both)")
     args = ap.parse_args()
-    size = args.size or (6 if args.quick else 40)
+    size = args.size if args.size is not None else (6 if args.quick else 40)
     samples = args.samples if args.samples is not None else (200 if args.quick else 10_000)
-    for model in args.models:
+    for model in args.models if size else ():
         s = bench_sweep(model, size, args.workers)
         (xn, _, _), (yn, _, _) = AXES[model]
         print(f"sweep {size} x {size} = {s['points']} certifications of the paper's {model} set-up ({xn}, {yn}):")

@@ -8,6 +8,7 @@ counts (:data:`~formation_verify.defaults.SOLVER_OK`): ``optimal_inaccurate`` ne
 """
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -42,7 +43,11 @@ class DecayProblem:
         """P at rate ``lam``, or None unless the solver reports ``optimal``."""
         self.lam.value = lam
         try:
-            self.problem.solve(solver=self._cp.CLARABEL)
+            with warnings.catch_warnings():
+                # cvxpy warns "Solution may be inaccurate" on optimal_inaccurate: that status is refused just
+                # below, so the warning only alarmed users of sweeps and tuning (seen in a 40 x 40 sweep)
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate", category=UserWarning)
+                self.problem.solve(solver=self._cp.CLARABEL)
         except self._cp.error.SolverError:
             return None
         if self.problem.status not in SOLVER_OK:
