@@ -194,9 +194,12 @@ def test_monte_carlo_on_a_scheduler_equals_serial_whatever_the_batches(cluster, 
     with time_limit(LIMIT):
         serial = monte_carlo(sc, 11, seed=3, progress=False)
         dist = monte_carlo(sc, 11, seed=3, batch=4, backend=Backend(scheduler=address), progress=False)
+        with Session(Backend(scheduler=address)) as session:  # an open session (warm workers), as sweep takes
+            again = monte_carlo(sc, 11, seed=3, batch=3, backend=session, progress=False)
     for name in ("t", "initial_poses", "errors", "commands", "velocities", "final_states", "formation_time",
                  "peak_errors"):
         np.testing.assert_array_equal(getattr(dist, name), getattr(serial, name), err_msg=name)
+        np.testing.assert_array_equal(getattr(again, name), getattr(serial, name), err_msg=name)
     assert not np.array_equal(serial.errors[0], serial.errors[1])  # the samples differ
     with time_limit(LIMIT):
         assert main(["simulate", "--duration", "5", "--monte-carlo", "11", "--seed", "3", "--scheduler", address,

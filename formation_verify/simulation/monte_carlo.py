@@ -14,7 +14,7 @@ import numpy as np
 from formation_verify.errors import SpecError
 from formation_verify.numeric.model_view import numeric_model
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS
-from formation_verify.parallel import Backend, map_tasks
+from formation_verify.parallel import Backend, Session, map_tasks
 from formation_verify.scenarios import Scenario
 from formation_verify.simulation.run import (fixed_step_kernel, initial_state, record_columns,
                                              record_grid, run_adaptive_observed)
@@ -84,7 +84,8 @@ class MonteCarloResult:
 
 def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_spread: float = 0.5,
                 heading_spread: float = math.pi / 4, record_step: float | None = None, threads: int = 2,
-                batch: int = 100, progress: bool | None = None, backend: Backend | None = None) -> MonteCarloResult:
+                batch: int = 100, progress: bool | None = None, backend: Backend | Session | None = None
+                ) -> MonteCarloResult:
     """Run ``scenario`` from ``n_samples`` random initial poses, in parallel threads or on a Dask cluster.
 
     The initial poses are the scenario's plus U(-position_spread, position_spread) m
@@ -105,7 +106,7 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
         the step that divides the duration and the switch times.
     batch : int
         Samples per call of the mapped kernel (and per cluster task).
-    backend : formation_verify.parallel.Backend, optional
+    backend : formation_verify.parallel.Backend or Session, optional
         Serial (default: this process, ``threads`` threads), a local cluster (``workers=N``) or
         a running scheduler: batches of ``batch`` samples are the tasks
         (:func:`formation_verify.parallel.map_tasks`), each worker runs one thread, and the
@@ -120,6 +121,7 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise SpecError("batch", f"expected a positive integer, got {batch!r}")
     backend = backend or Backend()
+    serial = (backend.backend if isinstance(backend, Session) else backend).serial
     record = float(record_step) if record_step is not None else max(0.5, scenario.output_step)
     try:
         sc = scenario.with_options(output_step=record)
@@ -134,8 +136,8 @@ def monte_carlo(scenario: Scenario, n_samples: int, seed: int = 0, *, position_s
     poses[:, :, 2] = base[None, :, 2] + rng.uniform(-heading_spread, heading_spread, (n_samples, n))
     adaptive = sc.method in ADAPTIVE_METHODS
     batch = max(1, min(batch, n_samples))
-    ctx = _Batch(sc, record, batch, threads if backend.serial else 1)
-    if not backend.serial:  # compile (or load) the kernels here once, before the workers load them
+    ctx = _Batch(sc, record, batch, threads if serial else 1)
+    if not serial:  # compile (or load) the kernels here once, before the workers load them
         _adaptive_batch(ctx, poses[:1]) if adaptive else _mapped_kernel(ctx)
     chunks = [poses[b0:b0 + batch] for b0 in range(0, n_samples, batch)]
     parts = map_tasks(_adaptive_batch if adaptive else _fixed_batch, chunks, context=ctx, backend=backend,
