@@ -27,8 +27,9 @@ from formation_verify.errors import SpecError
 ROOT = Path(__file__).resolve().parents[1]
 CC = shutil.which("gcc") or shutil.which("cc")
 #: simulated seconds of the run that is killed: long enough (several seconds of wall time,
-#: in 20 chunks) that the kill lands mid-run
-KILLED_DURATION = "3000"
+#: in 20 chunks) that the kill lands mid-run (3000 s lasted ~3 s with the fixed step, ~1 s of it after
+#: start-up with the adaptive default: a SIGINT arrived after the run had finished; 20000 s: ~6.6 s)
+KILLED_DURATION = "20000"
 
 
 def _snapshot(folder: Path) -> dict[str, bytes] | None:
