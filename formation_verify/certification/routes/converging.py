@@ -209,7 +209,6 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     if box is None or not (sp.Rational(q_str(a)) <= box[0] and box[1] <= sp.Rational(q_str(b))):
         return fail(f"w_0 on [{join}, oo) is not enclosed in [{q_str(a)}, {q_str(b)}]")
     A0, A1 = qmat(cert.A0), qmat(cert.A1)
-    n = len(A0)
     h = flint.fmpq(int(join.p), int(join.q)) / N
     BC = node_terms(A0, A1, nodes, lam)
     for k in range(N):
