@@ -5,6 +5,22 @@ import signal
 from contextlib import contextmanager
 
 
+def json_nodes(obj, path=()):
+    """Every node of a JSON tree, pre-order, as ``(path, node)``: ``path`` the tuple of keys and list indices."""
+    yield path, obj
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield from json_nodes(v, path + (k,))
+    elif isinstance(obj, list):
+        for k, v in enumerate(obj):
+            yield from json_nodes(v, path + (k,))
+
+
+def json_leaves(obj):
+    """The leaves (numbers, strings, booleans, nulls) of a JSON tree as ``(path, value)``, pre-order."""
+    return ((p, v) for p, v in json_nodes(obj) if not isinstance(v, (dict, list)))
+
+
 @contextmanager
 def time_limit(seconds: int):
     """Fail (not hang) when the body runs longer than ``seconds`` (SIGALRM, main thread)."""

@@ -17,6 +17,7 @@ import pytest
 import sympy as sp
 from dataclasses import replace
 
+from helpers import json_nodes
 from formation_verify.certification import Certificate, CertifyOptions, certify, options_from_spec, recheck
 from formation_verify.certification.certificate import (NO_USEFUL_TRANSIENT, SCHEMA, MalformedCertificate,
                                                         certificates_from_json, field_of, verdict_statements)
@@ -227,19 +228,6 @@ def test_not_useful_K_stated_as_a_number_is_rejected():
 # -- the automated per-field perturbation ------------------------------------------------------------------
 
 
-def _leaves(obj, path=()):
-    if isinstance(obj, dict):
-        yield path, obj
-        for k, v in obj.items():
-            yield from _leaves(v, path + (k,))
-    elif isinstance(obj, list):
-        yield path, obj
-        for k, v in enumerate(obj):
-            yield from _leaves(v, path + (k,))
-    else:
-        yield path, obj
-
-
 def _pattern(path):
     """The schema-like pattern of a concrete path (indices and map keys of id-keyed tables as *)."""
     out = []
@@ -254,7 +242,7 @@ def _pattern(path):
 def _sample(data, per_pattern=2):
     """Concrete paths: every pattern at least once (first and last instance), long matrices sampled."""
     seen: dict[str, list] = {}
-    for path, value in _leaves(data):
+    for path, value in json_nodes(data):
         seen.setdefault(_pattern(path), []).append((path, value))
     for pat, items in seen.items():
         pick = [items[0]] + ([items[-1]] if len(items) > 1 and per_pattern > 1 else [])
@@ -402,7 +390,7 @@ def test_wrong_types_anywhere_never_crash(files):
 
     rng = random.Random(8)
     data = files["kinematic"]
-    paths = [p for p, _ in _leaves(data) if p]
+    paths = [p for p, _ in json_nodes(data) if p]
     junk = [None, [], {}, "x", 1e308, -1, True, [1, 2], {"a": 1}, float("nan")]
     for _ in range(150):
         bad = copy.deepcopy(data)

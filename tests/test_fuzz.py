@@ -16,6 +16,7 @@ import math
 import os
 
 import pytest
+from helpers import json_nodes
 from helpers import time_limit as _time_limit
 
 hypothesis = pytest.importorskip("hypothesis", reason="the fuzz suite needs hypothesis (the [test] extra)")
@@ -206,16 +207,6 @@ def certificate_json():
     return certify(paper_spec("kinematic")).to_json()
 
 
-def _paths(obj, prefix=()):
-    yield prefix
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _paths(v, prefix + (k,))
-    elif isinstance(obj, list):
-        for k, v in enumerate(obj):
-            yield from _paths(v, prefix + (k,))
-
-
 @st.composite
 def certificate_texts(draw, base):
     data = json.loads(json.dumps(base))
@@ -225,7 +216,7 @@ def certificate_texts(draw, base):
     if kind == "deep":
         n = draw(st.integers(10, 100_000))
         return "[" * n + "]" * n
-    paths = [p for p in _paths(data) if p]
+    paths = [p for p, _ in json_nodes(data) if p]
     path = draw(st.sampled_from(paths))
     node = data
     for part in path[:-1]:

@@ -16,6 +16,7 @@ import pytest
 import sympy as sp
 from scipy.optimize import brentq
 
+from helpers import json_leaves
 from formation_verify.certification import regions as R
 from formation_verify.cli import main
 
@@ -46,18 +47,6 @@ def paper_regions():
 def paper_data(paper_regions):
     """The regions file of ``paper_regions`` as read back from JSON text (a fresh dict per test: tests may edit it)."""
     return json.loads(json.dumps(paper_regions.to_json()))
-
-
-def _leaves(obj, path=()):
-    """Every leaf of a JSON tree with its path of keys and list indices."""
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _leaves(v, path + (k,))
-    elif isinstance(obj, list):
-        for k, v in enumerate(obj):
-            yield from _leaves(v, path + (k,))
-    else:
-        yield path, obj
 
 
 def _f(text) -> float:
@@ -94,7 +83,7 @@ def test_regions_file_is_exact_text_and_every_leaf_is_declared(paper_data):
             assert all(isinstance(x, str) and Fraction(x) == Fraction(x) for x in lo_hi)
         assert isinstance(box["rate"], str)
 
-    undeclared = [p for p, _ in _leaves(data) if R.field_of(p) is None]
+    undeclared = [p for p, _ in json_leaves(data) if R.field_of(p) is None]
     assert not undeclared
 
 
@@ -111,7 +100,7 @@ def test_every_checked_leaf_perturbed_is_rejected(paper_data):
     accepted, tried = [], 0
 
     seen = set()
-    for path, value in _leaves(data):
+    for path, value in json_leaves(data):
         fld = R.field_of(path)
         pattern = ".".join("*" if isinstance(p, int) else str(p) for p in path)
         if fld.kind == "input" or (pattern, path[1] if len(path) > 1 else None) in seen:

@@ -21,6 +21,7 @@ from fractions import Fraction
 import flint
 import pytest
 
+from helpers import json_nodes
 from formation_verify.arith import ball_bounds, float_upper
 from formation_verify.certification import Certificate, certify, recheck
 from formation_verify.certification import certificate as certmod
@@ -152,18 +153,8 @@ def test_repointing_late_robots_of_a_shared_file_is_rejected(chains):
 # -- schema lookups ---------------------------------------------------------------------------------
 
 
-def _leaves(obj, path=()):
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _leaves(v, path + (k,))
-    elif isinstance(obj, list):
-        for k, v in enumerate(obj):
-            yield from _leaves(v, path + (k,))
-    yield path
-
-
 def test_field_of_equals_the_full_scan_on_every_leaf(chains):
-    paths = {p for data in chains.values() for p in _leaves(data) if p}
+    paths = {p for data in chains.values() for p, _ in json_nodes(data) if p}
     paths |= {("per_robot", 7, "forged"), ("lyapunov", "nominal-1", "forged"), ("composition", "om", "*"),
               ("gains", "c1", "nominal"), ("robustness", "ultimate_bounds", "robot"), ("necessity", 3, "x")}
     for path in paths:
