@@ -102,6 +102,20 @@ def test_dynamic_tree_in_error_coordinates_agrees_with_global():
     assert np.max(np.abs(a.states - b.states)) < 1e-7
 
 
+def test_reconstruction_in_threads_and_in_blocks_gives_the_same_numbers(monkeypatch):
+    """The global poses of an error-coordinate run: a small run in one thread, 16 blocks of 32 times per call,
+    and the same run forced through the threaded path (one block per call, 2 threads) are bit-identical (the
+    same compiled block; only the batching differs), across the paper's switch and with a phase shorter than
+    the 512 times of a call."""
+    sc = S.paper("kinematic").with_options(duration=30.0, switches=(S.Switch(26.0, S.paper().switches[0].offsets),))
+    small = simulate(sc, progress=False)
+    monkeypatch.setattr(R, "RECONSTRUCT_THREADED_MIN_POSES", 0)
+    threaded = simulate(sc, progress=False)
+    np.testing.assert_array_equal(small.states, threaded.states)
+    np.testing.assert_array_equal(small.states[0, 1:], np.array(S.PAPER_INITIAL_POSES))
+    assert np.max(np.abs(small.states[-1] - small.states[0])) > 1.0  # the robots moved: the test can fail
+
+
 def test_largest_step_does_not_depend_on_the_output_step():
     sc = S.chain(12, duration=30.0)
     fine = simulate(sc, progress=False)
