@@ -8,6 +8,7 @@ from html.parser import HTMLParser
 import pytest
 
 from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Hypothesis, load_certificates
+from formation_verify.certification.text import search_lines, separation_lines
 from formation_verify.cli import main
 from formation_verify.report.html import render_html
 
@@ -74,6 +75,13 @@ def test_one_file_with_both_models_and_the_certificate_numbers(report):
             assert f">{h.verdict}</span>" in text
         assert f"|delta| &lt;= {c.robustness['bound']} on robot {c.robustness['robot']}" in text
         assert html.escape(c.verdict()["transient"], quote=True) in text
+        # the sections the text report prints, with its numbers: separation and the falsification search
+        lines = separation_lines(c) + search_lines(c.search)
+        assert len(lines) >= 3 and any("worst found" in line for line in lines)
+        for line in lines:
+            assert html.escape(line.strip(), quote=True) in text, line
+    assert text.count("<h3>Separation</h3>") == text.count("<h3>Falsification search (simulation, not a proof)</h3>") == 2
+    assert "VIOLATION" not in text
     assert text.count("data:image/png;base64,") == 4  # mu(T) and envelope, per model
     js = d / "cert.json"
     assert f"formation-verify certify --json {js}\nformation-verify check {js}" in text

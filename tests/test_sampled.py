@@ -9,6 +9,8 @@ coordinates with the package's generated controller evaluated at the sample time
 """
 from __future__ import annotations
 
+import html
+
 import json
 import math
 from dataclasses import replace
@@ -341,9 +343,13 @@ def test_cli_sample_time_option(tmp_path, capsys):
     cfg = tmp_path / "k.toml"
     cfg.write_text('model = "kinematic"\nrobots = 1\n[reference]\nv0 = "15"\nw0 = "3"\n[gains]\nc1 = 2\nc2 = 5\n')
     capsys.readouterr()
-    assert main(["certify", str(cfg), "--sample-time", "0.1", "--json", str(tmp_path / "c.json")]) == 0
+    assert main(["certify", str(cfg), "--sample-time", "0.1", "--json", str(tmp_path / "c.json"),
+                 "--report", str(tmp_path / "r.html")]) == 0
     out = capsys.readouterr().out
     assert "sampled-data loop" in out and "max_sample_time" in out
+    line = next(x for x in out.splitlines() if x.startswith("sampled-data loop"))
+    page = (tmp_path / "r.html").read_text(encoding="utf-8")  # the HTML report shows the same line
+    assert "<h3>Sampled-data loop</h3>" in page and html.escape(line.strip(), quote=True) in page
     assert main(["check", str(tmp_path / "c.json")]) == 0
     assert main(["certify", str(cfg), "--sample-time", "-1"]) == 2
     assert "--sample-time" in capsys.readouterr().err

@@ -6,7 +6,7 @@ from fractions import Fraction
 from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate
 from formation_verify.defaults import TRANSIENT_K_MAX
 
-__all__ = ["render"]
+__all__ = ["render", "sampled_lines", "search_lines", "separation_lines", "tightness_lines"]
 
 
 def _q(text: str) -> Fraction:
@@ -34,14 +34,7 @@ def render(cert: Certificate) -> str:
         if cert.conservative:
             lines.append("CONSERVATIVE: route pe-bound (d) -- an explicit bound from the PE constants (mu, T) and "
                          "(19), valid but typically orders of magnitude below the true rate")
-        tight = cert.tightness or {}
-        for cid, e in dict(tight.get("subsystems", {})).items():
-            if "fraction" not in e:
-                continue
-            label = "CONSERVATIVE (measured)" if e["conservative"] else "tightness (measured)"
-            lines.append(f"{label}: {cid} route {e['route']} certifies {e['rate']:.6g} = {e['fraction']:.3g} of the "
-                         f"numeric estimate {e['estimate']:.6g} ({e['method']}; conservative below "
-                         f"{tight['threshold']:g}; not a proof)")
+        lines += tightness_lines(cert)
         if cert.certified:
             v = cert.verdict()
             lines.append(f"stability: {v['stability']}")
@@ -59,27 +52,9 @@ def render(cert: Certificate) -> str:
                          + ", ".join(f"R{k} {v:.4g} m" for k, v in ub.items()) + " (others 0)")
         m = cert.margins
         lines.append(f"margins: closed-loop rate - target = {m.get('rate_margin', 0):.6g}")
-        sep = cert.separation
-        if sep:
-            for k, ph in enumerate(sep["phases"]):
-                i, j = ph["closest_pair"]
-                head = f"separation phase {k + 1} (from t = {ph['start']} s, ball {float(_q(ph['ball_radius'])):.4g}): "
-                d = ph["min_distance"]
-                lines.append(head + (f"every pair >= {d:.4g} m (certified; closest pair R{i}, R{j})" if d > 0 else
-                                     f"no separation certified (the tubes of R{i}, R{j} overlap)"))
-            lines.append(f"collision-free: {'yes' if sep['collision_free'] else 'no'} on the file's ball; largest "
-                         f"certified collision-free radius {float(_q(sep['collision_free_radius'])):.4g}, first phase "
-                         f"alone {float(_q(sep['first_phase_radius'])):.4g} ({sep['note']})")
-    sm = cert.sampled
-    if sm is not None:
-        H = float(Fraction(sm.sample_time))
-        at = (f"rate {sm.rate:.6g} (nominal {sm.nominal_rate:.6g}, heading {sm.heading_rate:.6g})"
-              if sm.certificates else "NOT certified")
-        lim = (f"max_sample_time {sm.max_sample_time_float:.6g} s (rate {sm.limit_rate:.6g} there)"
-               if sm.limit else "no sample time certified")
-        lines.append(f"sampled-data loop (zero-order hold, H = {H:.6g} s): {at}; {lim}; linearized loop "
-                     "(local), intersample included")
-    lines += _search_lines(cert.search)
+        lines += separation_lines(cert)
+    lines += sampled_lines(cert)
+    lines += search_lines(cert.search)
     nec = cert.necessity
     if nec:
         if "error" in nec:
@@ -96,7 +71,53 @@ def render(cert: Certificate) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _search_lines(search) -> list[str]:
+def tightness_lines(cert: Certificate) -> list[str]:
+    """Measured tightness of each subsystem certificate (informational: a numeric estimate, not a proof)."""
+    tight = cert.tightness or {}
+    lines = []
+    for cid, e in dict(tight.get("subsystems", {})).items():
+        if "fraction" not in e:
+            continue
+        label = "CONSERVATIVE (measured)" if e["conservative"] else "tightness (measured)"
+        lines.append(f"{label}: {cid} route {e['route']} certifies {e['rate']:.6g} = {e['fraction']:.3g} of the "
+                     f"numeric estimate {e['estimate']:.6g} ({e['method']}; conservative below "
+                     f"{tight['threshold']:g}; not a proof)")
+    return lines
+
+
+def separation_lines(cert: Certificate) -> list[str]:
+    """The certified separation per phase and the collision-free radius (issue 8, item 6)."""
+    sep = cert.separation
+    if not sep:
+        return []
+    lines = []
+    for k, ph in enumerate(sep["phases"]):
+        i, j = ph["closest_pair"]
+        head = f"separation phase {k + 1} (from t = {ph['start']} s, ball {float(_q(ph['ball_radius'])):.4g}): "
+        d = ph["min_distance"]
+        lines.append(head + (f"every pair >= {d:.4g} m (certified; closest pair R{i}, R{j})" if d > 0 else
+                             f"no separation certified (the tubes of R{i}, R{j} overlap)"))
+    lines.append(f"collision-free: {'yes' if sep['collision_free'] else 'no'} on the file's ball; largest "
+                 f"certified collision-free radius {float(_q(sep['collision_free_radius'])):.4g}, first phase "
+                 f"alone {float(_q(sep['first_phase_radius'])):.4g} ({sep['note']})")
+    return lines
+
+
+def sampled_lines(cert: Certificate) -> list[str]:
+    """The sampled-data (zero-order hold) certificate: rate at H and max_sample_time (issue 9, item 5)."""
+    sm = cert.sampled
+    if sm is None:
+        return []
+    H = float(Fraction(sm.sample_time))
+    at = (f"rate {sm.rate:.6g} (nominal {sm.nominal_rate:.6g}, heading {sm.heading_rate:.6g})"
+          if sm.certificates else "NOT certified")
+    lim = (f"max_sample_time {sm.max_sample_time_float:.6g} s (rate {sm.limit_rate:.6g} there)"
+           if sm.limit else "no sample time certified")
+    return [f"sampled-data loop (zero-order hold, H = {H:.6g} s): {at}; {lim}; linearized loop "
+            "(local), intersample included"]
+
+
+def search_lines(search) -> list[str]:
     """The falsification search beside the certified values: "certified <= X, worst found Y"."""
     if not search:
         return []

@@ -5,7 +5,7 @@ records and already-drawn figures (PNG bytes, embedded as ``data:`` URIs).  No s
 stylesheet or image fetched from anywhere: the CSS is inline and every figure is base64.
 Every text that comes from a certificate (names, evidence, reasons, gains) is HTML-escaped.
 The numbers shown are the ones the text report (:mod:`formation_verify.certification.text`)
-prints, in the same formats.
+prints, in the same formats (tightness, separation, sampled-data and search sections are its own lines).
 """
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ import io
 from typing import Any, Mapping, Sequence
 
 from formation_verify.certification.certificate import NO_USEFUL_TRANSIENT, Certificate
+from formation_verify.certification.text import sampled_lines, search_lines, separation_lines, tightness_lines
 from formation_verify.claims import Verdict
 from formation_verify.defaults import TRANSIENT_K_MAX
 from formation_verify.files import write_text_atomic
@@ -118,6 +119,13 @@ def _section(cert: Certificate, figures: Sequence[tuple[str, bytes]]) -> str:
                      + (f"<br><small>{_e(rb['note'])}</small>" if rb.get("note") else "") + "</p>")
         m = cert.margins
         p.append(f"<p><b>margins:</b> closed-loop rate - target = {m.get('rate_margin', 0):.6g}</p>")
+    for title, lines in (("Tightness (measured, not a proof)", tightness_lines(cert)),
+                         ("Separation", separation_lines(cert) if cert.closed_loop_rate is not None else []),
+                         ("Sampled-data loop", sampled_lines(cert)),
+                         ("Falsification search (simulation, not a proof)", search_lines(cert.search))):
+        if lines:  # the text report's own lines (one definition of each number's format), escaped
+            p.append(f"<h3>{_e(title)}</h3>")
+            p += [("<p class='bad'>" if "VIOLATION" in line else "<p>") + _e(line.strip()) + "</p>" for line in lines]
     nec = cert.necessity
     if nec:
         p.append("<h3>Necessity (simulation, not a proof)</h3>")
