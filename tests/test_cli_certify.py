@@ -95,6 +95,30 @@ def test_not_certified_exit_1(tmp_path, capsys, body, code, word):
     assert "None" not in out, "a refused set-up must not print placeholders such as 'mu = None'"
 
 
+def test_several_configs_each_certified_in_order_in_one_file(tmp_path, capsys):
+    """certify A B: both set-ups, in the order given, each under its file's name; one not certified -> exit 1;
+    every file is read before any work (a bad second file is exit 2, nothing written)."""
+    a = write(tmp_path, KIN + "[certify]\nsearch = 0\n", "a.toml")
+    b = write(tmp_path, KIN.replace("c2 = 5", "c2 = 9") + "[certify]\nsearch = 0\n", "b.toml")
+    out_json = tmp_path / "ab.json"
+    assert main(["certify", a, b, "--json", str(out_json)]) == 0
+    text = capsys.readouterr().out
+    assert text.index(f"# {a}") < text.index(f"# {b}") and text.count("CERTIFIED") == 2
+    data = json.loads(out_json.read_text())
+    assert [c["gains"]["c2"] for c in data["certificates"]] == [["5", "5"], ["9", "9"]]
+    assert main(["check", str(out_json)]) == 0
+    capsys.readouterr()
+    notpe = write(tmp_path, 'model = "kinematic"\nrobots = 2\n[reference]\nw0 = "exp(-t)"\n[gains]\nc1 = 2\nc2 = 5\n',
+                  "notpe.toml")
+    assert main(["certify", a, notpe]) == 1
+    assert "not PE" in capsys.readouterr().out
+    bad = write(tmp_path, KIN + "[certify]\nball_radius = -2\n", "bad.toml")
+    assert main(["certify", a, bad, "--json", str(tmp_path / "never.json")]) == 2
+    assert "certify.ball_radius" in capsys.readouterr().err and not (tmp_path / "never.json").exists()
+    assert main(["certify", a, "--model", "dynamic"]) == 2
+    assert "--model" in capsys.readouterr().err
+
+
 def test_bad_input_exit_2(tmp_path, capsys):
     assert main(["certify", write(tmp_path, KIN + "[certify]\nball_radius = -2\n")]) == 2
     assert "certify.ball_radius" in capsys.readouterr().err

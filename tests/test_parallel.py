@@ -19,15 +19,17 @@ import numpy as np
 import pytest
 from helpers import dask_cluster, time_limit
 
+import formation_verify.certification.pipeline as pipeline_mod
 import formation_verify.certification.sweep as sweep_mod
 import formation_verify.parallel as parallel
 from formation_verify import scenarios
+from formation_verify.certification import certify_many, load_certificates
 from formation_verify.certification.sweep import grid, sweep
 from formation_verify.cli import main
 from formation_verify.errors import SpecError
 from formation_verify.parallel import Backend, ParallelError, Session, map_tasks
 from formation_verify.simulation import monte_carlo
-from formation_verify.spec import paper_spec
+from formation_verify.spec import load_spec, paper_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 #: wall-clock bound of one test [s]: worker start-up (imports, derivations) dominates on a loaded machine
@@ -74,6 +76,7 @@ def _forbid_computation(monkeypatch):
     mc_mod = sys.modules["formation_verify.simulation.monte_carlo"]  # the package attribute is the function
     monkeypatch.setattr(mc_mod, "_fixed_batch", forbidden)
     monkeypatch.setattr(mc_mod, "_adaptive_batch", forbidden)
+    monkeypatch.setattr(pipeline_mod, "_certify_item", forbidden)
 
 
 @pytest.mark.parametrize("argv, key, words", [
@@ -104,6 +107,20 @@ def test_bad_input_exits_2_with_one_keyed_line_before_computing(argv, key, words
     assert rc == 2, err
     assert err.startswith(f"formation-verify: error: {key}: ") and err.count("\n") == 1 and words in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv, key, words", [
+    (["--workers", "0"], "--workers", "expected an integer in 1.."),
+    (["--scheduler", "no address"], "--scheduler", "expected an address"),
+    (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "--workers", "not both"),
+])
+def test_certify_backend_bad_input_exits_2_before_computing(argv, key, words, tmp_path, capsys, monkeypatch):
+    _forbid_computation(monkeypatch)
+    with time_limit(60):
+        rc = main(["certify", "--json", str(tmp_path / "c.json"), *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith(f"formation-verify: error: {key}: ") and err.count("\n") == 1 and words in err
+    assert not (tmp_path / "c.json").exists()
 
 
 def test_unreachable_scheduler_is_bad_input_within_the_connect_timeout(tmp_path, capsys, monkeypatch):
@@ -144,6 +161,32 @@ def test_map_tasks_on_a_scheduler_equals_serial_in_input_order(cluster):
             assert dist == serial
     assert sorted(seen) == sorted(items + items)  # every item reported once per run
     assert map_tasks(seeded_draw, items, context=8, progress=False) != serial  # the context matters
+
+
+def test_certify_many_on_a_scheduler_equals_serial(cluster, tmp_path, capsys):
+    """Several set-ups, one per task: the certificates are the serial ones, in input order (no search: a
+    time-bounded search differs between any two runs); the CLI with two CONFIGs on the scheduler likewise."""
+    address, _ = cluster
+    specs = [paper_spec("dynamic"), paper_spec("kinematic")]
+    serial = certify_many(specs, search=0)
+    with time_limit(LIMIT):
+        dist = certify_many(specs, search=0, backend=Backend(scheduler=address))
+    assert [c.model for c in dist] == ["dynamic", "kinematic"]
+    assert [c.to_json() for c in dist] == [c.to_json() for c in serial]
+    one, two = tmp_path / "a.toml", tmp_path / "b.toml"
+    assert main(["init", str(one)]) == 0
+    two.write_text(one.read_text().replace("c2 = 5 ", "c2 = 7 "))
+    capsys.readouterr()
+    with time_limit(LIMIT):
+        assert main(["certify", str(one), str(two), "--search", "0", "--scheduler", address,
+                     "--json", str(tmp_path / "two.json")]) == 0
+    text = capsys.readouterr().out
+    assert text.index(f"# {one}") < text.index(f"# {two}") and "2 certificate(s)" in text
+    certs = load_certificates(tmp_path / "two.json")
+    assert [c.closed_loop_rate for c in certs] == [c.closed_loop_rate for c in certify_many(
+        [load_spec(one), load_spec(two)], search=0)]
+    assert certs[0].closed_loop_rate != certs[1].closed_loop_rate  # the two files differ: the test can fail
+    assert main(["check", str(tmp_path / "two.json")]) == 0
 
 
 def test_a_task_error_is_raised_here(cluster):

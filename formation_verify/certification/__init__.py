@@ -24,13 +24,14 @@ from formation_verify.certification.certificate import (Certificate, Hypothesis,
                                                         load_certificate, load_certificates, save_certificate,
                                                         save_certificates)
 from formation_verify.certification.falsify import necessity_demo, simulate_errors
-from formation_verify.certification.pipeline import CERTIFY_KEYS, CertifyOptions, certify, options_from_spec, pe_curve_data
+from formation_verify.certification.pipeline import (CERTIFY_KEYS, CertifyOptions, certify, certify_many, options_from_spec,
+                                                   pe_curve_data)
 from formation_verify.certification.recheck import Recheck, recheck
 from formation_verify.certification.routes import REGISTRY, check_lyapunov
 from formation_verify.certification.subsystem import Outcome, Selection, select_certificate
 from formation_verify.certification.text import render
 
 __all__ = ["Certificate", "Hypothesis", "LyapunovCertificate", "RobotEnvelope", "load_certificate",
-           "load_certificates", "save_certificate", "save_certificates", "necessity_demo", "simulate_errors", "CERTIFY_KEYS", "CertifyOptions", "certify",
+           "load_certificates", "save_certificate", "save_certificates", "necessity_demo", "simulate_errors", "CERTIFY_KEYS", "CertifyOptions", "certify", "certify_many",
            "options_from_spec", "pe_curve_data", "Recheck", "recheck", "REGISTRY", "check_lyapunov", "Outcome",
            "Selection", "select_certificate", "render"]

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, replace
 from fractions import Fraction
 from functools import lru_cache
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import flint
 import sympy as sp
@@ -61,6 +61,7 @@ from formation_verify.spec import Spec, number_option
 from formation_verify.symbolic.symbols import PAIR
 
 __all__ = ["CERTIFY_KEYS", "CertifyOptions", "options_from_spec", "schedule_phases", "sample_time_option", "certify",
+           "certify_many",
            "pe_curve_data", "assemble", "tightness",
            "lyapunov_hypothesis", "robustness_bounds", "limits_hypothesis"]
 
@@ -195,6 +196,39 @@ def certify(spec: Spec, options: CertifyOptions | None = None, *, necessity: boo
         curve, note = pe_curve_data(spec.reference.w0_expr, refuted=pe_refuted)
         cert = cert.with_(pe={**dict(cert.pe), "curve": curve, "curve_note": note})
     return cert
+
+
+def _certify_item(shared: tuple[bool | None, bool], item: tuple[Spec, CertifyOptions | None, float | None]
+                  ) -> Certificate:
+    """One set-up of :func:`certify_many` (a pure task of :func:`~formation_verify.parallel.map_tasks`)."""
+    necessity, pe_curve = shared
+    spec, opts, search = item
+    return certify(spec, opts, necessity=necessity, pe_curve=pe_curve, search=search)
+
+
+def certify_many(specs: Sequence[Spec], options: Sequence[CertifyOptions | None] | None = None, *,
+                 necessity: bool | None = None, pe_curve: bool = False,
+                 search: float | Sequence[float | None] | None = None, backend: Any = None,
+                 progress: bool | None = None) -> list[Certificate]:
+    """:func:`certify` of every set-up, in input order: serially (default), or one set-up per task on a Dask
+    cluster (``backend``: a :class:`~formation_verify.parallel.Backend` or an open ``Session``).
+
+    ``options`` and ``search`` (seconds, or one value per set-up) as for :func:`certify`.  Every certified
+    number is the serial one whatever the backend (each certificate is computed by the same pure function
+    of its set-up).  A time-bounded falsification search (``search`` > 0) is the exception, as between two
+    serial runs: how many simulations fit in its budget depends on the machine's speed (the ``search``
+    section is informational; its seed fixes which initial conditions are tried first).
+    """
+    from formation_verify.parallel import map_tasks
+
+    specs = list(specs)
+    opts = list(options) if options is not None else [None] * len(specs)
+    seconds = list(search) if isinstance(search, (list, tuple)) else [search] * len(specs)
+    if not len(opts) == len(seconds) == len(specs):
+        raise SpecError("certify_many", f"{len(specs)} set-ups, {len(opts)} options and {len(seconds)} search "
+                                        "budgets: expected one of each per set-up")
+    return map_tasks(_certify_item, list(zip(specs, opts, seconds)), context=(necessity, pe_curve), backend=backend,
+                     progress=progress, desc="certify")
 
 
 def _with_tolerance(cert: Certificate, spec: Spec, tau: sp.Rational) -> Certificate:

@@ -17,11 +17,16 @@ if TYPE_CHECKING:
 __all__ = ["add_config_arguments", "specs_from_args", "check_output_path"]
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True) -> None:
-    """CONFIG, ``--model`` (the registered models, plus ``all`` if ``allow_all``) and ``--robots N``."""
+def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True, many: bool = False) -> None:
+    """CONFIG (several with ``many``), ``--model`` (the registered models, plus ``all`` if ``allow_all``) and
+    ``--robots N``."""
     from formation_verify.models import model_names
-    parser.add_argument("config", nargs="?", metavar="CONFIG",
-                        help="TOML set-up file (default: the paper's Section 4 set-up)")
+    if many:
+        parser.add_argument("config", nargs="*", metavar="CONFIG",
+                            help="TOML set-up file(s) (default: the paper's Section 4 set-up)")
+    else:
+        parser.add_argument("config", nargs="?", metavar="CONFIG",
+                            help="TOML set-up file (default: the paper's Section 4 set-up)")
     choices = model_names() + (("all",) if allow_all else ())
     parser.add_argument("--model", choices=choices, default=None,
                         help="which model; default: the CONFIG's, or " + ("all" if allow_all else "kinematic")
@@ -31,17 +36,21 @@ def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = T
 
 
 def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> list[Spec]:
-    """The set-ups a command runs on: the CONFIG's, or the paper's / a chain, per model."""
+    """The set-ups a command runs on: the CONFIG's (each CONFIG's, in order), or the paper's / a chain, per model."""
     from formation_verify.models import model_names
     from formation_verify.spec import chain_spec, load_spec, paper_spec
-    if args.config is not None:
+    configs = args.config if isinstance(args.config, list) else ([] if args.config is None else [args.config])
+    if configs:
         if args.robots is not None:
             raise SpecError("--robots", "give either CONFIG or --robots, not both (set robots in the CONFIG)")
-        spec = load_spec(args.config)
-        if args.model not in (None, "all", spec.model):
-            raise SpecError("--model", f"{args.config} is a {spec.model} set-up; its gains do not fit the "
-                                       f"{args.model} model")
-        return [spec]
+        specs = []
+        for path in configs:  # every file read and validated before any work
+            spec = load_spec(path)
+            if args.model not in (None, "all", spec.model):
+                raise SpecError("--model", f"{path} is a {spec.model} set-up; its gains do not fit the "
+                                           f"{args.model} model")
+            specs.append(spec)
+        return specs
     if args.robots is not None and args.robots < 1:
         raise SpecError("--robots", f"expected a positive integer, got {args.robots}")
     model = args.model or default_model
@@ -49,6 +58,15 @@ def specs_from_args(args: argparse.Namespace, *, default_model: str = "all") -> 
     if args.robots is None:
         return [paper_spec(m) for m in models]
     return [chain_spec(args.robots, m) for m in models]
+
+
+def add_backend_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--workers N`` and ``--scheduler ADDRESS`` (:class:`~formation_verify.parallel.Backend`): ``what`` runs
+    on a local Dask cluster or on a running scheduler."""
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help=f"{what} on a local Dask cluster of N worker processes (the serial numbers)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help=f"{what} on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
 
 
 def check_output_path(path: str | None, key: str) -> None:

@@ -1,18 +1,21 @@
-"""``formation-verify certify [CONFIG] [--json PATH]``: certify a gain set (or the paper's two)."""
+"""``formation-verify certify [CONFIG ...] [--json PATH] [--workers N | --scheduler ADDRESS]``: certify gain sets
+(default: the paper's two), one after the other or one per task on a Dask cluster."""
 from __future__ import annotations
 
 import argparse
 import json
 import sys
 
-from formation_verify.commands._common import add_config_arguments, check_output_path, specs_from_args
+from formation_verify.commands._common import (add_backend_arguments, add_config_arguments, check_output_path,
+                                               specs_from_args)
 
 HELP = ("Certify exponential stability of the closed loop (PE constants, exact LMI certificates, cascade "
         "envelope, robustness); exit 0 certified, 1 not certified (with the reason), 2 bad input.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_config_arguments(parser)
+    add_config_arguments(parser, many=True)
+    add_backend_arguments(parser, "certify the set-ups (several CONFIGs, or --model all) one per task")
     parser.add_argument("--json", metavar="PATH", default=None,
                         help="write the certificate as JSON to PATH ('-' for stdout); with several models, one "
                              "file holding all of them (`check PATH` checks each)")
@@ -21,10 +24,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "when refusing because the reference is not PE")
     parser.add_argument("--pe-curve", metavar="PNG", default=None,
                         help="write the mu(T) curve of the reference as a PNG (and its data into the JSON); with "
-                             "several models PNG-<model>.png")
+                             "several models PNG-<model>.png (several CONFIGs of one model: PNG-<k>-<model>.png)")
     parser.add_argument("--separation-png", metavar="PNG", default=None,
                         help="write the certified tubes and separation against simulations from the ball boundary "
-                             "as a PNG; with several models PNG-<model>.png")
+                             "as a PNG; with several models PNG-<model>.png (several CONFIGs of one model: PNG-<k>-<model>.png)")
     parser.add_argument("--sample-time", metavar="H", default=None,
                         help="also certify the sampled-data loop: every robot evaluates its controller at t_k = k H "
                              "[s] and holds the command (zero-order hold); reports the rate at H and "
@@ -46,12 +49,16 @@ def _curve_paths(base: str, models: list[str]) -> list[str]:
     if len(models) == 1:
         return [base]
     b = Path(base)
+    if len(set(models)) < len(models):  # several CONFIGs of one model: numbered in the order given
+        return [str(b.with_name(f"{b.stem}-{k}-{m}{b.suffix or '.png'}")) for k, m in enumerate(models, start=1)]
     return [str(b.with_name(f"{b.stem}-{m}{b.suffix or '.png'}")) for m in models]
 
 
 def run(args: argparse.Namespace) -> int:
-    from formation_verify.certification import certify, options_from_spec, render, save_certificates
+    from formation_verify.certification import certify_many, options_from_spec, render, save_certificates
+    from formation_verify.parallel import Backend
 
+    backend = Backend(workers=args.workers, scheduler=args.scheduler)  # validated (exit 2) before any work
     # every output path first: nothing is computed for an unwritable destination
     check_output_path(args.json, "--json")
     check_output_path(args.report, "--report")
@@ -71,12 +78,15 @@ def run(args: argparse.Namespace) -> int:
         opts = [replace(o, sample_time=H) for o in opts]
     seconds = _search_seconds(args.search)
     want_curve = args.pe_curve is not None or args.report is not None
-    certs = [certify(s, o, necessity=args.necessity, pe_curve=want_curve,
-                     search=seconds if seconds is not None else (o.search if o.search is not None
-                                                                 else _default_search()))
-             for s, o in zip(specs, opts)]
+    searches = [seconds if seconds is not None else (o.search if o.search is not None else _default_search())
+                for o in opts]
+    certs = certify_many(specs, opts, necessity=args.necessity, pe_curve=want_curve, search=searches, backend=backend,
+                         progress=False if backend.serial else None)
     out = sys.stdout if args.json != "-" else sys.stderr
-    for c in certs:
+    configs = args.config if len(args.config or ()) > 1 else None
+    for k, c in enumerate(certs):
+        if configs:  # several CONFIGs: say which file each certificate is of
+            out.write(f"# {configs[k]}\n")
         out.write(render(c))
     violations = [(c.model, v) for c in certs for v in (c.search or {}).get("violations", ())]
     for model, v in violations:

@@ -19,6 +19,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
+from formation_verify.commands._common import add_backend_arguments
 from formation_verify.errors import SpecError
 
 __all__ = ["HELP", "add_arguments", "run", "atomic_output_dir", "scenario_from_args"]
@@ -132,10 +133,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run N random initial poses instead (seeded by --seed; sample k depends only on the seed "
                              "and k) and write monte_carlo.npz, .csv (one row per sample) and .json (statistics)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo initial poses (default 0)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="Monte Carlo on a local Dask cluster of N worker processes (same numbers as serial)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="Monte Carlo on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
+    add_backend_arguments(parser, "Monte Carlo")
     parser.add_argument("--quantities", default=None, metavar="LIST",
                         help="comma-separated arrays to store in trajectory.npz, out of states, errors, commands, "
                              "velocities, disturbance, offsets (default: all; errors are always needed)")

@@ -16,7 +16,8 @@ import json
 import sys
 
 from formation_verify.commands import _regions
-from formation_verify.commands._common import add_config_arguments, check_output_path, specs_from_args
+from formation_verify.commands._common import (add_backend_arguments, add_config_arguments, check_output_path,
+                                               specs_from_args)
 from formation_verify.errors import SpecError
 
 HELP = ("Certified closed-loop decay rate over a grid of two gains (of every robot, c2, or of one, R3.c2) or "
@@ -57,10 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="write sweep.png, sweep.csv (one row per grid point) and sweep.json into DIR")
     parser.add_argument("--force", action="store_true", help="replace a non-empty --out folder")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="run on a local Dask cluster of N worker processes")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="run on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
+    add_backend_arguments(parser, "run")
     parser.add_argument("--quiet", action="store_true", help="no progress bar (none is shown when not a terminal)")
     _regions.add_arguments(parser)
 

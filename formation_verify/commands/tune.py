@@ -4,7 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from formation_verify.commands._common import add_config_arguments, check_output_path, specs_from_args
+from formation_verify.commands._common import (add_backend_arguments, add_config_arguments, check_output_path,
+                                               specs_from_args)
 from formation_verify.errors import SpecError
 
 HELP = ("Search one gain set for all robots that maximizes the certified closed-loop rate (--objective rate) or the "
@@ -22,10 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limits", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
                         help="actuator limits overriding [limits], e.g. v_max=20,w_max=6 (kinematic) or "
                              "u1_max=50,u2_max=20 (dynamic)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
-                        help="run the search's starts on a local Dask cluster of N worker processes")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                        help="run the search's starts on the running Dask scheduler at ADDRESS (tcp://HOST:PORT)")
+    add_backend_arguments(parser, "run the search's starts")
 
 
 def _limits(text: str | None) -> dict[str, str]:
