@@ -57,6 +57,7 @@ from formation_verify.errors import SpecError
 from formation_verify.expr import T as t
 from formation_verify.expr import parse_expression
 from formation_verify.models import get_model
+from formation_verify.parallel import map_tasks
 from formation_verify.spec import Spec, number_option
 from formation_verify.symbolic.symbols import PAIR
 
@@ -219,8 +220,6 @@ def certify_many(specs: Sequence[Spec], options: Sequence[CertifyOptions | None]
     serial runs: how many simulations fit in its budget depends on the machine's speed (the ``search``
     section is informational; its seed fixes which initial conditions are tried first).
     """
-    from formation_verify.parallel import map_tasks
-
     specs = list(specs)
     opts = list(options) if options is not None else [None] * len(specs)
     seconds = list(search) if isinstance(search, (list, tuple)) else [search] * len(specs)
