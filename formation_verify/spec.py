@@ -279,8 +279,27 @@ def _check_tree(leaders: tuple[int, ...], key: str) -> None:
 
 
 # -- formation -----------------------------------------------------------------------
+class _MemoHash:
+    """Mixin of the large frozen set-up records (:class:`Formation`, :class:`Gains`): the hash, a walk over every
+    exact number (5000 sympy numbers for a 1000-robot chain, 2.5 ms, paid by each cache lookup keyed on a
+    Spec), is computed once per object.  Immutable objects, so the memo stays right; it is not pickled (the
+    hash of a str differs between processes, so a hash made here must not reach a Dask worker)."""
+
+    def _memo_hash(self, compute: Any) -> int:
+        h = self.__dict__.get("_hash_memo")
+        if h is None:
+            h = compute()
+            object.__setattr__(self, "_hash_memo", h)
+        return h
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_hash_memo", None)
+        return state
+
+
 @dataclass(frozen=True)
-class Formation:
+class Formation(_MemoHash):
     """Leader-follower spanning tree rooted at the reference R0, with offsets.
 
     Robot ``i`` (1-based) follows ``leaders[i-1]`` (0 is the virtual reference R0)
@@ -310,6 +329,9 @@ class Formation:
         object.__setattr__(self, "leaders", leaders)
         object.__setattr__(self, "offsets", offsets)
         object.__setattr__(self, "_children", tree.children(leaders))
+
+    def __hash__(self) -> int:  # the generated hash's fields (leaders, offsets), memoized (_MemoHash)
+        return self._memo_hash(lambda: hash((self.leaders, self.offsets)))
 
     @property
     def n(self) -> int:
@@ -379,7 +401,7 @@ class Formation:
 
 # -- gains ---------------------------------------------------------------------------
 @dataclass(frozen=True, repr=False)
-class Gains:
+class Gains(_MemoHash):
     """Per-robot controller gains (exact sympy numbers).
 
     Kinematic model: ``c1``, ``c2`` of (15).  Dynamic model: ``c3``..``c6`` of (26)
@@ -414,7 +436,7 @@ class Gains:
         object.__setattr__(self, "values", MappingProxyType(table))
 
     def __hash__(self) -> int:
-        return hash((tuple(self.values.items()), self.n))
+        return self._memo_hash(lambda: hash((tuple(self.values.items()), self.n)))
 
     def __repr__(self) -> str:
         return f"Gains({dict(self.values)!r}, n={self.n})"

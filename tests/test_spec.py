@@ -357,3 +357,22 @@ def test_number_option_refuses_what_is_not_a_finite_rational(value, state_range)
         number_option(value, "certify.ball_radius", positive=True, state_range=state_range)
     assert "certify.ball_radius" in str(err.value)
     assert number_option("1/4", "certify.ball_radius", positive=True, state_range=state_range) == sympy.Rational(1, 4)
+
+
+def test_set_up_hashes_are_memoized_equal_and_never_pickled():
+    """Formation and Gains compute their hash once (a 1000-robot chain: 5000 exact numbers per lookup); equal
+    records hash equal, and the memo is not pickled (str hashes differ between processes, e.g. Dask workers)."""
+    import pickle
+
+    import cloudpickle
+
+    from formation_verify.spec import chain_spec
+    a, b = chain_spec(50, "kinematic"), chain_spec(50, "kinematic")
+    assert a == b and hash(a) == hash(b) and hash(a.formation) == hash((a.formation.leaders, a.formation.offsets))
+    assert "_hash_memo" in a.formation.__dict__ and "_hash_memo" in a.gains.__dict__
+    other = chain_spec(51, "kinematic")
+    assert hash(other.formation) != hash(a.formation) and other.gains != a.gains
+    for record in (a.formation, a.gains):
+        again = cloudpickle.loads(cloudpickle.dumps(record))
+        assert "_hash_memo" not in again.__dict__ and again == record and hash(again) == hash(record)
+    assert "_hash_memo" not in pickle.loads(pickle.dumps(a.formation)).__dict__
