@@ -26,9 +26,11 @@ from formation_verify.errors import SpecError
 
 ROOT = Path(__file__).resolve().parents[1]
 CC = shutil.which("gcc") or shutil.which("cc")
-#: simulated seconds of the run that is killed: long enough (several seconds of wall time,
-#: in 20 chunks) that the kill lands mid-run (3000 s lasted ~3 s with the fixed step, ~1 s of it after
-#: start-up with the adaptive default: a SIGINT arrived after the run had finished; 20000 s: ~6.6 s)
+#: simulated seconds of the run that is killed, on the paper's set-up with the fixed DOP853 step of 0.05 s
+#: (the `init` template with ``method = "dop853"``): long enough (about 4 s of wall time after the temporary
+#: folder appears, in 20 chunks; 3000 s left only about 1 s) that the kill lands mid-run.  The fixed step, not the adaptive default, so that the run's length does
+#: not depend on the adaptive integrator (with it, twice in full-suite runs on 2 busy cores, a SIGINT run
+#: exited 0 with no message; not reproduced alone, nor in 12 direct trials under load: see the notes).
 KILLED_DURATION = "20000"
 
 
@@ -151,9 +153,21 @@ def test_symlinked_out_replaces_its_target(tmp_path):
 
 
 # -- a real run, killed ------------------------------------------------------------------------
-def _command(out: Path, *more: str) -> list[str]:
-    return [sys.executable, "-m", "formation_verify", "simulate", "--duration", KILLED_DURATION, "--no-plots",
-            "--no-progress", "--out", str(out), *more]
+def _command(config: Path, out: Path, *more: str) -> list[str]:
+    return [sys.executable, "-m", "formation_verify", "simulate", str(config), "--duration", KILLED_DURATION,
+            "--no-plots", "--no-progress", "--out", str(out), *more]
+
+
+def _fixed_step_config(path: Path) -> Path:
+    """The `init` template (the paper's set-up) integrated with the fixed DOP853 step of 0.05 s."""
+    from formation_verify.cli import main
+
+    assert main(["init", str(path)]) == 0
+    lines = path.read_text().splitlines()
+    lines = ['method = "dop853"' if ln.startswith("method =") else ("step = 0.05" if ln.startswith("# step =") else ln)
+             for ln in lines]
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -163,11 +177,13 @@ def warm(tmp_path_factory):
         pytest.skip("no C compiler (gcc/cc) on this machine")
     base = tmp_path_factory.mktemp("kill")
     env = dict(os.environ, PYTHONPATH=str(ROOT), FORMATION_VERIFY_CACHE=str(base / "cache"))
+    config = _fixed_step_config(base / "fixed.toml")
     done = base / "complete"
-    proc = subprocess.run(_command(done), env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(_command(config, done), env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert _is_complete(done, done)
-    return env, done
+    assert '"method": "dop853"' in (done / "summary.json").read_text()
+    return env, done, config
 
 
 def _is_complete(out: Path, reference: Path) -> bool:
@@ -182,12 +198,12 @@ def _is_complete(out: Path, reference: Path) -> bool:
 @pytest.mark.parametrize("existing", [False, True], ids=["new-out", "force-over-existing"])
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT, signal.SIGTERM], ids=["SIGKILL", "SIGINT", "SIGTERM"])
 def test_killed_run_leaves_out_as_it_was(tmp_path, warm, sig, existing):
-    env, complete = warm
+    env, complete, config = warm
     parent = tmp_path / "runs"
     parent.mkdir()
     out = parent / "D"
     before = _old(out) if existing else None
-    proc = subprocess.Popen(_command(out, "--force"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen(_command(config, out, "--force"), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     deadline = time.monotonic() + 120
     while not _hidden_leftovers(parent, "D"):
