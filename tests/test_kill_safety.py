@@ -28,9 +28,10 @@ ROOT = Path(__file__).resolve().parents[1]
 CC = shutil.which("gcc") or shutil.which("cc")
 #: simulated seconds of the run that is killed, on the paper's set-up with the fixed DOP853 step of 0.05 s
 #: (the `init` template with ``method = "dop853"``): long enough (about 4 s of wall time after the temporary
-#: folder appears, in 20 chunks; 3000 s left only about 1 s) that the kill lands mid-run.  The fixed step, not the adaptive default, so that the run's length does
-#: not depend on the adaptive integrator (with it, twice in full-suite runs on 2 busy cores, a SIGINT run
-#: exited 0 with no message; not reproduced alone, nor in 12 direct trials under load: see the notes).
+#: folder appears, in 20 chunks; 3000 s left only about 1 s) that the kill lands mid-run.  The fixed step, not
+#: the adaptive default, so that the run's length does not depend on the adaptive integrator (with it, once,
+#: in a full-suite run on 2 busy cores, a SIGINT run exited 0 with no message; not reproduced alone, nor in
+#: 12 direct trials under load: see the closing note of 2026-12-24).
 KILLED_DURATION = "20000"
 
 
