@@ -88,7 +88,14 @@ def _raise_terminated(signum: int, frame: object) -> None:
 
 
 def _install_sigterm_handler() -> None:
-    """SIGTERM -> :class:`Terminated`; only possible from the main thread (not when embedded in a worker)."""
+    """SIGTERM -> :class:`Terminated`; only possible from the main thread (not when embedded in a worker).
+
+    SIGINT and SIGTERM are also unblocked in this thread: a blocked signal mask is inherited through fork
+    and exec, and a run started by a parent thread that had them blocked ignored Ctrl-C and SIGTERM and ran
+    to the end (exit 0; seen under pytest-xdist, where a library had left them blocked in a worker's main
+    thread; tests/test_kill_safety.py reproduces it)."""
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         signal.signal(signal.SIGTERM, _raise_terminated)
     except ValueError:  # pragma: no cover - not the main thread of the main interpreter

@@ -29,9 +29,9 @@ CC = shutil.which("gcc") or shutil.which("cc")
 #: simulated seconds of the run that is killed, on the paper's set-up with the fixed DOP853 step of 0.05 s
 #: (the `init` template with ``method = "dop853"``): long enough (about 4 s of wall time after the temporary
 #: folder appears, in 20 chunks; 3000 s left only about 1 s) that the kill lands mid-run.  The fixed step, not
-#: the adaptive default, so that the run's length does not depend on the adaptive integrator (with it, once,
-#: in a full-suite run on 2 busy cores, a SIGINT run exited 0 with no message; not reproduced alone, nor in
-#: 12 direct trials under load: see the closing note of 2026-12-24).
+#: the adaptive default, so that the run's length does not depend on the adaptive integrator's speed.  (Runs
+#: that exited 0 after a SIGINT or SIGTERM in full-suite runs had inherited the signals blocked: see
+#: test_a_run_started_with_the_signals_blocked_is_still_interrupted.)
 KILLED_DURATION = "20000"
 
 
@@ -231,3 +231,33 @@ def test_killed_run_leaves_out_as_it_was(tmp_path, warm, sig, existing):
         assert all(name.startswith(".D.tmp-") for name in leftovers)
     visible = sorted(p.name for p in parent.iterdir() if not p.name.startswith("."))
     assert visible == (["D"] if existing else [])
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not hasattr(signal, "pthread_sigmask"), reason="no pthread_sigmask on this platform")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_run_started_with_the_signals_blocked_is_still_interrupted(tmp_path, warm, sig):
+    """A blocked signal mask is inherited through fork and exec: started from a thread that had SIGINT and
+    SIGTERM blocked (as a library had left a pytest-xdist worker), the run ignored both, ran to the end and
+    exited 0 (the flaky failure of the test above in full-suite runs).  The CLI unblocks them at start."""
+    env, _, config = warm
+    parent = tmp_path / "runs"
+    parent.mkdir()
+    out = parent / "D"
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        proc = subprocess.Popen(_command(config, out), env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+    deadline = time.monotonic() + 120
+    while not _hidden_leftovers(parent, "D"):
+        assert proc.poll() is None, f"the run ended before its temporary folder was seen: {proc.communicate()}"
+        assert time.monotonic() < deadline, "no temporary folder appeared"
+        time.sleep(0.02)
+    time.sleep(0.5)
+    assert proc.poll() is None, "the run finished before the kill; raise KILLED_DURATION"
+    os.kill(proc.pid, sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
+    assert not out.exists() and _hidden_leftovers(parent, "D") == []
