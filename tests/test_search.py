@@ -39,8 +39,13 @@ def exact_linearized_worst_case(A: np.ndarray, E: np.ndarray, d: float, *, dt: f
     m = len(E)
 
     def F(U):
-        vals = np.abs(h @ U.T)
-        return (vals.sum(0) - 0.5 * (vals[0] + vals[-1])) * dt
+        # in blocks of directions: the whole (60001 x 20001) table took 19 GB, and two at once under pytest-xdist
+        # were killed by the OOM killer; each column is the same dot products, so the values are unchanged
+        out = []
+        for k in range(0, len(U), 500):
+            vals = np.abs(h @ U[k:k + 500].T)
+            out.append((vals.sum(0) - 0.5 * (vals[0] + vals[-1])) * dt)
+        return np.concatenate(out)
 
     if m == 2:
         ph = np.linspace(0, np.pi, 20001)
