@@ -72,7 +72,10 @@ def render(cert: Certificate) -> str:
 
 
 def tightness_lines(cert: Certificate) -> list[str]:
-    """Measured tightness of each subsystem certificate (informational: a numeric estimate, not a proof)."""
+    """Measured tightness of each subsystem certificate (informational: a numeric estimate, not a proof); shown
+    beside the rates, so nothing without a closed-loop rate."""
+    if cert.closed_loop_rate is None:
+        return []
     tight = cert.tightness or {}
     lines = []
     for cid, e in dict(tight.get("subsystems", {})).items():
@@ -86,9 +89,10 @@ def tightness_lines(cert: Certificate) -> list[str]:
 
 
 def separation_lines(cert: Certificate) -> list[str]:
-    """The certified separation per phase and the collision-free radius (issue 8, item 6)."""
+    """The certified separation per phase and the collision-free radius (issue 8, item 6); nothing without a
+    closed-loop rate."""
     sep = cert.separation
-    if not sep:
+    if not sep or cert.closed_loop_rate is None:
         return []
     lines = []
     for k, ph in enumerate(sep["phases"]):

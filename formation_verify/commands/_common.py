@@ -14,7 +14,7 @@ from formation_verify.errors import SpecError
 if TYPE_CHECKING:
     from formation_verify.spec import Spec
 
-__all__ = ["add_config_arguments", "specs_from_args", "check_output_path"]
+__all__ = ["add_config_arguments", "add_backend_arguments", "specs_from_args", "check_output_path"]
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = True, many: bool = False) -> None:

@@ -17,8 +17,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_arguments(parser, many=True)
     add_backend_arguments(parser, "certify the set-ups (several CONFIGs, or --model all) one per task")
     parser.add_argument("--json", metavar="PATH", default=None,
-                        help="write the certificate as JSON to PATH ('-' for stdout); with several models, one "
-                             "file holding all of them (`check PATH` checks each)")
+                        help="write the certificate as JSON to PATH ('-' for stdout); with several set-ups (models "
+                             "or CONFIGs), one file holding all of them (`check PATH` checks each)")
     parser.add_argument("--necessity", action=argparse.BooleanOptionalAction, default=None,
                         help="simulate the paper's 'only if' (robot 1 from e_y = 1) and report it; default: only "
                              "when refusing because the reference is not PE")
@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "several models PNG-<model>.png (several CONFIGs of one model: PNG-<k>-<model>.png)")
     parser.add_argument("--separation-png", metavar="PNG", default=None,
                         help="write the certified tubes and separation against simulations from the ball boundary "
-                             "as a PNG; with several models PNG-<model>.png (several CONFIGs of one model: PNG-<k>-<model>.png)")
+                             "as a PNG; with several models PNG-<model>.png (several CONFIGs of one model: "
+                             "PNG-<k>-<model>.png)")
     parser.add_argument("--sample-time", metavar="H", default=None,
                         help="also certify the sampled-data loop: every robot evaluates its controller at t_k = k H "
                              "[s] and holds the command (zero-order hold); reports the rate at H and "

@@ -120,7 +120,7 @@ def _section(cert: Certificate, figures: Sequence[tuple[str, bytes]]) -> str:
         m = cert.margins
         p.append(f"<p><b>margins:</b> closed-loop rate - target = {m.get('rate_margin', 0):.6g}</p>")
     for title, lines in (("Tightness (measured, not a proof)", tightness_lines(cert)),
-                         ("Separation", separation_lines(cert) if cert.closed_loop_rate is not None else []),
+                         ("Separation", separation_lines(cert)),
                          ("Sampled-data loop", sampled_lines(cert)),
                          ("Falsification search (simulation, not a proof)", search_lines(cert.search))):
         if lines:  # the text report's own lines (one definition of each number's format), escaped
