@@ -19,6 +19,7 @@ import sympy as sp
 from envelope_search import search
 
 from formation_verify.arith import principal_minors_nonneg, qlin, qmat, qmul, qT
+from formation_verify.defaults import ENVELOPE_HORIZON
 from formation_verify.certification import Certificate, certify, recheck
 from formation_verify.certification.envelope import log_norm_bound, nonexpansive_metric
 from formation_verify.certification.family import family
@@ -93,7 +94,10 @@ def test_envelope_holds_against_an_adversarial_search(certs, model):
     """No simulated ratio max_t |e_i(t)| e^{lambda_i t}/|e_i(0)| from the ball boundary exceeds K_i, nor sup|x1_i| M_i."""
     c = certs[model]
     lam = np.array([r.closed_loop_rate for r in c.per_robot])
-    res = search(paper_spec(model), lam, 1.0, random=60, rounds=2, climbers=8, t_end=10.0 / lam.min(), dt=0.01)
+    # past the envelope's horizon T = ENVELOPE_HORIZON / min l2, where the analytic tail bound takes over
+    heading = min(r.heading_rate for r in c.per_robot)
+    t_end = max(10.0 / lam.min(), 1.5 * ENVELOPE_HORIZON / heading)
+    res = search(paper_spec(model), lam, 1.0, random=60, rounds=2, climbers=8, t_end=t_end, dt=0.01)
     for r, found, sup in zip(c.per_robot, res.ratio, res.x1_sup):
         if r.overshoot is None:
             continue

@@ -64,7 +64,12 @@ Tail ``s >= T``: ``|v_L| <= bv0 + sum_{j in path(L)} sup_{s>=T} |y_j|``; with
 ``E = exp(m int_T^inf d_i)`` and ``gap = max(l1, l2) - lambda > 0``,
 ``e^{lambda s} r(s) <= E (e^{lambda T} r(T) + sqrt(pmax) |v_L| k2 e^{-(l2-lambda) T} / gap)`` (the integral
 ``int_T^s e^{-(l1-lambda)(s-u)} e^{-(l2-lambda) u} du`` is at most ``e^{-(l2-lambda)T}/gap`` whichever
-of l1, l2 is larger, as ``lambda <= min(l1, l2)``).
+of l1, l2 is larger, as ``lambda <= min(l1, l2)``).  When ``l1 > lambda`` the sum may be replaced by a
+maximum: ``w = e^{lambda s} r / exp(m int_T^s d_i)`` satisfies ``w' <= -(l1 - lambda) w + F`` with
+``F = sqrt(pmax) |v_L| k2 e^{-(l2-lambda) T} |x2_i(0)|``, so w never rises above
+``max(w(T), F / (l1 - lambda))`` (where w exceeds that level, w' < 0); the smaller of the two bounds
+is kept.  On the paper's kinematic set-up this halves robot 1's K (202 -> 107), whose ratio
+``e^{2 s} |x1(s)|`` is still rising at T.
 
 ``K_a = sup_s e^{lambda s} alpha(s)/sqrt(mmin)``, ``K_b`` likewise for beta (the step sup uses
 ``e^{lambda s_{k+1}}``); then ``e^{lambda s} |e_i(s)| <= |(K_a a + K_b b, k2 b)|`` with
@@ -380,7 +385,7 @@ def _steps(*, N: int, h: flint.arb, d: list, hth: list, upstream: list, bv0: fli
 
 
 def _run(k0: int, *, N: int, h: flint.arb, st: _Steps, up_tail: flint.arb, bv0: flint.arb, rho: flint.arb,
-         lam: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb, ny: tuple, P: tuple, P0: tuple | None,
+         lam: flint.arb, l1: flint.arb, l2: flint.arb, k2: flint.arb, m: flint.arb, ny: tuple, P: tuple, P0: tuple | None,
          dint: flint.arb, gap: flint.arb, T: flint.arb) -> _Run:
     """The comparison bound of the module docstring with the switch at step ``k0`` (P0 metric before it).
 
@@ -419,7 +424,11 @@ def _run(k0: int, *, N: int, h: flint.arb, st: _Steps, up_tail: flint.arb, bv0: 
     E = (m * dint).exp()
     eT = (lam * T).exp()
     Ga = E * eT * al
-    Gb = E * (eT * be + pmax.sqrt() * (bv0 + up_tail) * k2 * (-(l2 - lam) * T).exp() / gap)
+    forcing = pmax.sqrt() * (bv0 + up_tail) * k2 * (-(l2 - lam) * T).exp()
+    Gb = E * (eT * be + forcing / gap)
+    if l1 > lam:
+        # w' <= -(l1 - lam) w + forcing: w never rises above the larger of w(T) and forcing / (l1 - lam)
+        Gb = min(Gb, E * (eT * be).max(forcing / (l1 - lam)), key=_up)
     Ka, Kb = _max(Ka, Ga / smin), _max(Kb, Gb / smin)
     tail = (Ga * Ga + Gb * Gb).sqrt() / eT
     M = _max(M, rho * tail / smin)
@@ -525,7 +534,7 @@ def _compose(leaders: tuple[int, ...], order: tuple[int, ...], nominal_items: tu
             growth[lamq] = [(lam * s_arb[k + 1]).exp() for k in range(N)]
         st = _steps(N=N, h=h, d=d[i], hth=hth, upstream=ysum[L], bv0=bv0_a, l1=l1, m=m, P=P, P0=P0,
                     wexp=growth[lamq])
-        common = dict(N=N, h=h, st=st, up_tail=ytail[L], bv0=bv0_a, rho=rho_a, lam=lam, l2=l2, k2=k2, m=m,
+        common = dict(N=N, h=h, st=st, up_tail=ytail[L], bv0=bv0_a, rho=rho_a, lam=lam, l1=l1, l2=l2, k2=k2, m=m,
                       ny=(ny_P, ny_0), P=P, P0=P0, dint=dint[i], gap=gap, T=T)
         runs = [_run(k0, **common) for k0 in (tuple(k for k in switches if k < N) + (N,) if P0 is not None else (0,))]
         best = min(runs, key=lambda r: _up(r.K))
