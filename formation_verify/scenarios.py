@@ -35,6 +35,7 @@ from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS
 from formation_verify.spec import (DEFAULT_MODEL, PAPER_LINE_OFFSETS, Formation, Gains, Reference, Spec, paper_spec)
 
 __all__ = [
+    "default_method",
     "PAPER_INITIAL_POSES",
     "PAPER_SWITCH_TIME",
     "DISTURBANCE_KINDS",
@@ -253,9 +254,11 @@ class Scenario:
         Hold time of each disturbance sample [s]; a multiple of ``step``.
     duration : float
         Simulated time [s]; a multiple of ``output_step``.
-    method : {"dop853", "rk4", "dop853-adaptive"}
+    method : {"dop853", "rk4", "dop853-adaptive"}, optional
         Explicit Runge-Kutta method (:data:`~formation_verify.numeric.RK_METHODS`):
         fixed step, or DOP853 with error control (:mod:`formation_verify.numeric.adaptive`).
+        Default (None): :func:`default_method` -- ``"dop853-adaptive"`` (the fast path, in error
+        coordinates), or ``"dop853"`` with disturbances (each sample is held over fixed steps).
     step : float, optional
         Integrator step h [s]; for ``"dop853-adaptive"`` the largest step, independent of
         ``output_step`` (the output times are interpolated by the dense output).  Default:
@@ -287,7 +290,7 @@ class Scenario:
     disturbance_seed: int = 0
     disturbance_sample_time: float = 0.01
     duration: float = 120.0
-    method: str = "dop853"
+    method: str | None = None
     step: float | None = None
     output_step: float = 0.05
     rtol: float = ADAPTIVE_RTOL
@@ -313,6 +316,8 @@ class Scenario:
         duration = _positive(self.duration, f"{S}.duration")
         if duration > MAX_DURATION:
             raise SpecError(f"{S}.duration", f"{duration:g} s exceeds the limit of {MAX_DURATION:g} s")
+        if self.method is None:
+            object.__setattr__(self, "method", default_method(bool(self.disturbances)))
         if self.method not in RK_METHODS:
             raise SpecError(f"{S}.method", f"expected one of {', '.join(RK_METHODS)}, got {self.method!r}")
         adaptive = self.method in ADAPTIVE_METHODS  # step = largest step; events are hit by segments
@@ -419,6 +424,17 @@ class Scenario:
 
 
 # -- factories --------------------------------------------------------------------------
+def default_method(disturbed: bool) -> str:
+    """The integrator of a scenario that names none: the fastest path at the documented accuracy.
+
+    ``"dop853-adaptive"`` (rtol :data:`~formation_verify.defaults.ADAPTIVE_RTOL`; in error
+    coordinates, whose steps grow once the transient is over: ``benchmarks/bench_simulate.py``),
+    or ``"dop853"`` when the scenario has disturbances: a sample every ``disturbance.sample_time``
+    would be an event, a restart, of the adaptive run, so the fixed step holds each sample instead.
+    """
+    return "dop853" if disturbed else "dop853-adaptive"
+
+
 def paper(model: str = DEFAULT_MODEL, disturbance: bool = False) -> Scenario:
     """The simulation set-up of the paper's Section 4.
 
@@ -442,7 +458,7 @@ def paper(model: str = DEFAULT_MODEL, disturbance: bool = False) -> Scenario:
     line = tuple(tuple(float(v) for v in row) for row in PAPER_LINE_OFFSETS)
     sc = Scenario(spec, PAPER_INITIAL_POSES, switches=(Switch(PAPER_SWITCH_TIME, line),),
                   name=f"paper-{model}" + ("-disturbed" if disturbance else ""),
-                  method="dop853" if disturbance else "dop853-adaptive")
+                  method=default_method(disturbance))
     return with_paper_disturbance(sc) if disturbance else sc
 
 
@@ -517,8 +533,7 @@ def chain(n: int, model: str = DEFAULT_MODEL, duration: float = 120.0, *, seed: 
     formation = chain_formation(n)
     spec = Spec(base.model, n, Reference("15", "3"), Gains.from_user(gains, n, base.model), formation,
                 source="chain")
-    return Scenario(spec, seeded_initial_poses(formation, seed), duration=duration, name=f"chain{n}-{model}",
-                    method="dop853-adaptive")
+    return Scenario(spec, seeded_initial_poses(formation, seed), duration=duration, name=f"chain{n}-{model}")
 
 
 # -- from a spec file -------------------------------------------------------------------
