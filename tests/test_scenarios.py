@@ -6,6 +6,7 @@ import math
 import pytest
 
 from formation_verify import scenarios as S
+from formation_verify.defaults import ADAPTIVE_MAX_STEP
 from formation_verify.errors import SpecError
 from formation_verify.spec import PAPER_LINE_OFFSETS, spec_from_dict
 
@@ -72,6 +73,16 @@ def test_defaults_without_sections():
     sc = S.scenario_from_spec(_spec())
     assert sc.duration == 120.0 and sc.switches == () and sc.disturbances == ()
     assert sc.initial_poses == S.seeded_initial_poses(sc.spec.formation, 0)
+    # no method named: the fast path (adaptive, error coordinates) ...
+    assert sc.method == "dop853-adaptive" and sc.integration_coordinates == "errors"
+    assert sc.step == ADAPTIVE_MAX_STEP
+
+
+def test_default_method_with_disturbances_is_the_fixed_step():
+    """A disturbed scenario that names no method holds each sample over fixed 0.01 s steps."""
+    sc = S.scenario_from_spec(_spec(disturbance={"signals": [{"robot": 1, "kind": "constant", "value": 0.1}]}))
+    assert sc.method == "dop853" and sc.step == S.PAPER_DISTURBANCE_STEP and sc.integration_coordinates == "global"
+    assert S.Scenario(sc.spec, sc.initial_poses).method == "dop853-adaptive"
 
 
 def _with(section, key, value):
