@@ -220,7 +220,9 @@ def test_without_a_compiler_simulation_falls_back_with_a_note(no_compiler, capsy
     assert isinstance(R._reconstructor(tuple(chain.spec.formation.leaders), numeric_model("kinematic"), 32),
                       build.EvaluatedFunction)
     assert np.all(np.isfinite(a.states)) and np.all(np.isfinite(b.states))
-    assert b.integrator["rejected_steps"] == -1 and b.integrator["steps"] > 0  # scipy does not count rejections
+    # scipy does not count rejections: the record says so instead of stating a number
+    assert "rejected_steps" not in b.integrator and b.integrator["rejected_steps_counted"] is False
+    assert b.integrator["steps"] > 0
     assert np.max(np.abs(b.errors[-1])) < 1e-3  # and the chain converged
 
 

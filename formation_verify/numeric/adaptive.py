@@ -143,7 +143,8 @@ class ScipyKernel:
     disturbance and at the end; other output times from the dense output); scipy's step-size
     controller instead of the C driver's (the same Hairer-Norsett-Wanner controller in scipy's
     implementation), so results agree to the tolerances, not bit for bit.  ``rejected_steps``
-    is reported as -1 (scipy does not count them)."""
+    is -1 here, "not counted" (scipy does not count them); a trajectory's ``integrator`` record then
+    has no ``rejected_steps`` but ``rejected_steps_counted = False``."""
 
     def __init__(self, rhs: ca.Function):
         self.rhs = rhs

@@ -580,7 +580,7 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
                              "steps": int(round(scenario.duration / scenario.step)), "wall_time": wall}
     if adaptive:
         integ.update({"step": scenario.step, "max_step": scenario.step, "rtol": scenario.rtol, "atol": scenario.atol,
-                      "steps": int(stats["accepted_steps"]), "rejected_steps": int(stats["rejected_steps"]),
+                      "steps": int(stats["accepted_steps"]),
                       "rhs_evaluations": int(stats["rhs_evaluations"]), "min_step": stats["min_step"],
                       "max_step_taken": stats["max_step_taken"],
                       "interpolated_outputs": int(stats.get("interpolated_outputs", 0)),
@@ -588,6 +588,10 @@ def simulate(scenario: Scenario, *, estimate_error: bool = False, progress: bool
                                        "scale atol + rtol max(|x|, |x_next|); steps end exactly at every switch "
                                        "and disturbance sample (restart there); other output times are "
                                        "interpolated with DOP853's 7th-order dense output"})
+        if stats["rejected_steps"] >= 0:
+            integ["rejected_steps"] = int(stats["rejected_steps"])
+        else:  # the scipy kernel (no C compiler): scipy does not count them, and no number is better than a fake one
+            integ["rejected_steps_counted"] = False
         integ["coordinates"] = scenario.integration_coordinates
         if in_errors:
             integ["reference_steps"] = int(stats["reference_steps"])
