@@ -181,6 +181,15 @@ SEARCH_POOL = 4
 SEARCH_SAMPLE_SHARE = 0.3
 #: ... and the frequency grid [rad/s] of the sinusoidal and square-wave disturbances (beside the reference's).
 SEARCH_FREQUENCIES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+#: The search beside the sampled-data section (certification/falsify_sampled.py): RK4 steps per sample
+#: interval of the simulated held pair loop (the hold makes each interval smooth: 50 steps of H/50 give
+#: the one-period map to about 1e-10 at H = 0.36 s) and the amplitude of its central differences.
+SAMPLED_SEARCH_SUBSTEPS = 50
+SAMPLED_SEARCH_AMPLITUDE = 1e-5
+#: ... at most this many sample intervals of its horizon (SEARCH_TRANSIENT_RATES / rate), and the relative
+#: slack of its comparisons (far above the RK4 error, far below any certificate's margin: a violation is a bug).
+SAMPLED_SEARCH_INTERVALS = 2000
+SAMPLED_SEARCH_TOLERANCE = 1e-6
 
 # -- certify: regions, gain tolerances, actuator limits, tuning (issue 13) --
 #: Deepest halving of the branch and bound of region certificates over one gain (a box is at least 2**-depth

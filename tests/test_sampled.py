@@ -24,6 +24,8 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
 from formation_verify.certification import Certificate, certify, recheck
+from formation_verify.certification.falsify import falsification_search
+from formation_verify.certification.falsify_sampled import sampled_search
 from formation_verify.certification.family import family
 from formation_verify.certification.pipeline import options_from_spec
 from formation_verify.certification.sampled import check_sampled, propose_sampled, search_sampled
@@ -300,6 +302,41 @@ def test_nonlinear_sampled_loop_decays_no_slower_than_certified(certs, model):
     measured = -math.log(norms[b] / norms[a]) / (times[b] - times[a])
     print(f"{model}: measured decay rate {measured:.4g} at the sample times, certified {rate:.6g}")
     assert measured >= rate * 0.98, (measured, rate)
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_held_loop_search_beside_the_section(certs, model):
+    """certify's search simulates the held pair loop: nothing contradicts the section, and its simulated rate is
+    the independent truth (expm of the typed-in linearization) -- the search measures what it says."""
+    c = certs[model]
+    held = sampled_search(c)
+    assert held.violations == ()
+    assert held.loop["certificates"]["simulated_rate"] == pytest.approx(true_rate(model, 0.1), rel=1e-7)
+    limit = float(Fraction(c.sampled.max_sample_time))
+    assert held.loop["limit"]["simulated_rate"] == pytest.approx(true_rate(model, limit), rel=1e-6)
+    for part in ("certificates", "limit"):
+        for cid, r in held.subsystems[part].items():
+            assert 1.0 <= r["worst_ratio"] <= r["certified_K"] and r["certified_rate"] <= r["simulated_rate"], (cid, r)
+
+
+def test_held_loop_search_flags_a_forged_rate_and_a_forged_constant(certs):
+    """A sampled certificate claiming 1.5x its rate, or a 10x smaller intersample factor, and a loop rate above the
+    truth: the search reports each as a violation (a bug), and certify's search carries them."""
+    c = certs["kinematic"]
+    s = c.sampled
+    nom = s.certificates["nominal-1"]
+    fast = replace(nom, rate=str(Fraction(nom.rate) * Fraction(3, 2)))
+    small = replace(nom, gamma2=str(Fraction(nom.gamma2) / 100))
+    for forged, word in ((fast, "simulated rate"), (small, "exceeds the certified K")):
+        bad = replace(c, sampled=replace(s, certificates={**s.certificates, "nominal-1": forged}))
+        v = sampled_search(bad).violations
+        assert any("nominal-1" in x and word in x for x in v), v
+    loop = replace(c, sampled=replace(s, rate=1.01 * true_rate("kinematic", 0.1)))
+    assert any("loop rate" in x for x in sampled_search(loop).violations)
+    report = falsification_search(_spec("kinematic", KIN), replace(c, sampled=replace(
+        s, certificates={**s.certificates, "nominal-1": fast})), 0.2)
+    assert any("sampled nominal-1" in x for x in report.violations)
+    assert "sampled" in report.to_json()
 
 
 # -- time-varying references, the CLI, the file ----------------------------------------------------------------

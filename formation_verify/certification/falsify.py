@@ -19,6 +19,7 @@ import numpy as np
 import sympy as sp
 
 from formation_verify.certification.certificate import Certificate
+from formation_verify.certification.falsify_sampled import sampled_search
 from formation_verify.certification.robustness import disturbance_columns
 from formation_verify.defaults import (FALSIFY_ABSTOL, FALSIFY_RELTOL, NECESSITY_CONVERGED, NECESSITY_DT,
                                        NECESSITY_T_END, SEARCH_BATCH, SEARCH_DISTURBANCE_RATES,
@@ -223,6 +224,7 @@ class SearchReport:
     setup_seconds: float = 0.0
     compiled: bool = False
     skipped: str | None = None
+    sampled: Any = None  # falsify_sampled.SampledSearch beside a sampled-data section
 
     def to_json(self) -> dict:
         out: dict[str, Any] = {"seconds": self.seconds, "setup_seconds": self.setup_seconds, "seed": self.seed,
@@ -236,6 +238,8 @@ class SearchReport:
         if self.transient is not None:
             out["transient"] = self.transient.summary(
                 lambda i, r: {"worst_ratio": r, "certified_K": self.certified_K.get(i)})
+        if self.sampled is not None:
+            out["sampled"] = self.sampled.to_json()
         if self.disturbance is not None:
             out["disturbance"] = self.disturbance.summary(
                 lambda i, r: {"worst_response": r, "certified_ultimate_bound": self.certified_ultimate.get(i),
@@ -605,5 +609,10 @@ def falsification_search(spec: Spec, cert: Certificate, seconds: float, *, seed:
             if r > ub[i]:
                 bad.append(f"robot {i}: simulated disturbance response {r:.6g} exceeds the certified ultimate bound "
                            f"{ub[i]:.6g} ({dist.kinds[i]})")
+    held = None
+    if cert.sampled is not None and (cert.sampled.certificates or cert.sampled.limit):
+        # deterministic and cheap (a few pair simulations): not part of the time budget
+        held = sampled_search(cert)
+        bad.extend(held.violations)
     return SearchReport(round(time.monotonic() - start, 3), seed, tr, dist, K, ub, tuple(bad), round(setup, 3),
-                        sim.compiled)
+                        sim.compiled, sampled=held)

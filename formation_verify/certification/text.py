@@ -144,6 +144,18 @@ def search_lines(search) -> list[str]:
                  for i, r in dist["robots"].items()]
         lines.append(f"  disturbance response max_t |x1_i(t)| from e(0) = 0 ({dist['simulations']} simulations): "
                      + "; ".join(parts))
+    held = search.get("sampled")
+    if held:
+        for part, label in (("certificates", "at H"), ("limit", "at max_sample_time")):
+            subs = held["subsystems"].get(part)
+            if not subs:
+                continue
+            parts = [f"{cid} certified K <= {r['certified_K']:.4g}, worst found {r['worst_ratio']:.4g}; rate certified "
+                     f"{r['certified_rate']:.6g}, simulated {r['simulated_rate']:.6g}" for cid, r in subs.items()]
+            lp = held["loop"][part]
+            lines.append(f"  sampled loop {label} (held pair loop, every initial direction, {held['substeps']} RK4 "
+                         f"steps per sample): " + "; ".join(parts)
+                         + f"; loop rate certified {lp['certified_rate']:.6g}, simulated {lp['simulated_rate']:.6g}")
     for v in search.get("violations", ()):
         lines.append(f"  !!! VIOLATION (a bug): {v}")
     return lines
