@@ -33,6 +33,7 @@ import numpy as np
 import sympy as sp
 
 from formation_verify.certification.certificate import Certificate, SampledCertificate
+from formation_verify.certification.family import rk4
 from formation_verify.defaults import (SAMPLED_SEARCH_AMPLITUDE, SAMPLED_SEARCH_INTERVALS, SAMPLED_SEARCH_SUBSTEPS,
                                        SAMPLED_SEARCH_TOLERANCE, SEARCH_TRANSIENT_RATES)
 from formation_verify.models import get_model
@@ -97,13 +98,9 @@ def held_pair_map(model: str, gains: Mapping[str, Any], v0: float, w0: float, H:
         out = [X.copy()]
         for _ in range(intervals):
             Xk = X.copy()
-            for _ in range(substeps):
-                k1 = rhs(X, Xk)
-                k2 = rhs(X + h / 2 * k1, Xk)
-                k3 = rhs(X + h / 2 * k2, Xk)
-                k4 = rhs(X + h * k3, Xk)
-                X = X + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-                out.append(X.copy())
+            for _ in range(substeps):  # one RK4 step at a time: every substep is recorded
+                X = rk4(lambda _t, Y: rhs(Y, Xk), X, 0.0, h, 1)
+                out.append(X)
         return np.stack(out, axis=1)
     return run
 
