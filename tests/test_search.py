@@ -252,6 +252,23 @@ def test_cli_search_option_and_config_key(tmp_path, capsys):
     assert "certify.search" in capsys.readouterr().err
 
 
+def test_every_start_of_the_transient_search_is_in_the_ball(monkeypatch):
+    """Regression: the random phase drew 'smaller radius' and 'on the boundary' independently, so some starts
+    had radius up to 2 rho -- outside the ball the bound is stated on (a ratio there is no counterexample)."""
+    from formation_verify.certification import falsify as F
+    spec = _spec("kinematic", robots=3)
+    worst = []
+    orig = F._Batch.run
+
+    def spy(self, x0, *args, **kw):
+        worst.append(float(np.linalg.norm(x0.reshape(x0.shape[0], -1, self.ns), axis=2).max()))
+        return orig(self, x0, *args, **kw)
+    monkeypatch.setattr(F._Batch, "run", spy)
+    rho = 0.5
+    worst_transient_ratios(spec, {1: 2.0, 2: 2.0, 3: 2.0}, rho, 0.5, seed=3)
+    assert worst and max(worst) <= rho * (1 + 1e-12), max(worst)
+
+
 def test_worst_transient_ratios_api_per_robot():
     """The search exposed for the envelope: robot -> worst ratio, seeded (the same seed and budget: the same
     random starts), each ratio at least 1 (t = 0) and its witness inside the ball."""

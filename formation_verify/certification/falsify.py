@@ -401,8 +401,10 @@ def worst_transient_ratios(spec: Spec, rates: Mapping[int, float], rho: float, s
     first = True
     while first or time.monotonic() < sample_end:
         first = False
-        radii = rho * np.exp(-rng.uniform(0, 4, size=SEARCH_BATCH)) * (rng.uniform(size=SEARCH_BATCH) < 0.5) \
-            + rho * (rng.uniform(size=SEARCH_BATCH) >= 0.5)
+        # half of robot `own`'s starts at smaller radii rho e^-U(0, 4), half on the boundary (one draw decides:
+        # two independent draws put some starts at radius up to 2 rho, outside the ball the bound is stated on)
+        smaller = rng.uniform(size=SEARCH_BATCH) < 0.5
+        radii = np.where(smaller, rho * np.exp(-rng.uniform(0, 4, size=SEARCH_BATCH)), rho)
         own = int(rng.integers(1, n + 1))
         x0s = _ball_sample(rng, SEARCH_BATCH, n, ns, rho, own, radii)
         R, _ = ratios(batch.run(x0s))
