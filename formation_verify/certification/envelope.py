@@ -74,7 +74,10 @@ is kept.  On the paper's kinematic set-up this halves robot 1's K (202 -> 107), 
 ``K_a = sup_s e^{lambda s} alpha(s)/sqrt(mmin)``, ``K_b`` likewise for beta (the step sup uses
 ``e^{lambda s_{k+1}}``); then ``e^{lambda s} |e_i(s)| <= |(K_a a + K_b b, k2 b)|`` with
 ``a = |x1_i(0)|``, ``b = |x2_i(0)|`` (``lambda <= l2``), so ``K_i = sigma_max([[K_a, K_b], [0, k2]])``;
-``M_i = rho sup_s |(alpha, beta)|/sqrt(mmin)``.  Every number is an arb ball; K, M are their upper
+``M_i = rho sup_s |(alpha, beta)|/sqrt(mmin)``; for the run that stays in P0 up to T, the tail of M
+is taken in P0 too (non-expansive for every w: ``q(s) <= q(T) + sqrt(p0max) (bv0 + up) k2 e^{-l2 T}/l2
+|x2_i(0)|`` for all s >= T), without the conversion factor ``sqrt(pmax/p0min)`` (paper kinematic
+set-up: M_1 12.9 -> 7.7 m).  Every number is an arb ball; K, M are their upper
 ends.  Nothing compounds as ``e^{sqrt(kappa) int |delta|}`` (the P0 phase absorbs the large early
 delta), and an upstream transient enters a follower only through ``y_j(s) |h_i(s)|`` resolved in
 time.  The certificate stores no new number: ``check`` recomputes this from the file's exact
@@ -417,7 +420,13 @@ def _run(k0: int, *, N: int, h: flint.arb, st: _Steps, up_tail: flint.arb, bv0: 
         M = M.max(rho * norm / smin)
         ysup.append((ny[1] if in0 else ny[0]) * rho * norm)
         al, be = al1, be1
+    M_grid, M0 = M, None
     if in0:
+        # still in P0 at T: P0 is non-expansive for every w, so for s >= T its bound only adds the forcing,
+        # q(s) <= q(T) + sqrt(p0max) (bv0 + up_tail) k2 e^{-l2 T} / l2 |x2_i(0)|: a tail for M without the
+        # conversion to P (K still needs the decay, below)
+        F0 = P0[1].sqrt() * (bv0 + up_tail) * k2 * (-l2 * T).exp() / l2
+        M0 = _max(M_grid, rho * (al * al + (be + F0) * (be + F0)).sqrt() / P0[0].sqrt())
         f = (pmax / P0[0]).sqrt()
         al, be = al * f, be * f
     smin = pmin.sqrt()
@@ -432,6 +441,8 @@ def _run(k0: int, *, N: int, h: flint.arb, st: _Steps, up_tail: flint.arb, bv0: 
     Ka, Kb = _max(Ka, Ga / smin), _max(Kb, Gb / smin)
     tail = (Ga * Ga + Gb * Gb).sqrt() / eT
     M = _max(M, rho * tail / smin)
+    if M0 is not None:
+        M = min(M, M0, key=_up)
     s = Ka * Ka + Kb * Kb + k2 * k2
     det = Ka * k2
     K = ((s + (s * s - 4 * det * det).sqrt()) / 2).sqrt()
