@@ -36,6 +36,7 @@ from formation_verify.certification.certificate import Certificate, SampledCerti
 from formation_verify.certification.family import rk4
 from formation_verify.defaults import (SAMPLED_SEARCH_AMPLITUDE, SAMPLED_SEARCH_INTERVALS, SAMPLED_SEARCH_SUBSTEPS,
                                        SAMPLED_SEARCH_TOLERANCE, SEARCH_TRANSIENT_RATES)
+from formation_verify.expr import parse_constant
 from formation_verify.models import get_model
 from formation_verify.symbolic.sampled import held, sampled_closed_loop
 from formation_verify.symbolic.symbols import PAIR
@@ -157,7 +158,7 @@ def sampled_search(cert: Certificate) -> SampledSearch:
     constant ``v0`` and ``w0`` (the sampled section requires them constant).
     """
     sampled = cert.sampled
-    v0 = float(Fraction(str(sp.Rational(str(cert.reference.get("v0", "0"))))))
+    v0 = float(parse_constant(str(cert.reference.get("v0", "0")), key="reference.v0"))  # constant, maybe irrational
     robots = {tuple(sorted((k, v[i]) for k, v in cert.gains.items())) for i in range(cert.robots)}
     subs: dict[str, dict[str, dict]] = {}
     loop: dict[str, dict[str, float]] = {}
