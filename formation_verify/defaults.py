@@ -32,9 +32,12 @@ SIMULATION_THREADS = 2
 #: in one thread, chain of 20 15.5 -> 10.6 ms, 50 24.7 -> 19.8 ms, equal at 100 robots x 2401 times, and
 #: threads faster from there: 300 robots 72 -> 60 ms, 1000 robots 211 -> 164 ms).
 RECONSTRUCT_THREADED_MIN_POSES = 200_000
-#: Blocks of :data:`RECONSTRUCT_WIDTH` output times per compiled call when the reconstruction runs in one thread
-#: (a loop in C; fewer calls from Python).
+#: Blocks of :data:`RECONSTRUCT_WIDTH` output times per call when the reconstruction runs in one thread without a
+#: C compiler (CasADi's evaluation; fewer calls from Python).  Compiled, one call takes a whole phase.
 RECONSTRUCT_SERIAL_BLOCKS = 16
+#: Chunks of output times per thread of a threaded compiled reconstruction (one call each; a thread slowed by
+#: other load takes fewer of them).
+RECONSTRUCT_CHUNKS_PER_THREAD = 4
 #: Output times per call of the compiled reconstruction of global states from errors (error coordinates).
 RECONSTRUCT_WIDTH = 32
 #: Most integrator steps one scenario may ask for (``duration / step``).

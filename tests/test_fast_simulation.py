@@ -20,6 +20,7 @@ from formation_verify.numeric import error_coordinates as EC
 from formation_verify.numeric.compose import formation_rhs, parameter_names
 from formation_verify.numeric.functions import errors_in_globals
 from formation_verify.numeric.model_view import numeric_model
+from formation_verify.numeric.reconstruct import compile_reconstruction
 from formation_verify.simulation import QuantityNotStored, memory_estimate, simulate
 from formation_verify.simulation import run as R
 
@@ -77,6 +78,32 @@ def test_error_rhs_is_the_time_derivative_of_the_errors_along_the_global_loop(mo
         np.testing.assert_allclose(X[:, c], one[3:], rtol=0, atol=1e-13)
 
 
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("leaders", [(0, 1, 1, 2, 0, 3), tuple(range(23))])
+def test_compiled_reconstruction_equals_the_casadi_composition(model, leaders):
+    """The C loop around the generated link (numeric/reconstruct.py) gives the CasADi composition of the same
+    link bit for bit (a tree by levels, a folded chain), in place into rows of a wider Fortran array, with a
+    last block of fewer than ``width`` times."""
+    if build.find_compiler() is None:
+        pytest.skip("no C compiler ($CC, gcc or cc on PATH)")
+    m = numeric_model(model)
+    n, ne, ns = len(leaders), EC.error_state_size(m), len(m.plant_state)
+    npar = len(parameter_names(m))
+    W, T = 4, 11
+    rng = np.random.default_rng(5)
+    R0 = np.asfortranarray(rng.normal(size=(3, T)))
+    V = np.asfortranarray(rng.normal(size=(2, T)))
+    E = np.asfortranarray(rng.normal(size=(ne * n, T)))
+    p = rng.uniform(0.5, 2.0, size=npar * n)
+    wide = build.compile_function(EC.formation_from_errors_wide(tuple(leaders), m, W), flags=build.default_flags())
+    cols = [np.minimum(np.arange(a, a + W), T - 1) for a in range(0, T, W)]
+    expect = np.column_stack([wide(R0[:, c], V[:, c], E[:, c], p)[0] for c in cols])[:, :T]
+    Z = np.full((2 + ns * n, T), np.nan, order="F")
+    compile_reconstruction(tuple(leaders), m, W)(R0, V, E, p, Z[2:])
+    np.testing.assert_array_equal(Z[2:], expect)
+    assert np.all(np.isnan(Z[:2]))  # nothing written outside its rows
+
+
 def test_error_coordinates_agree_with_global_coordinates_across_a_switch():
     """The paper scenario (triangle -> line at 70 s) on the adaptive path in error coordinates (restarted at
     the switch from the reconstructed global state) against the fixed-step global run (step 0.05 s)."""
@@ -103,10 +130,10 @@ def test_dynamic_tree_in_error_coordinates_agrees_with_global():
 
 
 def test_reconstruction_in_threads_and_in_blocks_gives_the_same_numbers(monkeypatch):
-    """The global poses of an error-coordinate run: a small run in one thread, 16 blocks of 32 times per call,
-    and the same run forced through the threaded path (one block per call, 2 threads) are bit-identical (the
-    same compiled block; only the batching differs), across the paper's switch and with a phase shorter than
-    the 512 times of a call."""
+    """The global poses of an error-coordinate run: a small run in one thread (one compiled call per phase), and
+    the same run forced through the threaded path (a few chunks of whole blocks of 32 times per thread, 2
+    threads) are bit-identical (the same compiled block; only the batching differs), across the paper's switch
+    and with a phase that is not a whole number of blocks."""
     sc = S.paper("kinematic").with_options(duration=30.0, switches=(S.Switch(26.0, S.paper().switches[0].offsets),))
     small = simulate(sc, progress=False)
     monkeypatch.setattr(R, "RECONSTRUCT_THREADED_MIN_POSES", 0)

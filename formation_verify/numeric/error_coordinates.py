@@ -42,7 +42,7 @@ from formation_verify.numeric.translate import TranslationError, sx_function
 from formation_verify.symbolic.symbols import PAIR as P
 
 __all__ = ["inverse_error_map", "error_link_function", "formation_error_rhs", "formation_from_errors",
-           "formation_from_errors_wide",
+           "formation_from_errors_wide", "wide_reconstruct_link",
            "errors_from_formation", "reference_rhs", "error_state_size"]
 
 #: The leader's velocities as the pair symbols see them.
@@ -253,6 +253,13 @@ def formation_error_rhs(leaders: Sequence[int], model: ModelLike, *, v0: Any, w0
                         [ca.reshape(e, ne, n), ca.reshape(p, npar, n)])
     return ca.Function(f"formation_error_rhs_{m.name}", [t, e, p, d], [ca.vec(e_dot)], ["t", "e", "p", "d"],
                        ["e_dot"])
+
+
+def wide_reconstruct_link(model: ModelLike, width: int) -> ca.Function:
+    """One robot's inverse error map at ``width`` times, one SX Function (see :func:`_wide_reconstruct_link`);
+    the link that :func:`formation_from_errors_wide` composes along the tree and that the compiled
+    reconstruction (:mod:`formation_verify.numeric.reconstruct`) calls from its C loop."""
+    return _wide_reconstruct_link(numeric_model(model), width)
 
 
 @lru_cache(maxsize=None)

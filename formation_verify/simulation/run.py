@@ -29,19 +29,20 @@ import casadi as ca
 import numpy as np
 
 from formation_verify.defaults import (ADAPTIVE_ESTIMATE_FACTOR, ADAPTIVE_FIRST_STEP, EXPAND_UP_TO, GRID_TOL, OBSERVE_CHUNK,
-                                       OUTPUT_GRID_TOL, RECONSTRUCT_SERIAL_BLOCKS, RECONSTRUCT_THREADED_MIN_POSES,
+                                       OUTPUT_GRID_TOL, RECONSTRUCT_CHUNKS_PER_THREAD, RECONSTRUCT_SERIAL_BLOCKS, RECONSTRUCT_THREADED_MIN_POSES,
                                        RECONSTRUCT_WIDTH, REFERENCE_TOLERANCE_FACTOR,
                                        SIMULATION_MEMORY_BUDGET, SIMULATION_THREADS)
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_expression
 from formation_verify.numeric.adaptive import adaptive_kernel, closed_loop_kernel
-from formation_verify.numeric.build import CompiledFunction, compile_function, default_flags
+from formation_verify.numeric.build import CompiledFunction, NoCompilerError, compile_function, default_flags
 from formation_verify.numeric.compose import (disturbance_channels, formation_observation, formation_outputs,
                                               formation_rhs, parameter_names, state_names)
 from formation_verify.numeric.error_coordinates import (error_state_size, errors_from_formation, formation_error_rhs,
                                                         formation_from_errors, formation_from_errors_wide,
                                                         reference_rhs)
 from formation_verify.numeric.model_view import NumericModel, numeric_model
+from formation_verify.numeric.reconstruct import ReconstructionKernel, compile_reconstruction
 from formation_verify.numeric.runge_kutta import ADAPTIVE_METHODS, RK_METHODS, runge_kutta_step
 from formation_verify.numeric.translate import to_casadi
 from formation_verify.parallel import progress_bar
@@ -377,10 +378,15 @@ def _error_kernels(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: s
 
 @lru_cache(maxsize=32)
 def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int, blocks: int = 1) -> Any:
-    """:func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide`, compiled; ``blocks > 1``:
-    that many consecutive blocks of ``width`` times per call (a loop in C, CasADi's serial ``map`` sharing the
-    parameters: the code stays that of one block, whereas a wider block's expanded code grows with the width,
-    measured 14 s of gcc at width 256)."""
+    """The compiled reconstruction of global states (:func:`~formation_verify.numeric.reconstruct.compile_reconstruction`:
+    a C loop along the tree around the generated link of ``width`` times); without a C compiler (and no cached
+    library) :func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide` evaluated by CasADi,
+    ``blocks > 1``: that many consecutive blocks of ``width`` times per call (CasADi's serial ``map`` sharing
+    the parameters: one call's fixed cost in Python is paid once for them)."""
+    try:
+        return compile_reconstruction(leaders, model, width)
+    except NoCompilerError:
+        pass
     wide = formation_from_errors_wide(leaders, model, width)
     if blocks > 1:
         wide = wide.map(f"{wide.name()}_x{blocks}", "serial", blocks, [3], [])
@@ -390,43 +396,59 @@ def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int, bl
 def _from_errors(scenario: Scenario, R0: np.ndarray, V: np.ndarray, E: np.ndarray, phase: np.ndarray, P: np.ndarray,
                  out: np.ndarray) -> None:
     """Global states (into ``out``, nx x T) from R0's poses, the reference velocities and the errors at T times,
-    column k with the parameters ``P[:, phase[k]]``; one compiled call per phase and block of
-    :data:`~formation_verify.defaults.RECONSTRUCT_WIDTH` times, in threads for large runs; small runs in one
-    thread, :data:`~formation_verify.defaults.RECONSTRUCT_SERIAL_BLOCKS` blocks per call (a call's fixed cost
-    in Python, about 30 us, was half of a 5-robot run's reconstruction)."""
+    column k with the parameters ``P[:, phase[k]]``, in blocks of
+    :data:`~formation_verify.defaults.RECONSTRUCT_WIDTH` times: compiled, one call per phase (large runs:
+    per chunk of a phase's times, in threads), written in place; without a compiler one CasADi evaluation
+    per phase and :data:`~formation_verify.defaults.RECONSTRUCT_SERIAL_BLOCKS` blocks (large runs: per block,
+    in threads)."""
     model = numeric_model(scenario.model)
-    n, ne, ns = scenario.n, error_state_size(model), len(state_names(model))
     T = E.shape[1]
-    threaded = n * T >= RECONSTRUCT_THREADED_MIN_POSES
+    threaded = scenario.n * T >= RECONSTRUCT_THREADED_MIN_POSES
     width = max(1, min(RECONSTRUCT_WIDTH, T))
-    blocks = RECONSTRUCT_SERIAL_BLOCKS if not threaded and T >= width * RECONSTRUCT_SERIAL_BLOCKS else 1
-    C = width * blocks
-    rec = _reconstructor(tuple(scenario.spec.formation.leaders), model, width, blocks)
+    leaders = tuple(scenario.spec.formation.leaders)
     out[:3] = R0
-
-    def block(k: int, cols: np.ndarray) -> None:
-        lo, hi = int(cols[0]), int(cols[-1]) + 1
-        p = np.asfortranarray(P[:, k])
-        if hi - lo == C:  # contiguous columns: views, no copies
-            out[3:, lo:hi] = rec(R0[:, lo:hi], V[:, lo:hi], E[:, lo:hi], p)[0]
-        else:
-            sel = np.concatenate([cols, np.full(C - len(cols), cols[-1])])
-            out[3:, cols] = rec(R0[:, sel], V[:, sel], E[:, sel], p)[0][:, :len(cols)]
-
-    jobs = []
+    rec = _reconstructor(leaders, model, width)
+    phases = []
     for k in np.unique(phase):
         idx = np.flatnonzero(phase == k)  # contiguous: phases are intervals of output times
-        starts = list(range(0, len(idx), C))
-        if len(idx) >= C and len(idx) % C:  # the last block ends at the phase's end (overlapping the previous)
-            starts[-1] = len(idx) - C
-        jobs += [(k, idx[a:a + C]) for a in starts]
-    threads = min(SIMULATION_THREADS, os.cpu_count() or 1, len(jobs)) if threaded else 1
-    if threads > 1:  # the compiled calls release the GIL; the blocks write disjoint columns
+        phases.append((int(k), int(idx[0]), int(idx[-1]) + 1))
+    threads = min(SIMULATION_THREADS, os.cpu_count() or 1) if threaded else 1
+    if isinstance(rec, ReconstructionKernel):
+        jobs = []
+        for k, lo, hi in phases:
+            # a few chunks per thread (a thread slowed by other load takes fewer), whole blocks each
+            step = width * max(1, -(-(hi - lo) // (width * RECONSTRUCT_CHUNKS_PER_THREAD * threads)))
+            jobs += [(k, a, min(a + step, hi)) for a in range(lo, hi, step)]
+
+        def run(job: tuple[int, int, int]) -> None:
+            k, lo, hi = job
+            rec(R0[:, lo:hi], V[:, lo:hi], E[:, lo:hi], P[:, k], out[3:, lo:hi])
+    else:
+        blocks = RECONSTRUCT_SERIAL_BLOCKS if not threaded and T >= width * RECONSTRUCT_SERIAL_BLOCKS else 1
+        C = width * blocks
+        rec = _reconstructor(leaders, model, width, blocks)
+        jobs = []
+        for k, lo, hi in phases:
+            starts = list(range(lo, hi, C))
+            if hi - lo >= C and (hi - lo) % C:  # the last block ends at the phase's end (overlapping the previous)
+                starts[-1] = hi - C
+            jobs += [(k, a, min(a + C, hi)) for a in starts]
+
+        def run(job: tuple[int, int, int]) -> None:
+            k, lo, hi = job
+            p = np.asfortranarray(P[:, k])
+            if hi - lo == C:  # contiguous columns: views, no copies
+                out[3:, lo:hi] = rec(R0[:, lo:hi], V[:, lo:hi], E[:, lo:hi], p)[0]
+            else:
+                sel = np.concatenate([np.arange(lo, hi), np.full(C - (hi - lo), hi - 1)])
+                out[3:, lo:hi] = rec(R0[:, sel], V[:, sel], E[:, sel], p)[0][:, :hi - lo]
+    threads = min(threads, len(jobs))
+    if threads > 1:  # the compiled calls release the GIL; the jobs write disjoint columns
         with ThreadPoolExecutor(max_workers=threads) as pool:
-            list(pool.map(lambda job: block(*job), jobs))
+            list(pool.map(run, jobs))
     else:
         for job in jobs:
-            block(*job)
+            run(job)
 
 
 def run_error_coordinates(scenario: Scenario, z0: np.ndarray, *, progress: bool | None = None,
