@@ -68,6 +68,30 @@ static void fv_combine(fv_int nx, fv_int nr, const double* base, double h, const
   }
 }
 
+/* DOP853's dense output at th in (0, 1): out = x + y, SciPy's Horner-like evaluation y = 0; for F[nF-1], ...,
+ * F[0]: y = (y + F_j) * (th or 1 - th) (th for F[nF-1], alternating), in one pass over the entries (the
+ * coefficient vectors F_j, nx doubles each, read once per entry; out written once).  The same operations in
+ * the same order as one pass per F_j; no contraction into fused multiply-adds (gcc would contract
+ * (y + F_j) mul + F_(j-1) across the statements), so the result is bit-identical to it. */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("fp-contract=off")))
+#endif
+static void fv_interpolate(fv_int nx, fv_int nF, double th, const double* x, const double* F, double* out) {
+  const double th1 = 1.0 - th;
+  const double* Fl = F + (nF - 1) * nx;
+  fv_int i = 0;
+  for (; i + 4 <= nx; i += 4) {
+    fv_v4 y = fv_load(Fl + i) * th;
+    for (fv_int j = nF - 2; j >= 0; --j) y = (y + fv_load(F + j * nx + i)) * ((nF - 1 - j) % 2 ? th1 : th);
+    fv_store(out + i, fv_load(x + i) + y);
+  }
+  for (; i < nx; ++i) {
+    double y = Fl[i] * th;
+    for (fv_int j = nF - 2; j >= 0; --j) y = (y + F[j * nx + i]) * ((nF - 1 - j) % 2 ? th1 : th);
+    out[i] = x[i] + y;
+  }
+}
+
 /*
  * Integrate x' = f(t, x, p, d) over consecutive segments (t0, seg_end[0]], (seg_end[0], seg_end[1]], ...
  * with parameters P[:, seg_p[s]] and disturbance D[:, seg_d[s]] held on segment s.  A segment end
@@ -186,15 +210,7 @@ int fv_adaptive(fv_int nx, fv_int np, fv_int nd, double t0, const double* x0,
               fv_combine(nx, nf, NULL, hh, DD, nk, nk, K, F + 3 * nx, nx);
               have_F = 1;
             }
-            const double th = (seg_end[q] - t) / hh, th1 = 1.0 - th;
-            /* SciPy's Horner-like evaluation: y = 0; for F[nF-1], ..., F[0]: y = (y + F_j) * (th or 1 - th) */
-            for (i = 0; i < nx; ++i) out[i] = F[(nF - 1) * nx + i] * th;
-            for (j = nF - 2; j >= 0; --j) {
-              const double mul = ((nF - 1 - j) % 2 == 0) ? th : th1;
-              const double* Fj = F + j * nx;
-              for (i = 0; i < nx; ++i) out[i] = (out[i] + Fj[i]) * mul;
-            }
-            for (i = 0; i < nx; ++i) out[i] = x[i] + out[i];
+            fv_interpolate(nx, nF, (seg_end[q] - t) / hh, x, F, out);
             ++ninterp;
           }
         }
