@@ -254,8 +254,13 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
 
     run = uuid.uuid4().hex[:12]
     # the context as a task, not scattered data: a task is recomputed if every worker holding its result
-    # dies, scattered data would be lost with them (and its dependents cancelled)
-    ctx = client.submit(_identity, context, key=f"formation-verify-{run}-context", pure=False)
+    # dies, scattered data would be lost with them (and its dependents cancelled).  Its key is of a task
+    # group of its own ("formation-verify-context"; dask groups keys by their prefix): in the batches' group
+    # it made that group depend on a large group (itself), so the scheduler did not treat the batches as
+    # root tasks (queued, handed to whichever worker is free) but placed every batch on the worker holding
+    # the context - measured: all 40 subsystem solves of a sweep on one of two workers, the other idle, until
+    # work stealing moved the longer grid-point batches
+    ctx = client.submit(_identity, context, key=f"formation-verify-context-{run}", pure=False)
     chunks = _batches(items, batch)
     futures = [client.submit(_run_batch, task, ctx, chunk, key=f"formation-verify-{run}-{start}", pure=False,
                              retries=0) for start, chunk in chunks]

@@ -9,6 +9,7 @@ with one keyed line before anything is computed.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import sys
@@ -39,6 +40,12 @@ LIMIT = 240
 def seeded_draw(ctx: int, k: int) -> tuple[int, float]:
     """A pure task: its randomness is seeded from (context, item) only."""
     return k, float(np.random.default_rng([ctx, k]).standard_normal())
+
+
+def pid_after_a_nap(ctx: None, k: int) -> int:
+    """A short task that reports the worker process that ran it."""
+    time.sleep(0.02)
+    return os.getpid()
 
 
 def fails_at_three(ctx: None, k: int) -> int:
@@ -187,6 +194,15 @@ def test_certify_many_on_a_scheduler_equals_serial(cluster, tmp_path, capsys):
         [load_spec(one), load_spec(two)], search=0)]
     assert certs[0].closed_loop_rate != certs[1].closed_loop_rate  # the two files differ: the test can fail
     assert main(["check", str(tmp_path / "two.json")]) == 0
+
+
+def test_short_tasks_sharing_a_context_run_on_every_worker(cluster):
+    """The batches depend on the context task; they must still go to both workers (the context's key is in a
+    task group of its own: in the batches' group the scheduler placed every batch where the context was)."""
+    address, _ = cluster
+    with time_limit(LIMIT):
+        pids = map_tasks(pid_after_a_nap, list(range(40)), backend=Backend(scheduler=address), progress=False)
+    assert len(set(pids)) == 2
 
 
 def test_a_task_error_is_raised_here(cluster):
