@@ -323,9 +323,22 @@ WORKER_WAIT_TIMEOUT = 20.0
 NO_WORKER_TIMEOUT = 60.0
 #: Seconds between checks of the cluster while waiting for results.
 POLL_INTERVAL = 1.0
+#: dask settings of a local cluster that ``--workers`` starts (its scheduler and nannies live in this process,
+#: its workers share the cores with it): the event-loop tick, the nannies' memory monitor and the system monitor
+#: at lower frequency and no statistical profiler in the workers (a thread sampling the task's stack every 10 ms;
+#: it feeds the dashboard, which these clusters do not serve).  Measured on 2 cores, an idle 2-worker cluster:
+#: this process 0.31 -> 0.09 s of CPU per 10 s.
+LOCAL_CLUSTER_DASK_CONFIG = {"distributed.admin.tick.interval": "1s",
+                             "distributed.worker.memory.monitor-interval": "1s",
+                             "distributed.admin.system-monitor.interval": "2s",
+                             "distributed.worker.profile.enabled": False}
 #: Most local worker processes ``--workers`` starts.
 MAX_LOCAL_WORKERS = 256
 #: Most grid points of one sweep axis (a 200 x 200 grid is 40 000 certifications).
 SWEEP_MAX_AXIS_POINTS = 200
-#: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
+#: Sweep grid points per cluster task: guided batches from SWEEP_MAX_BATCH down to SWEEP_BATCH as the grid is
+#: worked off (amortizes dask's per-task overhead, a few ms of CPU per task; results do not depend on it).
 SWEEP_BATCH = 4
+SWEEP_MAX_BATCH = 32
+#: Guided batches (``parallel.guided_batches``): each batch is the remaining items / (GUIDED_PARTS x threads).
+GUIDED_PARTS = 4

@@ -11,11 +11,14 @@ API
     single-threaded worker processes started for the call (``--workers N``), or on the running
     scheduler at ``scheduler`` (``--scheduler tcp://HOST:PORT``, a user's cluster).  Validated on
     construction (``SpecError`` naming ``--workers`` / ``--scheduler``).
-``map_tasks(task, items, *, context=None, backend=Backend(), batch=1, progress=None, desc="", on_result=None)``
-    ``[task(context, item) for item in items]``, in input order, whatever the backend.
+``map_tasks(task, items, *, context=None, backend=Backend(), batch=1, max_batch=None, progress=None, desc="", on_result=None)``
+    ``[task(context, item) for item in items]``, in input order, whatever the backend; on a cluster
+    ``batch`` items per task, or with ``max_batch`` guided batches (:func:`guided_batches`).
 ``Session(backend)``
     A context manager keeping one cluster (or scheduler connection) open across several
-    ``map_tasks(..., backend=session)`` calls, so that the workers and their caches are reused.
+    ``map_tasks(..., backend=session)`` calls, so that the workers and their caches are reused;
+    ``Session(backend).start()`` begins opening it in a background thread (the start-up overlaps the
+    caller's own preparations; the ``with`` block waits for it).
 ``progress_bar(total, enabled, desc, unit="chunk")``
     The package's tqdm bar (``enabled=None``: shown only when stderr is a terminal).
 
@@ -51,16 +54,17 @@ import re
 import sys
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 from tqdm import tqdm
 
-from formation_verify.defaults import (CONNECT_TIMEOUT, MAX_LOCAL_WORKERS, NO_WORKER_TIMEOUT, POLL_INTERVAL,
-                                       WORKER_WAIT_TIMEOUT)
+from formation_verify.defaults import (CONNECT_TIMEOUT, GUIDED_PARTS, LOCAL_CLUSTER_DASK_CONFIG, MAX_LOCAL_WORKERS,
+                                       NO_WORKER_TIMEOUT, POLL_INTERVAL, WORKER_WAIT_TIMEOUT)
 from formation_verify.errors import SpecError
 
-__all__ = ["Backend", "Session", "ParallelError", "map_tasks", "progress_bar"]
+__all__ = ["Backend", "Session", "ParallelError", "map_tasks", "progress_bar", "guided_batches"]
 
 _ADDRESS = re.compile(r"^(?:(?P<scheme>tcp|tls)://)?(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):(?P<port>\d{1,5})$")
 
@@ -139,8 +143,25 @@ def _batches(items: Sequence[Any], size: int) -> list[tuple[int, Sequence[Any]]]
     return [(k, items[k:k + size]) for k in range(0, len(items), size)]
 
 
+def guided_batches(n: int, threads: int, smallest: int, largest: int) -> list[int]:
+    """Batch sizes for ``n`` items on ``threads`` worker threads: guided self-scheduling, each batch
+    ``ceil(remaining / (GUIDED_PARTS threads))`` items, clamped to ``[smallest, largest]`` (and to what remains).
+
+    Large batches while much remains (few tasks: dask's cost per task, a few ms of the client's and the
+    worker's CPU, is paid rarely), shrinking towards the end so that the workers finish together (the last
+    batches are small).  The sizes sum to ``n``; the results never depend on them (pure tasks)."""
+    sizes, left = [], n
+    smallest, largest = max(1, smallest), max(1, smallest, largest)
+    while left > 0:
+        size = min(left, max(smallest, min(largest, -(-left // (GUIDED_PARTS * max(1, threads))))))
+        sizes.append(size)
+        left -= size
+    return sizes
+
+
 def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context: Any = None,
-              backend: Backend | None = None, batch: int = 1, progress: bool | None = None, desc: str = "",
+              backend: Backend | None = None, batch: int = 1, max_batch: int | None = None,
+              progress: bool | None = None, desc: str = "",
               on_result: Callable[[int, Any], None] | None = None) -> list:
     """``[task(context, item) for item in items]`` on ``backend``, in input order (see the module docstring).
 
@@ -157,6 +178,10 @@ def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context:
     batch : int
         Items per cluster task (amortizes the per-task overhead of short tasks); does not change
         the results.
+    max_batch : int, optional
+        Guided batches on a cluster: from ``max_batch`` items per task down to ``batch`` as the
+        remaining work shrinks (:func:`guided_batches`, for the cluster's thread count when the tasks
+        are submitted); does not change the results.
     progress : bool, optional
         Progress bar over items (None: only when stderr is a terminal).
     desc : str
@@ -171,20 +196,22 @@ def map_tasks(task: Callable[[Any, Any], Any], items: Sequence[Any], *, context:
         One result per item, in the order of ``items``.
     """
     backend = backend or Backend()
-    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise SpecError("batch", f"expected a positive integer, got {batch!r}")
+    for name, value in (("batch", batch), ("max_batch", 1 if max_batch is None else max_batch)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SpecError(name, f"expected a positive integer, got {value!r}")
     if not isinstance(backend, (Backend, Session)):
         raise SpecError("backend", f"expected a Backend or an open Session, got {type(backend).__name__}")
     if isinstance(backend, Backend) and not backend.serial:
         with Session(backend) as session:
-            return map_tasks(task, items, context=context, backend=session, batch=batch, progress=progress,
+            return map_tasks(task, items, context=context, backend=session, batch=batch, max_batch=max_batch,
+                             progress=progress,
                              desc=desc, on_result=on_result)
     items = list(items)
     with progress_bar(len(items), progress, desc, unit="task") as bar:
         if isinstance(backend, Session) and not backend.backend.serial:
             if backend.client is None:
                 raise ParallelError(f"the session on {backend.backend.describe()} is not open (use it in a with block)")
-            return _map_on(backend.client, task, items, context, batch, bar, on_result)
+            return _map_on(backend.client, task, items, context, batch, max_batch, bar, on_result)
         out = []
         for k, item in enumerate(items):
             out.append(task(context, item))
@@ -207,19 +234,44 @@ class Session:
         self.backend = backend or Backend()
         self.cluster = None
         self.client = None
+        self._opening: Any = None
+
+    def start(self) -> Session:
+        """Begin opening in a background thread and return at once: the cluster starts (or the connection is
+        made) while the caller works; the ``with`` block waits for it (and raises what opening raised).  A
+        caller that fails before its ``with`` block calls :meth:`close`, which waits for the opening first."""
+        if not self.backend.serial and self._opening is None and self.client is None:
+            pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="formation-verify-session")
+            self._opening = pool.submit(self._open)
+            pool.shutdown(wait=False)
+        return self
 
     def __enter__(self) -> Session:
+        if self._opening is not None:
+            opening, self._opening = self._opening, None
+            try:
+                opening.result()
+            except BaseException:
+                self.close()
+                raise
+            return self
+        return self._open()
+
+    def _open(self) -> Session:
         if self.backend.serial:
             return self
-        import distributed  # imported here: the CLI and serial runs never load dask
+        import dask  # imported here: the CLI and serial runs never load dask
+        import distributed
 
         if self.backend.workers is not None:
-            # no dashboard; the scheduler's HTTP endpoint on a free port (not 8787, which may be taken)
-            self.cluster = distributed.LocalCluster(n_workers=self.backend.workers, threads_per_worker=1,
-                                                    processes=True, host="127.0.0.1", dashboard_address=None,
-                                                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
-                                                    silence_logs=logging.CRITICAL)
-            self.client = distributed.Client(self.cluster, timeout=CONNECT_TIMEOUT, set_as_default=False)
+            # no dashboard; the scheduler's HTTP endpoint on a free port (not 8787, which may be taken); the
+            # settings are read when the servers are made (the nannies pass them on to their workers)
+            with dask.config.set(LOCAL_CLUSTER_DASK_CONFIG):
+                self.cluster = distributed.LocalCluster(n_workers=self.backend.workers, threads_per_worker=1,
+                                                        processes=True, host="127.0.0.1", dashboard_address=None,
+                                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+                                                        silence_logs=logging.CRITICAL)
+                self.client = distributed.Client(self.cluster, timeout=CONNECT_TIMEOUT, set_as_default=False)
             return self
         address = self.backend.scheduler
         try:
@@ -236,6 +288,12 @@ class Session:
         return self
 
     def close(self) -> None:
+        if self._opening is not None:  # started, never entered: wait for it, whatever it raised
+            opening, self._opening = self._opening, None
+            try:
+                opening.result()
+            except BaseException:  # noqa: BLE001 - the caller's own error is the one to report
+                pass
         for thing in (self.client, self.cluster):
             if thing is not None:
                 try:
@@ -248,7 +306,7 @@ class Session:
         self.close()
 
 
-def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, bar: Any,
+def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, max_batch: int | None, bar: Any,
             on_result: Callable[[int, Any], None] | None) -> list:
     import distributed
 
@@ -261,7 +319,13 @@ def _map_on(client: Any, task: Callable, items: list, context: Any, batch: int, 
     # the context - measured: all 40 subsystem solves of a sweep on one of two workers, the other idle, until
     # work stealing moved the longer grid-point batches
     ctx = client.submit(_identity, context, key=f"formation-verify-context-{run}", pure=False)
-    chunks = _batches(items, batch)
+    if max_batch is None:
+        chunks = _batches(items, batch)
+    else:
+        chunks, k = [], 0
+        for size in guided_batches(len(items), sum(client.nthreads().values()), batch, max_batch):
+            chunks.append((k, items[k:k + size]))
+            k += size
     futures = [client.submit(_run_batch, task, ctx, chunk, key=f"formation-verify-{run}-{start}", pure=False,
                              retries=0) for start, chunk in chunks]
     start_of = {f.key: start for f, (start, _) in zip(futures, chunks)}

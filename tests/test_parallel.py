@@ -28,7 +28,7 @@ from formation_verify.certification import certify_many, load_certificates
 from formation_verify.certification.sweep import grid, sweep
 from formation_verify.cli import main
 from formation_verify.errors import SpecError
-from formation_verify.parallel import Backend, ParallelError, Session, map_tasks
+from formation_verify.parallel import Backend, ParallelError, Session, guided_batches, map_tasks
 from formation_verify.simulation import monte_carlo
 from formation_verify.spec import load_spec, paper_spec
 
@@ -152,6 +152,17 @@ def test_backend_validation():
             Backend(**bad)
     with pytest.raises(SpecError, match="batch"):
         map_tasks(seeded_draw, [1], batch=0)
+    with pytest.raises(SpecError, match="max_batch"):
+        map_tasks(seeded_draw, [1], max_batch=0)
+
+
+def test_guided_batches_shrink_to_the_smallest_and_cover_every_item():
+    for n, threads, lo, hi in ((1600, 2, 4, 32), (23, 2, 1, 6), (5, 8, 1, 4), (1, 1, 3, 3), (0, 2, 1, 4)):
+        sizes = guided_batches(n, threads, lo, hi)
+        assert sum(sizes) == n and all(0 < s <= hi for s in sizes)
+        assert all(s >= lo for s in sizes[:-1]) and sizes == sorted(sizes, reverse=True)
+    sizes = guided_batches(1600, 2, 4, 32)
+    assert sizes[0] == 32 and sizes[-2:] == [4, 3] and len(sizes) < 1600 // 16  # few tasks, small last ones
 
 
 # -- the engine on a real scheduler with two worker processes ---------------------------------------
@@ -162,11 +173,11 @@ def test_map_tasks_on_a_scheduler_equals_serial_in_input_order(cluster):
     assert [k for k, _ in serial] == items and len({v for _, v in serial}) == len(items)
     seen = []
     with time_limit(LIMIT):
-        for batch in (1, 5):
+        for batch, max_batch in ((1, None), (5, None), (1, 6)):
             dist = map_tasks(seeded_draw, items, context=7, backend=Backend(scheduler=address), batch=batch,
-                             progress=False, on_result=lambda k, r: seen.append(k))
+                             max_batch=max_batch, progress=False, on_result=lambda k, r: seen.append(k))
             assert dist == serial
-    assert sorted(seen) == sorted(items + items)  # every item reported once per run
+    assert sorted(seen) == sorted(items * 3)  # every item reported once per run
     assert map_tasks(seeded_draw, items, context=8, progress=False) != serial  # the context matters
 
 
@@ -361,3 +372,22 @@ def test_a_session_runs_only_while_open():
         map_tasks(seeded_draw, [1], backend=Session(Backend(workers=2)))
     with pytest.raises(SpecError, match="backend"):
         map_tasks(seeded_draw, [1], backend="tcp://127.0.0.1:8786")
+
+
+def test_a_session_started_in_the_background_opens_in_its_with_block_or_closes(cluster):
+    """``Session.start()`` opens while the caller works; the with block waits for it; a caller that fails
+    before its with block closes it (waiting for the opening); a bad address still fails in the with block."""
+    address, _ = cluster
+    with time_limit(LIMIT):
+        session = Session(Backend(scheduler=address)).start()
+        with session as s:
+            assert s.client is not None
+            assert map_tasks(seeded_draw, [1, 2], context=0, backend=s) == [seeded_draw(0, 1), seeded_draw(0, 2)]
+        assert s.client is None
+        abandoned = Session(Backend(scheduler=address)).start()
+        abandoned.close()
+        assert abandoned.client is None and abandoned._opening is None
+        with pytest.raises(SpecError, match="--scheduler"):
+            with Session(Backend(scheduler=f"tcp://127.0.0.1:{_free_port()}")).start():
+                pass
+    assert Session(Backend()).start()._opening is None  # serial: nothing to open
