@@ -39,10 +39,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import sympy as sp
 
-from formation_verify.certification.family import SUBSYSTEMS, family
+from formation_verify.certification.family import SUBSYSTEMS, family, gain_dependence
 from formation_verify.certification.pipeline import CertifyOptions, certify, options_from_spec
 from formation_verify.certification.subsystem import remember, select_certificate
-from formation_verify.defaults import MAX_MAGNITUDE, SWEEP_BATCH, SWEEP_MAX_AXIS_POINTS
+from formation_verify.defaults import MAX_MAGNITUDE, SWEEP_BATCH, SWEEP_MAX_AXIS_POINTS, SWEEP_MAX_BATCH
 from formation_verify.errors import SpecError
 from formation_verify.expr import parse_constant, parse_expression
 from formation_verify.models import get_model
@@ -268,19 +268,32 @@ def _problems(specs: Sequence[Spec]) -> list[tuple]:
     every reference (as :func:`select_certificate` shares it).
     """
     out: dict[tuple, tuple] = {}
-    fams: dict[tuple, tuple] = {}  # (model, subsystem, all gains) -> (the gains the matrix uses, depends on w0)
+    # (model, subsystem, the values of the gains its matrix uses) -> (those gains as in the key, depends on w0):
+    # the matrix is built once per distinct value of the gains it uses (a 40 x 40 sweep of (c1, c2): 80
+    # matrices, not 3200 - 1.6 s of the client's time before any solve)
+    fams: dict[tuple, tuple] = {}
+    used_names: dict[tuple, tuple[str, ...]] = {}  # (model, subsystem) -> the gains its matrix uses
+    w0_keys: dict[sp.Expr, str] = {}
     for spec in specs:
         names = get_model(spec.model).gains
         w0 = spec.reference.w0_expr
         for i in range(1, spec.robots + 1):
             gains = tuple((name, spec.gains.of(name, i)) for name in names)
             for sub in SUBSYSTEMS:
-                fk = (spec.model, sub, gains)
+                ms = (spec.model, sub)
+                if ms not in used_names:
+                    A0, A1, symbols = gain_dependence(*ms)
+                    free = A0.free_symbols | A1.free_symbols
+                    used_names[ms] = tuple(sorted(n for n, sym in symbols.items() if sym in free))
+                values = dict(gains)
+                fk = ms + tuple((n, values[n]) for n in used_names[ms] if n in values)
                 if fk not in fams:
-                    fam = family(spec.model, sub, dict(gains))
+                    fam = family(spec.model, sub, values)
                     fams[fk] = (tuple(sorted((k, str(v)) for k, v in fam.gains.items())), fam.depends_on_w)
                 used, depends = fams[fk]
-                key = (spec.model, sub, used) + ((sp.srepr(w0),) if depends else ())
+                if depends and w0 not in w0_keys:
+                    w0_keys[w0] = sp.srepr(w0)
+                key = (spec.model, sub, used) + ((w0_keys[w0],) if depends else ())
                 out.setdefault(key, (spec.model, sub, gains, w0))
     return list(out.values())
 
@@ -385,14 +398,24 @@ def sweep(spec: Spec, x: Axis | tuple[str, Sequence[sp.Rational]], y: Axis | tup
     backend = backend or Backend()
     # stage 1: each distinct subsystem once (the expensive LMI / periodic solves), stage 2: the grid points
     # (one session: the same workers, with their warm caches, run both stages)
-    problems = _problems(specs)
-    with (contextlib.nullcontext(backend) if isinstance(backend, Session) else Session(backend)) as session:
-        selections = map_tasks(_problem, problems, backend=session, progress=progress, desc="sweep: subsystems")
+    # a cluster of our own starts in the background while this process finds the distinct subsystems
+    # (the first derivation of their matrices)
+    own = None if isinstance(backend, Session) else Session(backend).start()
+    try:
+        problems = _problems(specs)
+    except BaseException:
+        if own is not None:
+            own.close()
+        raise
+    with (contextlib.nullcontext(backend) if own is None else own) as session:
+        selections = map_tasks(_problem, problems, backend=session, max_batch=SWEEP_BATCH, progress=progress,
+                               desc="sweep: subsystems")
         # no separation per point (phases=()): a sweep reports rates and the certified region, and the
         # separation's radius search recomputes the envelope several times (measured: 1.08 s -> 0.19 s a point)
         shared = _Shared(replace(opts, target_rate=sp.Integer(0), phases=()), tuple(zip(problems, selections)),
                          uuid.uuid4().hex)
         points = map_tasks(_certify_point, specs, context=shared, backend=session, batch=SWEEP_BATCH,
+                           max_batch=SWEEP_MAX_BATCH,
                            progress=progress, desc="sweep: points", on_result=on_result)
     nx = len(x.values)
     grid_points = tuple(tuple(points[iy * nx:(iy + 1) * nx]) for iy in range(len(y.values)))
