@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +21,7 @@ from formation_verify.numeric import error_coordinates as EC
 from formation_verify.numeric.compose import formation_rhs, parameter_names
 from formation_verify.numeric.functions import errors_in_globals
 from formation_verify.numeric.model_view import numeric_model
-from formation_verify.numeric.reconstruct import compile_reconstruction
+from formation_verify.numeric import reconstruct
 from formation_verify.simulation import QuantityNotStored, memory_estimate, simulate
 from formation_verify.simulation import run as R
 
@@ -78,14 +79,19 @@ def test_error_rhs_is_the_time_derivative_of_the_errors_along_the_global_loop(mo
         np.testing.assert_allclose(X[:, c], one[3:], rtol=0, atol=1e-13)
 
 
+@pytest.mark.parametrize("vector_math", [True, False])
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("leaders", [(0, 1, 1, 2, 0, 3), tuple(range(23))])
-def test_compiled_reconstruction_equals_the_casadi_composition(model, leaders):
-    """The C loop around the generated link (numeric/reconstruct.py) gives the CasADi composition of the same
-    link bit for bit (a tree by levels, a folded chain), in place into rows of a wider Fortran array, with a
-    last block of fewer than ``width`` times."""
+def test_compiled_reconstruction_equals_the_casadi_composition(model, leaders, vector_math, monkeypatch, tmp_path):
+    """The C loop around the generated link (numeric/reconstruct.py) gives the CasADi composition of the link
+    (a tree by levels, a folded chain), in place into rows of a wider Fortran array, with a last block of
+    fewer than ``width`` times: to rounding (the heading's cos and sin are the vectorized ones of libmvec where
+    it exists, within a few ulp of libm's)."""
     if build.find_compiler() is None:
         pytest.skip("no C compiler ($CC, gcc or cc on PATH)")
+    if not vector_math:  # a library that does not exist: the build falls back to the scalar cos and sin
+        monkeypatch.setenv("FORMATION_VERIFY_CACHE", str(tmp_path / "cache"))
+        monkeypatch.setattr(reconstruct, "SIMD_TRIG_LIBRARIES", ("-lformation_verify_no_such_library",))
     m = numeric_model(model)
     n, ne, ns = len(leaders), EC.error_state_size(m), len(m.plant_state)
     npar = len(parameter_names(m))
@@ -99,8 +105,11 @@ def test_compiled_reconstruction_equals_the_casadi_composition(model, leaders):
     cols = [np.minimum(np.arange(a, a + W), T - 1) for a in range(0, T, W)]
     expect = np.column_stack([wide(R0[:, c], V[:, c], E[:, c], p)[0] for c in cols])[:, :T]
     Z = np.full((2 + ns * n, T), np.nan, order="F")
-    compile_reconstruction(tuple(leaders), m, W)(R0, V, E, p, Z[2:])
-    np.testing.assert_array_equal(Z[2:], expect)
+    kernel = reconstruct.compile_reconstruction(tuple(leaders), m, W)
+    if not vector_math and shutil.which("ldd"):
+        assert "mvec" not in subprocess.run(["ldd", str(kernel.library)], capture_output=True, text=True).stdout
+    kernel(R0, V, E, p, Z[2:])
+    np.testing.assert_allclose(Z[2:], expect, rtol=0, atol=1e-13)
     assert np.all(np.isnan(Z[:2]))  # nothing written outside its rows
 
 

@@ -268,10 +268,11 @@ def generate_c(function: ca.Function, filename: str) -> str:
 
 
 def shared_library(stem: str, sources: Sequence[tuple[str, str]], flags: Sequence[str],
-                   defines: Sequence[str] = ()) -> tuple[Path, str]:
+                   defines: Sequence[str] = (), libraries: Sequence[str] = ()) -> tuple[Path, str]:
     """Compile C ``sources`` (``(file name, text)`` pairs) into one cached, verified shared library.
 
-    Returns ``(path, key)``: ``key`` hashes the texts, the flags and the defines; the
+    Returns ``(path, key)``: ``key`` hashes the texts, the flags, the defines and the ``libraries`` (linker
+    arguments after the sources, e.g. ``-lmvec``; ``-lm`` always); the
     library is ``<cache>/<stem>_<key><suffix>`` (:func:`cache_dir`, :func:`library_suffix`).
     A cached library is returned only when :func:`verify_library` accepts it; otherwise
     it is compiled, written atomically with its manifest, and returned.  If the cache
@@ -284,8 +285,8 @@ def shared_library(stem: str, sources: Sequence[tuple[str, str]], flags: Sequenc
     FormationVerifyError
         When compilation fails.
     """
-    key = hashlib.sha256(("".join(text for _, text in sources) + " ".join(flags) + "".join(defines))
-                         .encode()).hexdigest()[:24]
+    key = hashlib.sha256(("".join(text for _, text in sources) + " ".join(flags) + "".join(defines)
+                          + (" ".join(("|",) + tuple(libraries)) if libraries else "")).encode()).hexdigest()[:24]
     cache = cache_dir()
     library = cache / f"{stem}_{key}{library_suffix()}"
     if verify_library(library):
@@ -301,7 +302,8 @@ def shared_library(stem: str, sources: Sequence[tuple[str, str]], flags: Sequenc
         built = tmp / library.name
         # relative names, run inside the private folder: nothing of its path ends up in the library
         proc = subprocess.run([cc, *flags, *defines, "-shared", "-fPIC", "-o", built.name,
-                               *(name for name, _ in sources), "-lm"], capture_output=True, text=True, cwd=tmp)
+                               *(name for name, _ in sources), *libraries, "-lm"], capture_output=True, text=True,
+                              cwd=tmp)
         if proc.returncode:
             raise FormationVerifyError(f"compiling {stem} failed: {' '.join(proc.stderr.split())[:500]}")
         data = built.read_bytes()

@@ -42,7 +42,8 @@ from formation_verify.numeric.translate import TranslationError, sx_function
 from formation_verify.symbolic.symbols import PAIR as P
 
 __all__ = ["inverse_error_map", "error_link_function", "formation_error_rhs", "formation_from_errors",
-           "formation_from_errors_wide", "wide_reconstruct_link",
+           "formation_from_errors_wide", "wide_reconstruct_link", "wide_split_reconstruct_links",
+           "inverse_error_map_trig",
            "errors_from_formation", "reference_rhs", "error_state_size"]
 
 #: The leader's velocities as the pair symbols see them.
@@ -60,6 +61,25 @@ def _global_unknowns(m: NumericModel) -> tuple[sp.Symbol, ...]:
 
 @lru_cache(maxsize=None)
 def inverse_error_map(model: NumericModel) -> dict[sp.Symbol, sp.Expr]:
+    """See :func:`_inverse_error_map` (the map with cos and sin of the solved heading back-substituted)."""
+    sol, trig = _inverse_error_map(model)
+    if trig is None:
+        return sol
+    turned, C, S = trig
+    back = {C: sp.cos(sol[turned]), S: sp.sin(sol[turned])}
+    return {u: v.xreplace(back) for u, v in sol.items()}
+
+
+@lru_cache(maxsize=None)
+def inverse_error_map_trig(model: NumericModel) -> tuple[dict[sp.Symbol, sp.Expr], tuple[sp.Symbol, sp.Symbol, sp.Symbol]] | None:
+    """The inverse error map with the cos and sin of the solved heading as symbols: ``(map, (heading, C, S))``
+    (``C = cos(heading)``, ``S = sin(heading)``, the heading's own entry free of them), or None when the
+    map has no such trigonometric part."""
+    sol, trig = _inverse_error_map(model)
+    return None if trig is None else (sol, trig)
+
+
+def _inverse_error_map(model: NumericModel) -> tuple[dict[sp.Symbol, sp.Expr], Any]:
     """The follower's global state in terms of its errors, its leader's pose and velocities: (13)/(2), (24) inverted.
 
     Solves ``e = errors_in_globals(model)`` for the follower's pose (and velocity states):
@@ -72,6 +92,7 @@ def inverse_error_map(model: NumericModel) -> dict[sp.Symbol, sp.Expr]:
     defs = errors_in_globals(m)
     unknowns = _global_unknowns(m)
     sol: dict[sp.Symbol, sp.Expr] = {}
+    trig_part = None
     pending = [(e, defs[e]) for e in m.error_state]
     progress = True
     while pending and progress:
@@ -92,7 +113,7 @@ def inverse_error_map(model: NumericModel) -> dict[sp.Symbol, sp.Expr]:
         if len(turned) != 1:
             raise TranslationError(f"{m.name}: the error map is not linear in the position after the heading")
         trig = {sp.cos(turned[0]): C, sp.sin(turned[0]): S}
-        back = {C: sp.cos(sol[turned[0]]), S: sp.sin(sol[turned[0]])}
+        trig_part = (turned[0], C, S)
         rest = [u for u in unknowns if u not in sol]
         eqs = [sp.expand(expr.xreplace(trig)) - e for e, expr in pending]
         A, b = sp.linear_eq_to_matrix(eqs, rest)
@@ -103,11 +124,11 @@ def inverse_error_map(model: NumericModel) -> dict[sp.Symbol, sp.Expr]:
             num, den = sp.fraction(sp.cancel(sp.together(v)))
             num_r = sp.reduced(sp.expand(num), ideal, C, S)[1]
             den_r = sp.reduced(sp.expand(den), ideal, C, S)[1]
-            sol[u] = sp.expand(num_r / den_r).xreplace(back)
+            sol[u] = sp.expand(num_r / den_r)
     missing = set(unknowns) - set(sol)
     if missing:
         raise TranslationError(f"{m.name}: no inverse of the error map for {sorted(map(str, missing))}")
-    return sol
+    return sol, trig_part
 
 
 def _gain_symbols(m: NumericModel) -> tuple[sp.Symbol, ...]:
@@ -253,6 +274,46 @@ def formation_error_rhs(leaders: Sequence[int], model: ModelLike, *, v0: Any, w0
                         [ca.reshape(e, ne, n), ca.reshape(p, npar, n)])
     return ca.Function(f"formation_error_rhs_{m.name}", [t, e, p, d], [ca.vec(e_dot)], ["t", "e", "p", "d"],
                        ["e_dot"])
+
+
+@lru_cache(maxsize=None)
+def _split_reconstruct_links(m: NumericModel) -> tuple[ca.Function, ca.Function] | None:
+    """:func:`_reconstruct_link` in two parts around the cos and sin of the solved heading (None without them):
+    ``(leader_pose, leader_vel, e, par) -> heading`` and ``(leader_pose, leader_vel, e, par, cs) -> (pose_out,
+    vel_out, state)`` with ``cs = (cos, sin)`` of that heading (computed in between, by the caller)."""
+    parts = inverse_error_map_trig(m)
+    if parts is None:
+        return None
+    sol, (heading, C, S) = parts
+    state = [sol[s] for s in POSE] + [sol[s] for s in m.velocity_states]
+    sent = [sp.sympify(v).xreplace(inverse_error_map(m)) for v in _sent_velocities(m)]
+    if any(e.has(sp.cos, sp.sin) for e in state + sent) or sol[heading].has(C, S):
+        return None
+    ins = [("leader_pose", LEADER_POSE), ("leader_vel", _LEADER_VEL), ("e", m.error_state), ("par", _par_symbols(m))]
+    head = sx_function(f"heading_{m.name}", ins, [("heading", [sol[heading]])])
+    rest = sx_function(f"from_errors_cs_{m.name}", ins + [("cs", (C, S))],
+                       [("pose_out", state[:3]), ("vel_out", sent), ("state", state)])
+    return head, rest
+
+
+def _wide(link: ca.Function, width: int, shared: tuple[int, ...]) -> ca.Function:
+    """``link`` at ``width`` times, one SX Function; inputs and outputs the column-major vectors of
+    (entries x times), the inputs ``shared`` taken once for all the times."""
+    ins = [ca.SX.sym(link.name_in(k), link.size1_in(k) * (1 if k in shared else width)) for k in range(link.n_in())]
+    mapped = link.map(f"{link.name()}_map", "serial", width, list(shared), [])
+    outs = mapped(*[a if k in shared else ca.reshape(a, link.size1_in(k), width) for k, a in enumerate(ins)])
+    outs = [outs] if link.n_out() == 1 else outs
+    return ca.Function(f"{link.name()}_w{width}", ins, [ca.vec(o) for o in outs], link.name_in(), link.name_out(),
+                       {"cse": True})
+
+
+@lru_cache(maxsize=None)
+def wide_split_reconstruct_links(model: ModelLike, width: int) -> tuple[ca.Function, ca.Function] | None:
+    """:func:`_split_reconstruct_links` at ``width`` times each (as :func:`wide_reconstruct_link`; ``par``
+    shared), or None: the compiled reconstruction evaluates the heading's cos and sin of all the times in
+    between, in one loop that the C compiler vectorizes (:mod:`formation_verify.numeric.reconstruct`)."""
+    links = _split_reconstruct_links(numeric_model(model))
+    return None if links is None else tuple(_wide(f, width, (3,)) for f in links)  # type: ignore[return-value]
 
 
 def wide_reconstruct_link(model: ModelLike, width: int) -> ca.Function:

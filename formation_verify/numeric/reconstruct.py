@@ -22,15 +22,20 @@ from pathlib import Path
 import numpy as np
 
 from formation_verify.errors import FormationVerifyError
-from formation_verify.numeric.build import c_source, default_flags, generate_c, shared_library
+from formation_verify.numeric.build import NoCompilerError, c_source, default_flags, generate_c, shared_library
 from formation_verify.numeric.compose import _levels, parameter_names, state_names
-from formation_verify.numeric.error_coordinates import error_state_size, wide_reconstruct_link
+from formation_verify.numeric.error_coordinates import (error_state_size, wide_reconstruct_link,
+                                                        wide_split_reconstruct_links)
 from formation_verify.numeric.model_view import NumericModel
 
 __all__ = ["DRIVER_FILE", "ReconstructionKernel", "compile_reconstruction"]
 
 #: The driver's C source, a file of the package (``formation_verify/numeric/c/``).
 DRIVER_FILE = "reconstruct_driver.c"
+#: Compiler flags and libraries of the vectorized cos and sin (glibc's libmvec through OpenMP's ``declare simd``;
+#: no OpenMP runtime); where they fail to build, the scalar ones.
+SIMD_TRIG_FLAGS = ("-fopenmp-simd",)
+SIMD_TRIG_LIBRARIES = ("-lmvec",)
 
 
 class ReconstructionKernel:
@@ -84,11 +89,26 @@ def compile_reconstruction(leaders: tuple[int, ...], model: NumericModel, width:
     times as C, compile it with the driver :data:`DRIVER_FILE` (:func:`~formation_verify.numeric.build.default_flags`),
     load.  Raises :class:`~formation_verify.numeric.build.NoCompilerError` without a C compiler (and no
     cached library).  Not cached in memory (the caller's cache holds the kernel; the library is cached on disk)."""
-    link = wide_reconstruct_link(model, width)
     ne, ns = error_state_size(model), len(state_names(model))
-    gen = generate_c(link, "fv_reconstruct_gen.c")
-    library, _ = shared_library("fv_reconstruct", [("fv_reconstruct_gen.c", gen),
-                                                   ("fv_reconstruct_driver.c", c_source(DRIVER_FILE))],
-                                default_flags(), (f"-DFV_LINK={link.name()}", f"-DFV_NE={ne}", f"-DFV_NS={ns}",
-                                                  f"-DFV_W={width}"))
+    sizes = (f"-DFV_NE={ne}", f"-DFV_NS={ns}", f"-DFV_W={width}")
+    sources = [("fv_reconstruct_driver.c", c_source(DRIVER_FILE))]
+    split = wide_split_reconstruct_links(model, width)
+    library = None
+    if split is not None:  # the heading's cos and sin of all the times in one vectorized loop (libmvec)
+        head, rest = split
+        cg = [("fv_reconstruct_head.c", generate_c(head, "fv_reconstruct_head.c")),
+              ("fv_reconstruct_gen.c", generate_c(rest, "fv_reconstruct_gen.c"))]
+        try:
+            library, _ = shared_library("fv_reconstruct", cg + sources, default_flags() + SIMD_TRIG_FLAGS,
+                                        (f"-DFV_LINK={rest.name()}", f"-DFV_HEAD={head.name()}", "-DFV_SIMD_TRIG",
+                                         *sizes), SIMD_TRIG_LIBRARIES)
+        except NoCompilerError:
+            raise
+        except FormationVerifyError:  # no vector math library here: the same loop with the scalar cos and sin
+            library, _ = shared_library("fv_reconstruct", cg + sources, default_flags(),
+                                        (f"-DFV_LINK={rest.name()}", f"-DFV_HEAD={head.name()}", *sizes))
+    if library is None:
+        link = wide_reconstruct_link(model, width)
+        library, _ = shared_library("fv_reconstruct", [("fv_reconstruct_gen.c", generate_c(link, "fv_reconstruct_gen.c"))]
+                                    + sources, default_flags(), (f"-DFV_LINK={link.name()}", *sizes))
     return ReconstructionKernel(library, leaders, ne, ns, len(parameter_names(model)), width)

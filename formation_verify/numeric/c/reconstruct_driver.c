@@ -1,6 +1,16 @@
 /* Reconstruction of global states from errors along a tree: a loop around a CasADi-generated link (no equations). */
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
+
+/* FV_SIMD_TRIG: cos and sin have vector variants (glibc's libmvec, linked with -lmvec; -fopenmp-simd), so the
+ * loop over the W times in fv_trig is vectorized */
+#ifdef FV_SIMD_TRIG
+#pragma omp declare simd notinbranch
+double cos(double);
+#pragma omp declare simd notinbranch
+double sin(double);
+#endif
 
 typedef long long int fv_int;
 /* the link: CasADi's generated function FV_LINK (its name, set with -DFV_LINK=...), one robot at W times:
@@ -19,6 +29,25 @@ typedef long long int fv_int;
 #endif
 int FV_LINK(const double** arg, double** res, fv_int* iw, double* w, int mem);
 int FV_LINK_WORK(fv_int* sz_arg, fv_int* sz_res, fv_int* sz_iw, fv_int* sz_w);
+/* FV_HEAD (optional): the link in two parts around the cos and sin of the robot's heading:
+ * FV_HEAD (leader_pose, leader_vel, e, par) -> heading (W), then FV_LINK with a fifth input cs (2 W, cos and
+ * sin per time) */
+#ifdef FV_HEAD
+#define FV_HEAD_WORK FV_CAT(FV_HEAD, _work)
+int FV_HEAD(const double** arg, double** res, fv_int* iw, double* w, int mem);
+int FV_HEAD_WORK(fv_int* sz_arg, fv_int* sz_res, fv_int* sz_iw, fv_int* sz_w);
+
+/* cos and sin of the W headings, (cos, sin) per time.  Two loops: in one, gcc merges each cos and sin of the
+ * same heading into a scalar sincos call and does not vectorize */
+static void fv_trig(const double* th, double* cs) {
+  double c[FV_W], s[FV_W];
+#pragma omp simd
+  for (int k = 0; k < FV_W; ++k) c[k] = cos(th[k]);
+#pragma omp simd
+  for (int k = 0; k < FV_W; ++k) s[k] = sin(th[k]);
+  for (int k = 0; k < FV_W; ++k) { cs[2 * k] = c[k]; cs[2 * k + 1] = s[k]; }
+}
+#endif
 
 /*
  * X[:, c] (the n robots' states, ns each, robot-major; column c at X + c ldx) for the T times c < T from
@@ -35,7 +64,17 @@ int fv_reconstruct(fv_int n, const fv_int* order, const fv_int* lead, fv_int ne,
   if (ne != FV_NE || ns != FV_NS || W != FV_W) return 5;
   fv_int sz_arg, sz_res, sz_iw, sz_w;
   FV_LINK_WORK(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  if (sz_arg < 4) sz_arg = 4;
+#ifdef FV_HEAD
+  {
+    fv_int a, r, i, w;
+    FV_HEAD_WORK(&a, &r, &i, &w);
+    if (a > sz_arg) sz_arg = a;
+    if (r > sz_res) sz_res = r;
+    if (i > sz_iw) sz_iw = i;
+    if (w > sz_w) sz_w = w;
+  }
+#endif
+  if (sz_arg < 5) sz_arg = 5;
   if (sz_res < 3) sz_res = 3;
   const double** arg = malloc(sizeof(double*) * sz_arg);
   double** res = malloc(sizeof(double*) * sz_res);
@@ -45,8 +84,9 @@ int fv_reconstruct(fv_int n, const fv_int* order, const fv_int* lead, fv_int ne,
   double* sent = malloc(sizeof(double) * 5 * W * (n + 1));
   double* ebuf = malloc(sizeof(double) * ne * W);
   double* sbuf = malloc(sizeof(double) * ns * W);
+  double* hbuf = malloc(sizeof(double) * 3 * W);  /* the headings, then their (cos, sin) */
   int status = 0;
-  if (!arg || !res || !iw || !w || !sent || !ebuf || !sbuf) status = 4;
+  if (!arg || !res || !iw || !w || !sent || !ebuf || !sbuf || !hbuf) status = 4;
   for (fv_int c0 = 0; c0 < T && !status; c0 += W) {
     const fv_int m = T - c0 < W ? T - c0 : W;
     double* r0 = sent + 5 * W * n;
@@ -64,6 +104,12 @@ int fv_reconstruct(fv_int n, const fv_int* order, const fv_int* lead, fv_int ne,
         for (fv_int j = 0; j < FV_NE; ++j) ebuf[FV_NE * c + j] = e[j];
       }
       arg[0] = from; arg[1] = from + 3 * W; arg[2] = ebuf; arg[3] = P + npar * i;
+#ifdef FV_HEAD
+      res[0] = hbuf;
+      if (FV_HEAD(arg, res, iw, w, 0)) { status = 1; break; }
+      fv_trig(hbuf, hbuf + W);
+      arg[4] = hbuf + W;
+#endif
       res[0] = to; res[1] = to + 3 * W; res[2] = sbuf;
       if (FV_LINK(arg, res, iw, w, 0)) { status = 1; break; }
       for (fv_int c = 0; c < m; ++c) {
@@ -72,6 +118,6 @@ int fv_reconstruct(fv_int n, const fv_int* order, const fv_int* lead, fv_int ne,
       }
     }
   }
-  free(arg); free(res); free(iw); free(w); free(sent); free(ebuf); free(sbuf);
+  free(arg); free(res); free(iw); free(w); free(sent); free(ebuf); free(sbuf); free(hbuf);
   return status;
 }
