@@ -32,9 +32,12 @@ SIMULATION_THREADS = 2
 #: in one thread, chain of 20 15.5 -> 10.6 ms, 50 24.7 -> 19.8 ms, equal at 100 robots x 2401 times, and
 #: threads faster from there: 300 robots 72 -> 60 ms, 1000 robots 211 -> 164 ms).
 RECONSTRUCT_THREADED_MIN_POSES = 200_000
-#: Blocks of :data:`RECONSTRUCT_WIDTH` output times per compiled call when the reconstruction runs in one thread
-#: (a loop in C; fewer calls from Python).
+#: Blocks of :data:`RECONSTRUCT_WIDTH` output times per call when the reconstruction runs in one thread without a
+#: C compiler (CasADi's evaluation; fewer calls from Python).  Compiled, one call takes a whole phase.
 RECONSTRUCT_SERIAL_BLOCKS = 16
+#: Chunks of output times per thread of a threaded compiled reconstruction (one call each; a thread slowed by
+#: other load takes fewer of them).
+RECONSTRUCT_CHUNKS_PER_THREAD = 4
 #: Output times per call of the compiled reconstruction of global states from errors (error coordinates).
 RECONSTRUCT_WIDTH = 32
 #: Most integrator steps one scenario may ask for (``duration / step``).
@@ -329,9 +332,22 @@ WORKER_WAIT_TIMEOUT = 20.0
 NO_WORKER_TIMEOUT = 60.0
 #: Seconds between checks of the cluster while waiting for results.
 POLL_INTERVAL = 1.0
+#: dask settings of a local cluster that ``--workers`` starts (its scheduler and nannies live in this process,
+#: its workers share the cores with it): the event-loop tick, the nannies' memory monitor and the system monitor
+#: at lower frequency and no statistical profiler in the workers (a thread sampling the task's stack every 10 ms;
+#: it feeds the dashboard, which these clusters do not serve).  Measured on 2 cores, an idle 2-worker cluster:
+#: this process 0.31 -> 0.09 s of CPU per 10 s.
+LOCAL_CLUSTER_DASK_CONFIG = {"distributed.admin.tick.interval": "1s",
+                             "distributed.worker.memory.monitor-interval": "1s",
+                             "distributed.admin.system-monitor.interval": "2s",
+                             "distributed.worker.profile.enabled": False}
 #: Most local worker processes ``--workers`` starts.
 MAX_LOCAL_WORKERS = 256
 #: Most grid points of one sweep axis (a 200 x 200 grid is 40 000 certifications).
 SWEEP_MAX_AXIS_POINTS = 200
-#: Sweep grid points per cluster task (amortizes dask's per-task overhead; results do not depend on it).
+#: Sweep grid points per cluster task: guided batches from SWEEP_MAX_BATCH down to SWEEP_BATCH as the grid is
+#: worked off (amortizes dask's per-task overhead, a few ms of CPU per task; results do not depend on it).
 SWEEP_BATCH = 4
+SWEEP_MAX_BATCH = 32
+#: Guided batches (``parallel.guided_batches``): each batch is the remaining items / (GUIDED_PARTS x threads).
+GUIDED_PARTS = 4
