@@ -225,7 +225,8 @@ def test_cli_float32_and_quantities(tmp_path, capsys):
 
 
 # -- no C compiler ------------------------------------------------------------------------------
-_CACHES = (R.fixed_step_kernel, R._observer, R._error_kernels, R._reconstructor, adaptive._closed_loop_kernel)
+_CACHES = (R.fixed_step_kernel, R._observer, R._error_kernels, R._reconstructor, R._compiled_reconstructor,
+           adaptive._closed_loop_kernel)
 
 
 @pytest.fixture

@@ -377,16 +377,25 @@ def _error_kernels(leaders: tuple[int, ...], model: NumericModel, v0: str, w0: s
 
 
 @lru_cache(maxsize=32)
-def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int, blocks: int = 1) -> Any:
+def _compiled_reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int) -> ReconstructionKernel | None:
     """The compiled reconstruction of global states (:func:`~formation_verify.numeric.reconstruct.compile_reconstruction`:
-    a C loop along the tree around the generated link of ``width`` times); without a C compiler (and no cached
-    library) :func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide` evaluated by CasADi,
-    ``blocks > 1``: that many consecutive blocks of ``width`` times per call (CasADi's serial ``map`` sharing
-    the parameters: one call's fixed cost in Python is paid once for them)."""
+    a C loop along the tree around the generated link of ``width`` times), or None without a C compiler (and no
+    cached library): tried once per tree, model and width."""
     try:
         return compile_reconstruction(leaders, model, width)
     except NoCompilerError:
-        pass
+        return None
+
+
+@lru_cache(maxsize=32)
+def _reconstructor(leaders: tuple[int, ...], model: NumericModel, width: int, blocks: int = 1) -> Any:
+    """:func:`_compiled_reconstructor`, or without a C compiler
+    :func:`~formation_verify.numeric.error_coordinates.formation_from_errors_wide` evaluated by CasADi,
+    ``blocks > 1``: that many consecutive blocks of ``width`` times per call (CasADi's serial ``map`` sharing
+    the parameters: one call's fixed cost in Python is paid once for them)."""
+    kernel = _compiled_reconstructor(leaders, model, width)
+    if kernel is not None:
+        return kernel
     wide = formation_from_errors_wide(leaders, model, width)
     if blocks > 1:
         wide = wide.map(f"{wide.name()}_x{blocks}", "serial", blocks, [3], [])
@@ -407,13 +416,13 @@ def _from_errors(scenario: Scenario, R0: np.ndarray, V: np.ndarray, E: np.ndarra
     width = max(1, min(RECONSTRUCT_WIDTH, T))
     leaders = tuple(scenario.spec.formation.leaders)
     out[:3] = R0
-    rec = _reconstructor(leaders, model, width)
+    rec = _compiled_reconstructor(leaders, model, width)
     phases = []
     for k in np.unique(phase):
         idx = np.flatnonzero(phase == k)  # contiguous: phases are intervals of output times
         phases.append((int(k), int(idx[0]), int(idx[-1]) + 1))
     threads = min(SIMULATION_THREADS, os.cpu_count() or 1) if threaded else 1
-    if isinstance(rec, ReconstructionKernel):
+    if rec is not None:
         jobs = []
         for k, lo, hi in phases:
             # a few chunks per thread (a thread slowed by other load takes fewer), whole blocks each
