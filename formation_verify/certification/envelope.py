@@ -420,13 +420,13 @@ def _run(k0: int, *, N: int, h: flint.arb, st: _Steps, up_tail: flint.arb, bv0: 
         M = M.max(rho * norm / smin)
         ysup.append((ny[1] if in0 else ny[0]) * rho * norm)
         al, be = al1, be1
-    M_grid, M0 = M, None
+    M0 = None
     if in0:
         # still in P0 at T: P0 is non-expansive for every w, so for s >= T its bound only adds the forcing,
         # q(s) <= q(T) + sqrt(p0max) (bv0 + up_tail) k2 e^{-l2 T} / l2 |x2_i(0)|: a tail for M without the
         # conversion to P (K still needs the decay, below)
         F0 = P0[1].sqrt() * (bv0 + up_tail) * k2 * (-l2 * T).exp() / l2
-        M0 = _max(M_grid, rho * (al * al + (be + F0) * (be + F0)).sqrt() / P0[0].sqrt())
+        M0 = _max(M, rho * (al * al + (be + F0) * (be + F0)).sqrt() / P0[0].sqrt())
         f = (pmax / P0[0]).sqrt()
         al, be = al * f, be * f
     smin = pmin.sqrt()

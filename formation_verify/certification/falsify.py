@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 
 from formation_verify.certification.certificate import Certificate
-from formation_verify.certification.falsify_sampled import sampled_search
+from formation_verify.certification.falsify_sampled import SampledSearch, sampled_search
 from formation_verify.certification.robustness import disturbance_columns
 from formation_verify.defaults import (FALSIFY_ABSTOL, FALSIFY_RELTOL, NECESSITY_CONVERGED, NECESSITY_DT,
                                        NECESSITY_T_END, SEARCH_BATCH, SEARCH_DISTURBANCE_RATES,
@@ -224,7 +224,7 @@ class SearchReport:
     setup_seconds: float = 0.0
     compiled: bool = False
     skipped: str | None = None
-    sampled: Any = None  # falsify_sampled.SampledSearch beside a sampled-data section
+    sampled: SampledSearch | None = None  # beside a sampled-data section
 
     def to_json(self) -> dict:
         out: dict[str, Any] = {"seconds": self.seconds, "setup_seconds": self.setup_seconds, "seed": self.seed,

@@ -68,8 +68,9 @@ class SampledSearch:
 
 
 @lru_cache(maxsize=8)
-def _held_rhs(model: str) -> Callable:
-    """``f(x, xk, vL, wL, gains...) -> x'`` of the held pair loop (derived, lambdified; batched over rows)."""
+def _held_rhs(model: str) -> tuple[Callable, int, tuple[str, ...]]:
+    """``(f, n, gain names)``: ``f(x, xk, vL, wL, dth, gains...) -> x'`` of the held pair loop (derived,
+    lambdified; batched over rows), n the size of the error state."""
     declared = get_model(model)
     rhs = sampled_closed_loop(declared)
     state = tuple(declared.error_state)
@@ -86,7 +87,8 @@ def held_pair_map(model: str, gains: Mapping[str, Any], v0: float, w0: float, H:
     (R0) moves with the constant ``v0, w0``; no heading offset.
     """
     f, n, names = _held_rhs(model)
-    g = [float(Fraction(str(gains[k]))) if k in gains else 1.0 for k in names]  # m, j cancel in (26)
+    # exact gain texts (maybe irrational) by the whitelist parser; m, j cancel in (26)
+    g = [float(parse_constant(str(gains[k]), key=f"gains.{k}")) if k in gains else 1.0 for k in names]
     h = H / substeps
 
     def rhs(X: np.ndarray, Xk: np.ndarray) -> np.ndarray:
