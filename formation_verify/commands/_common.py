@@ -21,12 +21,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, *, allow_all: bool = T
     """CONFIG (several with ``many``), ``--model`` (the registered models, plus ``all`` if ``allow_all``) and
     ``--robots N``."""
     from formation_verify.models import model_names
-    if many:
-        parser.add_argument("config", nargs="*", metavar="CONFIG",
-                            help="TOML set-up file(s) (default: the paper's Section 4 set-up)")
-    else:
-        parser.add_argument("config", nargs="?", metavar="CONFIG",
-                            help="TOML set-up file (default: the paper's Section 4 set-up)")
+    parser.add_argument("config", nargs="*" if many else "?", metavar="CONFIG",
+                        help=f"TOML set-up file{'(s)' if many else ''} (default: the paper's Section 4 set-up)")
     choices = model_names() + (("all",) if allow_all else ())
     parser.add_argument("--model", choices=choices, default=None,
                         help="which model; default: the CONFIG's, or " + ("all" if allow_all else "kinematic")
