@@ -25,8 +25,8 @@ from formation_verify.errors import SpecError
 from formation_verify.numeric import build
 
 ROOT = Path(__file__).resolve().parents[1]
-CC = shutil.which("gcc") or shutil.which("cc")
-needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler (gcc/cc) on this machine")
+CC = build.find_compiler()  # the compiler the package builds with ($CC, gcc or cc on PATH)
+needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler ($CC, gcc or cc on PATH) on this machine")
 POSIX = hasattr(os, "geteuid")
 posix_only = pytest.mark.skipif(not POSIX, reason="owner and mode checks exist only where os.geteuid exists")
 

@@ -19,6 +19,7 @@ import sympy as sp
 from formation_verify import codegen, scenarios
 from formation_verify import simulate as fv_simulate
 from formation_verify.errors import SpecError
+from formation_verify.numeric import build as build_mod
 from formation_verify.symbolic import pair
 from formation_verify.models import DYNAMIC, unicycle
 from formation_verify.symbolic.symbols import PAIR as P, t as T
@@ -305,8 +306,8 @@ def cmake_build(build):
     cmake = shutil.which("cmake")
     if cmake is None:
         pytest.skip("cmake is not installed")
-    if shutil.which("cc") is None and shutil.which("gcc") is None:
-        pytest.skip("no C compiler (cc, gcc) is installed")
+    if build_mod.find_compiler() is None:  # cmake takes the same one ($CC, else cc on PATH)
+        pytest.skip("no C compiler ($CC, gcc or cc on PATH) is installed")
     tree = build["src"].parent / "cmake-build"
     try:
         subprocess.run([cmake, "-S", str(build["src"]), "-B", str(tree), "-DCMAKE_C_FLAGS=-Werror"],
