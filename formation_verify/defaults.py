@@ -235,8 +235,10 @@ TRANSIENT_K_MAX = 1e6
 # the key (exit 2), past a work budget the claim or certificate is "inconclusive" with the reason (exit 1).
 #: Largest TOML set-up file read [bytes] (checked before the file is parsed).
 MAX_CONFIG_BYTES = 4_000_000
-#: Largest certificate file read by ``check`` [bytes] (checked before the file is parsed).
-MAX_CERTIFICATE_BYTES = 20_000_000
+#: Largest certificate file read by ``check`` [bytes] (checked before the file is parsed).  A quasi-periodic
+#: reference on the paper's dynamic set-up writes two torus certificates of about 50 000 3 x 3 rational nodes
+#: each: 39 MB (measured); the 20 MB limit before refused what certify had written.
+MAX_CERTIFICATE_BYTES = 100_000_000
 #: Deepest nesting of tables and lists in a set-up file (the schema needs 5; checked after parsing,
 #: and a file nested beyond the parser's own recursion limit is refused as such).
 MAX_NESTING = 8
@@ -284,6 +286,20 @@ TORUS_JUMP_SHARE = 0.3
 TORUS_STEP, TORUS_SUBSTEPS = 0.05, 4
 #: Horizon [s] and phases of the numeric Lyapunov-exponent estimate that brackets the torus search.
 TORUS_ESTIMATE_HORIZON, TORUS_ESTIMATE_PHASES = 600.0, 4
+
+# -- torus-step route (route (e) with a discrete-step condition per cell; issue 9 item 1) -----------------
+#: Grids (N_s, N_phi) tried by the torus-step route at each fraction, in order (measured in floats,
+#: benchmarks/bench_torus_step.py: 128 x 192 holds at 88 % in the four dynamic cases, 128 x 384 at 95 %).
+TORUS_STEP_GRIDS = ((128, 192), (128, 384))
+#: Fractions of the numeric Lyapunov-exponent estimate tried by the torus-step route, in order.
+TORUS_STEP_FRACTIONS = (0.95, 0.88, 0.8, 0.7, 0.6, 0.5)
+#: Share of the over-rate spent on the jump margin (route (e)'s 0.3 leaves the jump positive at 88 %, measured).
+TORUS_STEP_JUMP_SHARE = 0.6
+#: Taylor order of the validated line transitions (the tail bound is about 4^-(order+1) Y(4h)).
+TORUS_STEP_ORDER = 24
+#: A float proposal is accepted when the exact check's interpolation term 2 e_int sqrt(p_max/p_min) is at most
+#: this share of the float cell margin (the rest is left to the rounding and the radii).
+TORUS_STEP_BUDGET = 0.5
 
 # -- sampled-data certificate (certify --sample-time; issue 9 item 5) ------------------------------------
 #: Fractions of the numeric discrete rate -ln(rho(Phi))/H tried for the certified sampled rate, in order.

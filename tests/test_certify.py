@@ -19,10 +19,10 @@ def spec(model="kinematic", gains=None, reference=None, robots=2, **extra):
 
 @pytest.fixture
 def without_torus():
-    """Route (d) as it was before route (e) torus took the quasi-periodic references (issue 9)."""
+    """Route (d) as it was before routes (e') torus-step and (e) torus took the quasi-periodic references (issue 9)."""
     import formation_verify.certification.routes as routes
 
-    with routes.without("torus"):
+    with routes.without("torus-step", "torus"):
         yield
 
 

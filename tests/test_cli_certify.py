@@ -176,7 +176,7 @@ def test_certify_necessity_flag(tmp_path, capsys):
 def test_certify_route_d_json(tmp_path, monkeypatch):
     import formation_verify.certification.routes as routes
 
-    monkeypatch.setattr(routes, "REGISTRY", tuple(r for r in routes.REGISTRY if r.name != "torus"))
+    monkeypatch.setattr(routes, "REGISTRY", tuple(r for r in routes.REGISTRY if r.name not in ("torus", "torus-step")))
     cfg = write(tmp_path, KIN + '[reference]\nv0 = "1"\nw0 = "sin(t) + sin(sqrt(2)*t)"\n')
     out = tmp_path / "d.json"
     assert main(["certify", cfg, "--json", str(out)]) == 0

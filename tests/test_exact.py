@@ -98,7 +98,7 @@ def pe_bound_cert():
     import formation_verify.certification.routes as routes
 
     w0 = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
-    with routes.without("torus"):  # route (d) as the fallback it is when route (e) does not apply
+    with routes.without("torus-step", "torus"):  # route (d): the fallback when routes (e'), (e) do not apply
         cert, why = subsystem_certificate("kinematic", "nominal", {"c2": 5}, w0)
     assert cert is not None and cert.route == "pe-bound", why
     return cert

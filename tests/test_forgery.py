@@ -47,7 +47,7 @@ def files():
     assert len(per.lyapunov["nominal-1"].nodes) == 512
     # route (d) as the fallback it is without route (e): a torus file (49k node matrices, its check
     # ~15 s) is far too large to re-check once per perturbed field; tests/test_torus.py breaks it instead
-    with routes.without("torus"):
+    with routes.without("torus-step", "torus"):
         pe_bound = certify(_kin(v0="1", w0="sin(t) + sin(sqrt(2)*t)"))
     assert {c.route for c in pe_bound.lyapunov.values()} >= {"pe-bound"}
     one = _kin(robots=1)

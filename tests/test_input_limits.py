@@ -122,10 +122,12 @@ def test_fast_oscillation_is_inconclusive_not_a_crash(capsys, tmp_path):
     assert rc == 1 and "work budget" in out and "faster than 1000 rad/s" in out
 
 
-def test_check_refuses_a_100mb_certificate_by_size(capsys, tmp_path):
+def test_check_refuses_a_huge_certificate_by_size(capsys, tmp_path):
+    from formation_verify.defaults import MAX_CERTIFICATE_BYTES
+
     cert = tmp_path / "huge.json"
     with cert.open("wb") as f:  # sparse: the size is what is checked, before anything is read
-        f.truncate(100_000_000)
+        f.truncate(MAX_CERTIFICATE_BYTES + 1)
     rc, _, err = run_cli(capsys, ["check", str(cert)])
     assert rc == 2 and "limit for a certificate file" in err and err.count("\n") == 1
 

@@ -158,12 +158,12 @@ def test_pe_bound_transition_bound_holds_quasi_periodic():
 def test_pe_bound_route_refusals(monkeypatch):
     """The dynamic (32) fails the Theorem 2.1 hypotheses: refused; an undecided PE reference: refused.
 
-    Route (d) on its own: route (e) torus, which certifies both quasi-periodic cases, is taken out
-    of the registry (tests/test_torus.py covers it).
+    Route (d) on its own: routes (e') torus-step and (e) torus, which certify both quasi-periodic cases, are taken out
+    of the registry (tests/test_torus.py, tests/test_torus_step.py cover them).
     """
     import formation_verify.certification.routes as routes
 
-    monkeypatch.setattr(routes, "REGISTRY", tuple(r for r in routes.REGISTRY if r.name != "torus"))
+    monkeypatch.setattr(routes, "REGISTRY", tuple(r for r in routes.REGISTRY if r.name not in ("torus", "torus-step")))
     q = parse_expression("sin(t) + sin(sqrt(2)*t)", key="w0")
     cert, why = subsystem_certificate("dynamic", "nominal", {"c3": 12, "c4": 5}, q)
     assert cert is None and "Theorem 2.1" in why

@@ -272,14 +272,14 @@ def test_check_dispatches_through_the_registry(scalar_cert):
 
 
 def test_registry_order_and_one_file_per_route():
-    assert [r.name for r in routes.REGISTRY] == ["scalar", "constant", "polytopic", "periodic", "torus", "converging",
-                                                "pe-bound"]
-    assert [r.fallback for r in routes.REGISTRY] == [False, False, False, False, False, False, True]
+    assert [r.name for r in routes.REGISTRY] == ["scalar", "constant", "polytopic", "periodic", "torus-step", "torus",
+                                                "converging", "pe-bound"]
+    assert [r.fallback for r in routes.REGISTRY] == [False, False, False, False, False, True, False, True]
     for r in routes.REGISTRY:
         assert r.doc and ("Soundness" in r.doc or "Proof" in r.doc), r.name
 
 
-ROUTE_NAMES = ("scalar", "constant", "polytopic", "periodic", "torus", "converging", "pe-bound")
+ROUTE_NAMES = ("scalar", "constant", "polytopic", "periodic", "torus-step", "torus", "converging", "pe-bound")
 
 
 def test_no_branching_on_route_names_outside_the_route_modules():

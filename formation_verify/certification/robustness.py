@@ -50,9 +50,9 @@ endpoints widened by one ulp); everything else is ball arithmetic at
 linear term ``V' <= -2 l1 V + 2 sqrt(V) sqrt(E^T P(t) E) d`` (Cauchy-Schwarz in the P inner
 product), so ``limsup sqrt(V) <= sqrt(max_t E^T P(t) E) d / l1`` and
 ``limsup |x1| <= sqrt(max_t E^T P(t) E / p_min) d / l1``.  For a route whose ``P(t)`` lies in the
-convex hull of its stored nodes (``Route.hull_of_nodes``: constant, polytopic, periodic,
-torus) ``max_t E^T P(t) E = max_k E^T P_k E``; otherwise (route (d), no nodes)
-``p_max |E|^2``.
+convex hull of its stored nodes (``Route.hull_of_nodes``: scalar, constant, polytopic, periodic,
+torus, converging) ``max_t E^T P(t) E = max_k E^T P_k E``; otherwise (route (d), no nodes; torus-step,
+whose P(t) inside a cell is a transported node) ``p_max |E|^2``.
 """
 from __future__ import annotations
 

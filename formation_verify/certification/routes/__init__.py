@@ -10,7 +10,8 @@ route                 label  applies to
 ``constant``          (a)    constant ``A``: no w dependence, or rational constant ``w_0``
 ``polytopic``         (b)    ``w_0(t)`` enclosed in an interval excluding 0 for ``t >= 0``
 ``periodic``          (c)    periodic ``w_0`` (may cross zero); piecewise-linear ``P(t)``
-``torus``             (e)    two-frequency quasi-periodic ``w_0``; bilinear ``P`` on the 2-torus
+``torus-step``        (e')   two-frequency quasi-periodic ``w_0``; a discrete-step ``P`` on the 2-torus
+``torus``             (e)    fallback of (e'): the same signals; bilinear ``P`` on the 2-torus
 ``converging``        (f)    ``w_0 -> w_inf`` (``2 - exp(-t)``): ``P(t)`` on [0, T] joined to a constant ``P``
 ``pe-bound``          (d)    fallback: ``[[-c, w], [-w, 0]]`` with PE (11) and (19); conservative
 ====================  =====  ============================================================
@@ -35,7 +36,8 @@ import sympy as sp
 from formation_verify.arith import parse_q, q_of, q_str, qmat
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
-from formation_verify.certification.routes import constant, converging, pe_bound, periodic, polytopic, scalar, torus
+from formation_verify.certification.routes import (constant, converging, pe_bound, periodic, polytopic, scalar, torus,
+                                                  torus_step)
 from formation_verify.certification.routes.base import Acceptance, Proposal, Route, fail
 from formation_verify.claims import Check
 from formation_verify.expr import parse_expression
@@ -49,6 +51,7 @@ REGISTRY: tuple[Route, ...] = (
     constant.ROUTE,
     polytopic.ROUTE,
     periodic.ROUTE,
+    torus_step.ROUTE,
     torus.ROUTE,
     converging.ROUTE,
     pe_bound.ROUTE,

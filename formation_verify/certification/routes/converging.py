@@ -231,4 +231,4 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
               f"(exact: {4 * N + 2} vertex LMIs, the join, enclosures in ball/interval arithmetic)")
 
 
-ROUTE = Route(NAME, "(f)", accepts, propose, check, doc=__doc__)
+ROUTE = Route(NAME, "(f)", accepts, propose, check, doc=__doc__, hull_of_nodes=True)

@@ -55,4 +55,4 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     return ok(f"{fam.equation}: V = x^T P x, V' <= -2*{q_str(lam)} V for route {NAME} (exact, 1 vertex LMI)")
 
 
-ROUTE = Route(NAME, "scalar", accepts, propose, check, doc=__doc__)
+ROUTE = Route(NAME, "scalar", accepts, propose, check, doc=__doc__, hull_of_nodes=True)

@@ -119,6 +119,8 @@ def accepts(fam: Family, w0: sp.Expr) -> Acceptance:
     w0 = sp.sympify(w0)
     if not fam.depends_on_w or not w0.has(T):
         return Acceptance(False, "no time-varying w0 in A(w)")
+    if fam.size > 3:
+        return Acceptance(False, f"the exact torus checks decide matrices of size <= 3, not {fam.size}")
     if torus_terms(w0) is None:
         return Acceptance(False, f"w0 = {w0} is not c0 + r1 sin(om1 t + p1) + r2 sin(om2 t + p2)")
     if period_of(w0, T) is not None:
@@ -214,6 +216,12 @@ def float_margins(fam: Family, terms, nodes: np.ndarray, lam: float) -> tuple[fl
         M = M + h * body
         M = 0.5 * (M + np.swapaxes(M, -1, -2))
         worst = max(worst, float(np.max(np.linalg.eigvalsh(M)[..., -1] + h * eps * cmax)))
+    return worst, jump_margin(nodes, o1, o2)
+
+
+def jump_margin(nodes: np.ndarray, o1: float, o2: float) -> float:
+    """Largest eigenvalue over the float jump checks ``P(0, phi + rho) - R(phi)`` (must be < 0; nodes ``(Ns + 1, Nphi, n, n)``)."""
+    Ns, Nphi = nodes.shape[0] - 1, nodes.shape[1]
     m0, d = _shift_float(Nphi, o1, o2)
     R, P0 = nodes[Ns], nodes[0]
     jump = -np.inf
@@ -223,7 +231,7 @@ def float_margins(fam: Family, terms, nodes: np.ndarray, lam: float) -> tuple[fl
         R2 = d * R[j] + (1 - d) * R[(j + 1) % Nphi]
         jump = max(jump, float(np.max(np.linalg.eigvalsh(L1 - R[j]))),
                    float(np.max(np.linalg.eigvalsh(P0[(i + 1) % Nphi] - R2))))
-    return worst, jump
+    return jump
 
 
 def _shift_float(Nphi, o1, o2):
@@ -416,7 +424,19 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
             s, qs, e, qe = _VERTICES[v]
             return fail(f"cell (s {i}, phi {j}): vertex inequality fails at (sigma, q_s, eta, q_e) = "
                         f"({s}, {qs}, {e}, {qe})")
-    # the jump at s = T1: P(0, phi + rho) <= R(phi)
+    bad = check_jump(nodes, Ns, Nphi, o1, o2)
+    if bad is not None:
+        return bad
+    return ok(f"{fam.equation}: P(s, phi) bilinear on the {Ns} x {Nphi} flow-aligned grid of the 2-torus of "
+              f"w_0 (every phase), V' <= -2*{q_str(lam)} V (exact: {9 * Ns * Nphi} vertex inequalities with the "
+              f"Taylor form of w_0 per cell in ball arithmetic, {4 * Nphi} jump inequalities)")
+
+
+def check_jump(nodes: list, Ns: int, Nphi: int, o1: flint.arb, o2: flint.arb) -> Check | None:
+    """Exact: the jump at ``s = T1``, ``P(0, phi + rho) <= R(phi)`` for every phi (module docstring, (iii)).
+
+    ``nodes`` row-major in s (``(Ns + 1) Nphi`` exact matrices, the last row R); None, or the refuted check.
+    """
     vb = Nphi * o2 / o1
     vlo, vhi = _q_bounds(vb)
     m0 = int(vlo.floor())
@@ -433,9 +453,9 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
             kink = qlin((d, R[j]), (1 - d, R[j1]), (-1, P0[i1]))
             if not (principal_minors_nonneg(first) and principal_minors_nonneg(kink)):
                 return fail(f"jump at s = T1, phi_{j}: P(0, phi + rho) <= R(phi) fails (d = {q_str(d)})")
-    return ok(f"{fam.equation}: P(s, phi) bilinear on the {Ns} x {Nphi} flow-aligned grid of the 2-torus of "
-              f"w_0 (every phase), V' <= -2*{q_str(lam)} V (exact: {9 * Ns * Nphi} vertex inequalities with the "
-              f"Taylor form of w_0 per cell in ball arithmetic, {4 * Nphi} jump inequalities)")
+    return None
 
 
-ROUTE = Route(NAME, "(e)", accepts, propose, check, doc=__doc__, hull_of_nodes=True)
+#: a fallback since route (e') torus-step (same signals, 88-95 % of the exponent where this route reaches 30-88 %,
+#: docs/certify.md): tried only when torus-step withdraws, not computed beside it
+ROUTE = Route(NAME, "(e)", accepts, propose, check, fallback=True, doc=__doc__, hull_of_nodes=True)
