@@ -56,18 +56,13 @@ def main() -> None:
                  for Nphi in args.nphi}
         for frac in args.fractions:
             lam = frac * mu
-            lam_gen = lam + OVERRATE * (mu - lam)
-            horizon = min(2000.0, 8.0 / (mu - lam_gen))
             t0 = time.perf_counter()
-            cont = torus.proposal_nodes(fam, terms, 512, 96, lam_gen, horizon)
-            cont = cont * np.exp(2 * TORUS_JUMP_SHARE * (lam_gen - lam) * np.arange(513) * T1 / 512)[:, None, None, None]
+            cont = torus.weighted_nodes(fam, terms, 512, 96, mu, lam, OVERRATE, TORUS_JUMP_SHARE)
             flow, jump = torus.float_margins(fam, terms, cont / np.linalg.eigvalsh(cont).min(), lam)
             line = f"  {frac:.2f} mu: (e) 512 x 96 flow {flow:+.3g} jump {jump:+.3g}"
             for Nphi in args.nphi:
                 lines, e_int = grids[Nphi]
-                nodes = torus.proposal_nodes(fam, terms, args.ns, Nphi, lam_gen, horizon)
-                s = np.arange(args.ns + 1) * T1 / args.ns
-                nodes = nodes * np.exp(2 * TORUS_STEP_JUMP_SHARE * (lam_gen - lam) * s)[:, None, None, None]
+                nodes = torus.weighted_nodes(fam, terms, args.ns, Nphi, mu, lam, OVERRATE, TORUS_STEP_JUMP_SHARE)
                 nodes = nodes / np.linalg.eigvalsh(nodes).min()
                 sjump = torus.jump_margin(nodes, float(terms[1][0][0]), float(terms[1][1][0]))
                 margin = torus_step.float_margin(nodes, lines, lam, T1 / args.ns)

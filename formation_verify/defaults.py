@@ -297,8 +297,8 @@ TORUS_STEP_FRACTIONS = (0.95, 0.88, 0.8, 0.7, 0.6, 0.5)
 TORUS_STEP_JUMP_SHARE = 0.6
 #: Taylor order of the validated line transitions (the tail bound is about 4^-(order+1) Y(4h)).
 TORUS_STEP_ORDER = 24
-#: A float proposal is accepted when the exact check's interpolation term 2 e_int sqrt(p_max/p_min) is at most
-#: this share of the float cell margin (the rest is left to the rounding and the radii).
+#: A float proposal is accepted when the exact check's interpolation term 2 e_int sqrt(cond) (cond: the nodes'
+#: condition number) is at most this share of the float cell margin (the rest is left to the rounding and the radii).
 TORUS_STEP_BUDGET = 0.5
 
 # -- sampled-data certificate (certify --sample-time; issue 9 item 5) ------------------------------------

@@ -49,20 +49,33 @@ def test_accepts_only_two_frequency_quasi_periodic():
     assert not torus.accepts(family("kinematic", "heading", {"c1": 2}), parse_expression(QP1, key="w0"))
 
 
-@pytest.fixture(scope="module")
-def small(request):
-    """A cheap certificate (coarse grid, low fraction) for the checker tests: 128 x 32, 30 % of the estimate."""
-    fam = family("kinematic", "nominal", GAINS["kinematic"])
-    w0 = parse_expression(QP1, key="w0")
+def pinned_proposal(route, fam, w0, **settings):
+    """``route.propose(fam, w0)`` with the module's search settings (``NAME=value``) pinned; the certificate."""
     mp = pytest.MonkeyPatch()
-    mp.setattr(torus, "TORUS_GRIDS", ((128, 32),))
-    mp.setattr(torus, "TORUS_FRACTIONS", (0.3,))
+    for name, value in settings.items():
+        mp.setattr(route, name, value)
     try:
-        prop = torus.propose(fam, w0)
+        prop = route.propose(fam, w0)
     finally:
         mp.undo()
     assert prop is not None and prop.found
     return prop.certificate
+
+
+def certified_and_truth(route, fam, w0):
+    """The route's default search, exactly re-checked, and the independent QR estimate: ``(certificate, truth)``."""
+    prop = route.propose(fam, w0)
+    assert prop is not None and prop.found
+    chk = check_lyapunov(prop.certificate)
+    assert chk.verdict == VERIFIED, chk.evidence
+    return prop.certificate, qr_exponent(fam, sp.lambdify(T, w0, "numpy"))
+
+
+@pytest.fixture(scope="module")
+def small(request):
+    """A cheap certificate (coarse grid, low fraction) for the checker tests: 128 x 32, 30 % of the estimate."""
+    return pinned_proposal(torus, family("kinematic", "nominal", GAINS["kinematic"]), parse_expression(QP1, key="w0"),
+                           TORUS_GRIDS=((128, 32),), TORUS_FRACTIONS=(0.3,))
 
 
 def test_small_certificate_verifies(small):
@@ -134,12 +147,6 @@ def test_torus_dynamic_certified_never_above(monkeypatch):
 
 
 def _certified_and_truth(model, text, grid=None):
-    fam = family(model, "nominal", GAINS[model])
-    w0 = parse_expression(text, key="w0")
-    prop = torus.propose(fam, w0)
-    assert prop is not None and prop.found
-    cert = prop.certificate
+    cert, truth = certified_and_truth(torus, family(model, "nominal", GAINS[model]), parse_expression(text, key="w0"))
     assert grid is None or tuple(cert.interval) == grid, cert.interval
-    chk = check_lyapunov(cert)
-    assert chk.verdict == VERIFIED, chk.evidence
-    return cert.rate_float, qr_exponent(fam, sp.lambdify(T, w0, "numpy"))
+    return cert.rate_float, truth

@@ -6,15 +6,14 @@ import dataclasses
 import flint
 import numpy as np
 import pytest
-import sympy as sp
 from scipy.integrate import solve_ivp
 
 from formation_verify.arith import parse_q, q_str
 from formation_verify.certification.family import family
 from formation_verify.certification.routes import REGISTRY, check_lyapunov, torus, torus_step
 from formation_verify.claims import REFUTED, VERIFIED
-from formation_verify.expr import T, parse_expression
-from test_torus import QP1, QP2, qr_exponent
+from formation_verify.expr import parse_expression
+from test_torus import QP1, QP2, _with_node, certified_and_truth, pinned_proposal
 
 KIN = {"c2": 5}
 
@@ -117,32 +116,14 @@ def test_exact_psd_decision():
 @pytest.fixture(scope="module")
 def small():
     """A cheap certificate (64 x 96, 60 % of the estimate) for the checker tests, kinematic."""
-    fam = family("kinematic", "nominal", KIN)
-    w0 = parse_expression(QP1, key="w0")
-    mp = pytest.MonkeyPatch()
-    mp.setattr(torus_step, "TORUS_STEP_GRIDS", ((64, 96),))
-    mp.setattr(torus_step, "TORUS_STEP_FRACTIONS", (0.6,))
-    try:
-        prop = torus_step.propose(fam, w0)
-    finally:
-        mp.undo()
-    assert prop is not None and prop.found
-    return prop.certificate
+    return pinned_proposal(torus_step, family("kinematic", "nominal", KIN), parse_expression(QP1, key="w0"),
+                           TORUS_STEP_GRIDS=((64, 96),), TORUS_STEP_FRACTIONS=(0.6,))
 
 
 def test_small_certificate_verifies(small):
     chk = check_lyapunov(small)
     assert chk.verdict == VERIFIED, chk.evidence
     assert small.route == "torus-step" and tuple(small.interval) == ("64", "96")
-
-
-def _with_node(cert, k, i, j, delta):
-    nodes = [list(map(list, P)) for P in cert.nodes]
-    x = parse_q(nodes[k][i][j]) + delta
-    nodes[k][i][j] = q_str(x)
-    if i != j:
-        nodes[k][j][i] = q_str(x)
-    return dataclasses.replace(cert, nodes=tuple(tuple(map(tuple, P)) for P in nodes))
 
 
 def _scaled_rows(cert, rows, factor):
@@ -219,11 +200,5 @@ def test_no_simulated_trajectory_breaks_the_decay(small):
 @pytest.mark.parametrize("text", [QP1, QP2])
 def test_torus_step_kinematic_80_percent_never_above(text):
     """Issue 9's target, kinematic: >= 80 % of an independent QR estimate, never above it (margin for its error)."""
-    fam = family("kinematic", "nominal", KIN)
-    w0 = parse_expression(text, key="w0")
-    prop = torus_step.propose(fam, w0)
-    assert prop is not None and prop.found
-    chk = check_lyapunov(prop.certificate)
-    assert chk.verdict == VERIFIED, chk.evidence
-    rate, truth = prop.certificate.rate_float, qr_exponent(fam, sp.lambdify(T, w0, "numpy"))
-    assert 0.8 * truth <= rate <= truth * 1.01 + 1e-3, (rate, truth)
+    cert, truth = certified_and_truth(torus_step, family("kinematic", "nominal", KIN), parse_expression(text, key="w0"))
+    assert 0.8 * truth <= cert.rate_float <= truth * 1.01 + 1e-3, (cert.rate_float, truth)

@@ -179,6 +179,17 @@ def proposal_nodes(fam: Family, terms, Ns: int, Nphi: int, lam_gen: float, horiz
     return nodes
 
 
+def weighted_nodes(fam: Family, terms, Ns: int, Nphi: int, mu: float, lam: float, overrate: float,
+                   jump_share: float) -> np.ndarray:
+    """The proposal of both torus routes: converse nodes at ``lam_gen = lam + overrate (mu - lam)`` weighted by
+    ``e^{2 kappa s}``, ``kappa = jump_share (lam_gen - lam)`` (the jump's margin); not normalized."""
+    lam_gen = lam + overrate * (mu - lam)
+    kappa = jump_share * (lam_gen - lam)
+    nodes = proposal_nodes(fam, terms, Ns, Nphi, lam_gen, min(2000.0, 8.0 / (mu - lam_gen)))
+    s = np.arange(Ns + 1) * (2 * np.pi / float(terms[1][0][0])) / Ns
+    return nodes * np.exp(2 * kappa * s)[:, None, None, None]
+
+
 def float_margins(fam: Family, terms, nodes: np.ndarray, lam: float) -> tuple[float, float]:
     """Largest eigenvalue (plus the isotropic margin) over the vertex matrices, and over the jump checks (float)."""
     c0, o1, r1, o2, r2 = _floats(terms)
@@ -253,13 +264,8 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
             closest = np.inf
             for g in TORUS_OVERRATES:
                 lam = frac * mu
-                lam_gen = lam + g * (mu - lam)
-                kappa = TORUS_JUMP_SHARE * (lam_gen - lam)
-                horizon = min(2000.0, 8.0 / (mu - lam_gen))
                 tries += 1
-                nodes = proposal_nodes(fam, terms, Ns, Nphi, lam_gen, horizon)
-                s = np.arange(Ns + 1) * (2 * np.pi / float(terms[1][0][0])) / Ns
-                nodes = nodes * np.exp(2 * kappa * s)[:, None, None, None]
+                nodes = weighted_nodes(fam, terms, Ns, Nphi, mu, lam, g, TORUS_JUMP_SHARE)
                 if not np.all(np.isfinite(nodes)):
                     continue
                 flow, jump = float_margins(fam, terms, nodes, lam)
@@ -330,8 +336,12 @@ def _psd_all(N: np.ndarray) -> np.ndarray:
     return good
 
 
-def check(cert: LyapunovCertificate, fam: Family) -> Check:
-    """Exact re-check of a torus certificate (the module docstring's inequalities)."""
+def open_certificate(cert: LyapunovCertificate, route: str) -> tuple | Check:
+    """The opening both torus routes share: ``(lam, pmin, pmax, terms, Ns, Nphi)`` read exactly, or the refuted check.
+
+    ``w_0`` by the whitelist parser and its two-frequency form; the grid ``(N_s, N_phi)`` from ``interval``
+    and the node count ``(N_s + 1) N_phi`` it implies.
+    """
     lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
     w0 = parse_expression(str(cert.w0), key="certificate.w0")
     terms = torus_terms(w0)
@@ -340,9 +350,18 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     try:
         Ns, Nphi = (int(x) for x in cert.interval)
     except (TypeError, ValueError):
-        return fail("route torus stores the grid (N_s, N_phi) as two integers")
+        return fail(f"route {route} stores the grid (N_s, N_phi) as two integers")
     if Ns < 1 or Nphi < 2 or len(cert.nodes) != (Ns + 1) * Nphi:
         return fail(f"grid {Ns} x {Nphi} needs {(Ns + 1) * Nphi} nodes, got {len(cert.nodes)}")
+    return lam, pmin, pmax, terms, Ns, Nphi
+
+
+def check(cert: LyapunovCertificate, fam: Family) -> Check:
+    """Exact re-check of a torus certificate (the module docstring's inequalities)."""
+    opened = open_certificate(cert, NAME)
+    if isinstance(opened, Check):
+        return opened
+    lam, pmin, pmax, terms, Ns, Nphi = opened
     nodes, bad = check_nodes(cert, fam.size, pmin, pmax)
     if bad is not None:
         return bad

@@ -89,7 +89,6 @@ from formation_verify.certification.routes.base import Acceptance, Proposal, Rou
 from formation_verify.claims import Check
 from formation_verify.defaults import (RATE_DIGITS, TORUS_OVERRATES, TORUS_STEP_BUDGET, TORUS_STEP_FRACTIONS,
                                        TORUS_STEP_GRIDS, TORUS_STEP_JUMP_SHARE, TORUS_STEP_ORDER)
-from formation_verify.expr import parse_expression
 
 NAME = "torus-step"
 
@@ -356,8 +355,8 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
     """The weighted converse-Lyapunov proposal on the step grids, rounded exactly; None when no fraction passes.
 
     Accepted in floats when the jump margin is negative and the cell margin exceeds the interpolation
-    term of the exact check (``2 e_int sqrt(p_max/p_min)`` relative, :data:`~formation_verify.defaults.TORUS_STEP_BUDGET`
-    of the margin at most).
+    term of the exact check (``2 e_int sqrt(cond)`` relative, cond the nodes' condition number; at most
+    :data:`~formation_verify.defaults.TORUS_STEP_BUDGET` of the margin).
     """
     w0 = sp.sympify(w0)
     terms = torus.torus_terms(w0)
@@ -376,12 +375,8 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
             h = T1 / Ns
             for g in TORUS_OVERRATES:
                 lam = frac * mu
-                lam_gen = lam + g * (mu - lam)
-                kappa = TORUS_STEP_JUMP_SHARE * (lam_gen - lam)
-                horizon = min(2000.0, 8.0 / (mu - lam_gen))
                 tries += 1
-                nodes = torus.proposal_nodes(fam, terms, Ns, Nphi, lam_gen, horizon)
-                nodes = nodes * np.exp(2 * kappa * np.arange(Ns + 1) * h)[:, None, None, None]
+                nodes = torus.weighted_nodes(fam, terms, Ns, Nphi, mu, lam, g, TORUS_STEP_JUMP_SHARE)
                 if not np.all(np.isfinite(nodes)):
                     continue
                 nodes = nodes / float(np.min(np.linalg.eigvalsh(nodes)))
@@ -391,7 +386,8 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
                 cert = round_nodes(fam, NAME, lam, list(nodes.reshape(-1, fam.size, fam.size)), w0, (Ns, Nphi),
                                    2 * sp.pi / terms[1][0][0])
                 cert = _widened_bounds(fam, terms, cert, Ns)
-                need = 2 * e_int * np.sqrt(float(parse_q(cert.pmax) / parse_q(cert.pmin)))
+                # the check's theta and q use the nodes' own condition number (the nodes have min eigenvalue 1)
+                need = 2 * e_int * np.sqrt(float(np.linalg.eigvalsh(nodes).max()))
                 if margin < 0 and need <= TORUS_STEP_BUDGET * (-margin) * h:
                     # the exact check is the pipeline's (check_lyapunov), once
                     return Proposal(NAME, cert, "optimal", tries)
@@ -400,17 +396,10 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
 
 def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a torus-step certificate (the module docstring's inequalities)."""
-    lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
-    w0 = parse_expression(str(cert.w0), key="certificate.w0")
-    terms = torus.torus_terms(w0)
-    if terms is None:
-        return fail(f"w_0 = {w0} is not a two-frequency trigonometric polynomial")
-    try:
-        Ns, Nphi = (int(x) for x in cert.interval)
-    except (TypeError, ValueError):
-        return fail("route torus-step stores the grid (N_s, N_phi) as two integers")
-    if Ns < 1 or Nphi < 2 or len(cert.nodes) != (Ns + 1) * Nphi:
-        return fail(f"grid {Ns} x {Nphi} needs {(Ns + 1) * Nphi} nodes, got {len(cert.nodes)}")
+    opened = torus.open_certificate(cert, NAME)
+    if isinstance(opened, Check):
+        return opened
+    lam, pmin, pmax, terms, Ns, Nphi = opened
     _, o1, _, o2, _ = _arb_terms(terms)
     if not (o1 > 0 and o2 > 0):
         return fail("frequencies must be positive")
