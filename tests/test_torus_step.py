@@ -155,6 +155,8 @@ def test_broken_certificates_rejected(small):
     for what, cert in cases.items():
         chk = check_lyapunov(cert)
         assert chk.verdict == REFUTED, what
+    # a subsystem larger than the exact minors handle is refused with a reason, not an exception
+    assert torus.open_certificate(small, "torus-step", 4).verdict == REFUTED
     # the core inequalities themselves, with p_min / p_max widened so that the node bounds do not decide:
     wide = dict(pmin=q_str(parse_q(small.pmin) / 100), pmax=q_str(parse_q(small.pmax) * 100))
     mu = torus.lyapunov_estimate(family("kinematic", "nominal", KIN), torus.torus_terms(parse_expression(QP1, key="w0")))

@@ -336,12 +336,14 @@ def _psd_all(N: np.ndarray) -> np.ndarray:
     return good
 
 
-def open_certificate(cert: LyapunovCertificate, route: str) -> tuple | Check:
+def open_certificate(cert: LyapunovCertificate, route: str, n: int) -> tuple | Check:
     """The opening both torus routes share: ``(lam, pmin, pmax, terms, Ns, Nphi)`` read exactly, or the refuted check.
 
-    ``w_0`` by the whitelist parser and its two-frequency form; the grid ``(N_s, N_phi)`` from ``interval``
-    and the node count ``(N_s + 1) N_phi`` it implies.
+    The subsystem size ``n`` (at most 3: the exact minors); ``w_0`` by the whitelist parser and its
+    two-frequency form; the grid ``(N_s, N_phi)`` from ``interval`` and the node count ``(N_s + 1) N_phi``.
     """
+    if n > 3:
+        return fail(f"route {route} decides matrices of size <= 3, not {n}")
     lam, pmin, pmax = parse_q(cert.rate), parse_q(cert.pmin), parse_q(cert.pmax)
     w0 = parse_expression(str(cert.w0), key="certificate.w0")
     terms = torus_terms(w0)
@@ -358,7 +360,7 @@ def open_certificate(cert: LyapunovCertificate, route: str) -> tuple | Check:
 
 def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a torus certificate (the module docstring's inequalities)."""
-    opened = open_certificate(cert, NAME)
+    opened = open_certificate(cert, NAME, fam.size)
     if isinstance(opened, Check):
         return opened
     lam, pmin, pmax, terms, Ns, Nphi = opened

@@ -155,8 +155,9 @@ def _ball_of_q(M: list) -> _Ball:
 def _exact_psd(D: _Ball) -> np.ndarray:
     """Which of the ball matrices ``D[..., :, :]`` contain only PSD matrices (decided exactly, docstring (iv))."""
     n = D.mid.shape[-1]
-    S = 0.5 * (D.mid + np.swapaxes(D.mid, -1, -2))          # exact: halving and adding two doubles of a sum ...
-    rad = _up(np.sqrt(np.sum(D.rad ** 2, axis=(-1, -2))) + 2 * _U * np.abs(S).sum(axis=(-1, -2)))  # ... up to u|S|
+    S = 0.5 * (D.mid + np.swapaxes(D.mid, -1, -2))          # the sum rounds (at most u |S| per entry), the halving not
+    # radius of the ball around S: the Frobenius norm of D's radii plus that rounding (2 u sum |S| covers it)
+    rad = _up(np.sqrt(np.sum(D.rad ** 2, axis=(-1, -2))) + 2 * _U * np.abs(S).sum(axis=(-1, -2)))
     scale = 2.0 ** 40
     N = np.round(S * scale)                                  # exact doubles; |N/scale - S| <= 1/(2 scale)
     if not (np.isfinite(N).all() and np.isfinite(rad).all()):
@@ -231,14 +232,11 @@ def line_transitions(fam: Family, terms, Ns: int, lines: int, *, order: int = TO
         for i in range(1, m + 1):
             acc = acc + w[i] * coeffs[m - i]
         nxt = (A0 @ coeffs[m]) + (A1 @ acc)
-        inv = _ball_of_arb(flint.arb(1) / (m + 1))
-        coeffs.append(_Ball(nxt.mid * inv.mid, _up(np.abs(nxt.mid) * inv.rad + nxt.rad * (inv.mid + inv.rad)
-                                                      + _U * np.abs(nxt.mid * inv.mid))))
+        coeffs.append(nxt * _ball_of_arb(flint.arb(1) / (m + 1)))
     hball = _ball_of_arb(hb)
     Phi = coeffs[order]
     for m in range(order - 1, -1, -1):  # Horner in h
-        Phi = _Ball(Phi.mid * hball.mid, _up(np.abs(Phi.mid) * hball.rad + Phi.rad * (hball.mid + hball.rad)
-                                             + _U * np.abs(Phi.mid * hball.mid))) + coeffs[m]
+        Phi = Phi * hball + coeffs[m]
     # the tail sum_{m > order} |Phi_m| h^m <= Y(4h) 4^-(order+1) / (1 - 1/4)
     nA0, nA1 = _frobenius(A0q), _frobenius(A1q)
     beta0 = nA0 + abs(c0) * nA1
@@ -396,7 +394,7 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
 
 def check(cert: LyapunovCertificate, fam: Family) -> Check:
     """Exact re-check of a torus-step certificate (the module docstring's inequalities)."""
-    opened = torus.open_certificate(cert, NAME)
+    opened = torus.open_certificate(cert, NAME, fam.size)
     if isinstance(opened, Check):
         return opened
     lam, pmin, pmax, terms, Ns, Nphi = opened
