@@ -386,14 +386,41 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
                 cert = _widened_bounds(fam, terms, cert, Ns)
                 # the check's theta and q use the nodes' own condition number (the nodes have min eigenvalue 1)
                 need = 2 * e_int * np.sqrt(float(np.linalg.eigvalsh(nodes).max()))
-                if margin < 0 and need <= TORUS_STEP_BUDGET * (-margin) * h:
-                    # the exact check is the pipeline's (check_lyapunov), once
+                if margin < 0 and need <= TORUS_STEP_BUDGET * (-margin) * h and _decided(cert, fam).holds:
+                    # decided exactly here, so that a proposal the float stage misjudged is replaced by the next
+                    # one instead of failing the selection; the pipeline's check_lyapunov finds the verdict memoized
                     return Proposal(NAME, cert, "optimal", tries)
     return None
 
 
+#: the last exact verdicts, keyed by the identity of the certificate object (held, so the id is not reused)
+#: and the family's matrices
+_VERDICTS: list[tuple[LyapunovCertificate, str, Check]] = []
+
+
+def _decided(cert: LyapunovCertificate, fam: Family) -> Check:
+    """:func:`check`, memoized for the very certificate object (a file read by ``check`` is a new object)."""
+    key = f"{fam.A0}|{fam.A1}"
+    for held, held_key, verdict in _VERDICTS:
+        if held is cert and held_key == key:
+            return verdict
+    verdict = _check(cert, fam)
+    _VERDICTS.append((cert, key, verdict))
+    del _VERDICTS[:-4]
+    return verdict
+
+
 def check(cert: LyapunovCertificate, fam: Family) -> Check:
-    """Exact re-check of a torus-step certificate (the module docstring's inequalities)."""
+    """Exact re-check of a torus-step certificate (the module docstring's inequalities).
+
+    The verdict depends on the certificate alone (``fam`` is regenerated from its model and gains, and
+    :func:`~formation_verify.certification.routes.check_lyapunov` compared its A(w) with the stored one),
+    so the verdict of a certificate object this process decided in :func:`propose` is reused.
+    """
+    return _decided(cert, fam)
+
+
+def _check(cert: LyapunovCertificate, fam: Family) -> Check:
     opened = torus.open_certificate(cert, NAME, fam.size)
     if isinstance(opened, Check):
         return opened
