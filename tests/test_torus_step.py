@@ -204,3 +204,15 @@ def test_torus_step_kinematic_80_percent_never_above(text):
     """Issue 9's target, kinematic: >= 80 % of an independent QR estimate, never above it (margin for its error)."""
     cert, truth = certified_and_truth(torus_step, family("kinematic", "nominal", KIN), parse_expression(text, key="w0"))
     assert 0.8 * truth <= cert.rate_float <= truth * 1.01 + 1e-3, (cert.rate_float, truth)
+
+
+def test_route_e_is_the_fallback_when_torus_step_withdraws(monkeypatch):
+    """With route (e') withdrawing (no fraction to try), the selection falls back to route (e), checked exactly."""
+    from formation_verify.certification.subsystem import _select
+
+    monkeypatch.setattr(torus_step, "TORUS_STEP_FRACTIONS", ())
+    monkeypatch.setattr(torus, "TORUS_GRIDS", ((128, 32),))
+    monkeypatch.setattr(torus, "TORUS_FRACTIONS", (0.3,))
+    sel = _select(family("kinematic", "nominal", KIN), parse_expression(QP1, key="w0"))
+    assert sel.certificate is not None and sel.certificate.route == "torus", sel.reason
+    assert "no preferred route applies" in sel.reason
