@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from formation_verify.arith import parse_q, q_str
+from formation_verify.arith import ball_bounds, parse_q, q_str
 from formation_verify.certification.family import family
 from formation_verify.certification.routes import REGISTRY, check_lyapunov, torus, torus_step
 from formation_verify.claims import REFUTED, VERIFIED
@@ -216,3 +216,18 @@ def test_route_e_is_the_fallback_when_torus_step_withdraws(monkeypatch):
     sel = _select(family("kinematic", "nominal", KIN), parse_expression(QP1, key="w0"))
     assert sel.certificate is not None and sel.certificate.route == "torus", sel.reason
     assert "no preferred route applies" in sel.reason
+
+
+def test_log_norm_bounds_are_exact_eigenvalue_bounds():
+    """The widening of p_min / p_max inside a cell uses rigorous, tight bounds of max eig(+-sym A(w)):
+    kinematic sym(A0) = diag(-c2, 0) with a skew A1 gives mu+ = 0 and mu- = c2 (up to the rounding up)."""
+    terms = torus.torus_terms(parse_expression(QP1, key="w0"))
+    mu_p, mu_m = torus_step._log_norm_bounds(family("kinematic", "nominal", KIN), terms)
+    assert 0 <= float(mu_p.mid()) < 1e-6 and 5 <= float(mu_m.mid()) < 5 + 1e-6
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        X = rng.integers(-20, 20, size=(3, 3))
+        S = [[flint.fmpq(int(X[i, j] + X[j, i]), 2) for j in range(3)] for i in range(3)]
+        top = np.linalg.eigvalsh(np.array([[float(x) for x in r] for r in S])).max()
+        bound = float(ball_bounds(torus_step._eig_max_upper(S))[0])
+        assert top <= bound <= top + 1e-6 * (1 + abs(top))

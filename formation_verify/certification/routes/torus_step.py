@@ -81,7 +81,8 @@ import flint
 import numpy as np
 import sympy as sp
 
-from formation_verify.arith import arb_eval, ball_bounds, parse_q, q_str, rational_down, rational_up
+from formation_verify.arith import (arb_eval, ball_bounds, parse_q, principal_minors_nonneg, q_str, qeye, qlin,
+                                    rational_down, rational_up)
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family
 from formation_verify.certification.routes import torus
@@ -263,15 +264,30 @@ def interpolation_error(fam: Family, terms, Ns: int, Nphi: int) -> flint.arb:
     return fam.size * D3 * flint.arb(3).sqrt() / 216
 
 
+def _eig_max_upper(S: list) -> flint.arb:
+    """An upper bound of the largest eigenvalue of the exact symmetric ``S``: a rational m with ``m I - S >= 0``
+    decided by principal minors (m from the float eigenvalue, slightly raised); its Frobenius norm if that fails."""
+    n = len(S)
+    top = float(np.linalg.eigvalsh(np.array([[float(x) for x in row] for row in S])).max())
+    m = flint.fmpq(int(np.ceil((top + 1e-9 * (1 + abs(top))) * 2 ** 40)), 2 ** 40)
+    if principal_minors_nonneg(qlin((m, qeye(n)), (-1, S))):
+        return flint.arb(m)
+    return _frobenius(S)
+
+
 def _log_norm_bounds(fam: Family, terms) -> tuple[flint.arb, flint.arb]:
-    """``(mu+, mu-)``: upper bounds of ``max eig(+-(A + A^T)/2)`` over the range of W (Frobenius norms)."""
+    """``(mu+, mu-)``: upper bounds of ``max eig(+-(A + A^T)/2)`` over the range of W.
+
+    ``sym(A(w)) = sym(A0) + w sym(A1)``: the exact top eigenvalue bound of ``+-sym(A0)`` plus
+    ``max |w| |sym(A1)|_F`` (``sym(A1) = 0`` when the rotation A1 is skew, as in (20) and (32)).
+    """
     c0, _, r1, _, r2 = _arb_terms(terms)
     A0, A1 = _exact(fam.A0), _exact(fam.A1)
     n = len(A0)
-    s0 = flint.arb(sum(((A0[i][j] + A0[j][i]) / 2) ** 2 for i in range(n) for j in range(n))).sqrt()
-    s1 = flint.arb(sum(((A1[i][j] + A1[j][i]) / 2) ** 2 for i in range(n) for j in range(n))).sqrt()
-    mu = s0 + (abs(c0) + abs(r1) + abs(r2)) * s1
-    return mu, mu
+    S0 = [[(A0[i][j] + A0[j][i]) / 2 for j in range(n)] for i in range(n)]
+    S1 = [[(A1[i][j] + A1[j][i]) / 2 for j in range(n)] for i in range(n)]
+    w1 = (abs(c0) + abs(r1) + abs(r2)) * _frobenius(S1)
+    return _eig_max_upper(S0) + w1, _eig_max_upper([[-x for x in row] for row in S0]) + w1
 
 
 def _node_bounds(fam: Family, terms, lam: flint.fmpq, Ns: int,
