@@ -98,7 +98,7 @@ from formation_verify.arith import (arb_of, ball_bounds, float_upper, parse_q, p
                                     qmat, qmul, qT)
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
-from formation_verify.certification.routes import route_named
+from formation_verify.certification.routes import hull_nodes
 from formation_verify.claims import REFUTED, VERIFIED, Check
 from formation_verify.defaults import (ENVELOPE_FULL_UP_TO, ENVELOPE_HORIZON, ENVELOPE_STEPS, ENVELOPE_STEPS_LARGE,
                                        ENVELOPE_SWITCH_STEPS, ENVELOPE_SWITCH_STEPS_LARGE, HEADING_SUBSTEPS,
@@ -332,21 +332,10 @@ def log_norm_bound(cert: LyapunovCertificate) -> flint.arb:
     """``m`` with ``|z^T P(t) A1 z| <= m z^T P(t) z`` for all t: the rate loss per unit of ``|w - w0|``.
 
     Checked exactly at every node P_k (a convex combination of nodes then satisfies it too: both
-    sides are linear in P); a certificate without nodes in that sense (route (d), :func:`hull_nodes`) gets ``sqrt(pmax/pmin) |A1|_F``
+    sides are linear in P); a certificate without nodes in that sense (route (d), :func:`~formation_verify.certification.routes.hull_nodes`) gets ``sqrt(pmax/pmin) |A1|_F``
     (``|z^T P A1 z| <= |z|_P sqrt(pmax) |A1 z|``).
     """
     return arb_of(_log_norm(hull_nodes(cert), tuple(cert.A1), cert.pmin, cert.pmax))
-
-
-def hull_nodes(cert: LyapunovCertificate) -> tuple:
-    """The certificate's nodes when its route's ``P(t)`` lies in their convex hull for every t, else ``()``.
-
-    Node maxima (:func:`log_norm_bound`, :func:`_dual_norm`) bound every ``P(t)`` only then; a route whose
-    ``P(t)`` leaves the hull (``torus-step``: a transported node inside each cell) gets the bounds from
-    ``p_min``, ``p_max`` alone (``Route.hull_of_nodes``).
-    """
-    route = route_named(cert.route)
-    return tuple(cert.nodes) if route is not None and route.hull_of_nodes else ()
 
 
 @dataclass

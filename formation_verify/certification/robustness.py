@@ -69,7 +69,7 @@ import sympy as sp
 from formation_verify.arith import arb_eval, arb_of, ball_bounds, parse_q
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import family
-from formation_verify.certification.routes import route_named
+from formation_verify.certification.routes import hull_nodes
 from formation_verify.defaults import (ROBUSTNESS_DIRECTION_GRID, ROBUSTNESS_MAX_STEPS, ROBUSTNESS_PRECISION,
                                        ROBUSTNESS_STEP_SCALE, ROBUSTNESS_TAIL_FRACTION)
 from formation_verify.expr import T as t, parse_constant
@@ -274,10 +274,10 @@ def _lyapunov_constant(cert: LyapunovCertificate, E: tuple[sp.Expr, ...]) -> fli
     """``sqrt(max_t E^T P(t) E / p_min) / l1`` (module docstring, method ``"lyapunov"``)."""
     Eq = [flint.fmpq(int(sp.Rational(e).p), int(sp.Rational(e).q)) for e in E]
     pmin, pmax = parse_q(cert.pmin), parse_q(cert.pmax)
-    route = route_named(cert.route)
-    if cert.nodes and route is not None and route.hull_of_nodes:
+    nodes = hull_nodes(cert)
+    if nodes:
         quad = max(sum((Eq[i] * parse_q(P[i][j]) * Eq[j] for i in range(len(Eq)) for j in range(len(Eq))),
-                       flint.fmpq(0)) for P in cert.nodes)
+                       flint.fmpq(0)) for P in nodes)
     else:
         quad = pmax * sum((e * e for e in Eq), flint.fmpq(0))
     return (arb_of(quad) / arb_of(pmin)).sqrt() / arb_of(parse_q(cert.rate))

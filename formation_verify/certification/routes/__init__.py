@@ -43,7 +43,7 @@ from formation_verify.claims import Check
 from formation_verify.expr import parse_expression
 
 __all__ = ["REGISTRY", "Route", "Acceptance", "Proposal", "register", "unregister", "without", "route_named",
-           "check_lyapunov"]
+           "hull_nodes", "check_lyapunov"]
 
 #: The routes in preference order (like cvxpy's SOLVER_MAP): one line per route.
 REGISTRY: tuple[Route, ...] = (
@@ -97,6 +97,18 @@ def without(*names: str) -> Iterator[None]:
 def route_named(name: Any) -> Route | None:
     """The registered route called ``name``, or None."""
     return next((r for r in REGISTRY if r.name == name), None)
+
+
+def hull_nodes(cert: LyapunovCertificate) -> tuple:
+    """The certificate's nodes when its route's ``P(t)`` lies in their convex hull for every t, else ``()``.
+
+    Node maxima (the envelope's log-norm and dual-norm bounds, the robustness bound's ``max_t E^T P(t) E``)
+    bound every ``P(t)`` only then; a route whose ``P(t)`` leaves the hull (``torus-step``: a transported
+    node inside each cell), or that has no nodes (route (d)), gets the bounds from ``p_min``, ``p_max`` alone
+    (``Route.hull_of_nodes``).
+    """
+    route = route_named(cert.route)
+    return tuple(cert.nodes) if route is not None and route.hull_of_nodes else ()
 
 
 def check_lyapunov(cert: LyapunovCertificate) -> Check:

@@ -138,6 +138,13 @@ def _W(s, phi, c0, o1, r1, o2, r2):
     return c0 + r1 * np.sin(o1 * s) + r2 * np.sin(phi + o2 * s)
 
 
+def arb_terms(terms) -> tuple[flint.arb, ...]:
+    """``(c0, om1, r1, om2, r2)`` of the trigonometric form as balls (the exact checks of both torus routes)."""
+    zero = flint.arb(0)
+    (o1, r1), (o2, r2) = terms[1]
+    return tuple(arb_eval(x, zero) for x in (terms[0], o1, r1, o2, r2))
+
+
 def lyapunov_estimate(fam: Family, terms) -> float:
     """Numeric top Lyapunov exponent (as a decay rate): :func:`~formation_verify.certification.family.torus_lyapunov_rate`."""
     return torus_lyapunov_rate(fam, *_floats(terms))
@@ -368,9 +375,7 @@ def check(cert: LyapunovCertificate, fam: Family) -> Check:
     if bad is not None:
         return bad
     n = fam.size
-    zero = flint.arb(0)
-    c0 = arb_eval(terms[0], zero)
-    (o1, r1), (o2, r2) = [(arb_eval(o, zero), arb_eval(r, zero)) for o, r in terms[1]]
+    c0, o1, r1, o2, r2 = arb_terms(terms)
     if not (o1 > 0 and o2 > 0):
         return fail("frequencies must be positive")
     two_pi = 2 * flint.arb.pi()

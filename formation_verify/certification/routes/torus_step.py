@@ -81,7 +81,7 @@ import flint
 import numpy as np
 import sympy as sp
 
-from formation_verify.arith import (arb_eval, ball_bounds, parse_q, principal_minors_nonneg, q_str, qeye, qlin,
+from formation_verify.arith import (ball_bounds, parse_q, principal_minors_nonneg, q_str, qeye, qlin,
                                     rational_down, rational_up)
 from formation_verify.certification.certificate import LyapunovCertificate
 from formation_verify.certification.family import Family
@@ -172,13 +172,6 @@ def _exact_psd(D: _Ball) -> np.ndarray:
 
 
 # -- the transitions -----------------------------------------------------------------------------
-def _arb_terms(terms) -> tuple[flint.arb, ...]:
-    """``(c0, om1, r1, om2, r2)`` of the trigonometric form as balls."""
-    zero = flint.arb(0)
-    (o1, r1), (o2, r2) = terms[1]
-    return tuple(arb_eval(x, zero) for x in (terms[0], o1, r1, o2, r2))
-
-
 def _exact(M: sp.Matrix) -> list:
     """A sympy matrix of rationals (the derivation's A0, A1) as fmpq rows."""
     return [[flint.fmpq(int(sp.Rational(x).p), int(sp.Rational(x).q)) for x in row] for row in M.tolist()]
@@ -188,16 +181,12 @@ def _frobenius(M: list) -> flint.arb:
     return flint.arb(sum((x * x for row in M for x in row), flint.fmpq(0))).sqrt()
 
 
-def _floats(terms):
-    return torus._floats(terms)
-
-
 def line_transitions(fam: Family, terms, Ns: int, lines: int, *, order: int = TORUS_STEP_ORDER) -> _Ball:
     """Enclosures of the transition over every cell ``[s_a, s_a + h]`` along the lines ``phi_l = l 2 pi / lines``.
 
     Shape ``(Ns, lines, n, n)``; ball arithmetic of the module docstring (iv), the Taylor tail included.
     """
-    c0, o1, r1, o2, r2 = _arb_terms(terms)
+    c0, o1, r1, o2, r2 = torus.arb_terms(terms)
     two_pi = 2 * flint.arb.pi()
     hb = two_pi / o1 / Ns
     kb = two_pi / lines
@@ -251,7 +240,7 @@ def line_transitions(fam: Family, terms, Ns: int, lines: int, *, order: int = TO
 
 def interpolation_error(fam: Family, terms, Ns: int, Nphi: int) -> flint.arb:
     """``e_int`` of the module docstring (iii): the quadratic interpolation error of Phi in eta (Frobenius)."""
-    c0, o1, r1, o2, r2 = _arb_terms(terms)
+    c0, o1, r1, o2, r2 = torus.arb_terms(terms)
     two_pi = 2 * flint.arb.pi()
     h, k = two_pi / o1 / Ns, two_pi / Nphi
     nA0, nA1 = _frobenius(_exact(fam.A0)), _frobenius(_exact(fam.A1))
@@ -281,7 +270,7 @@ def _log_norm_bounds(fam: Family, terms) -> tuple[flint.arb, flint.arb]:
     ``sym(A(w)) = sym(A0) + w sym(A1)``: the exact top eigenvalue bound of ``+-sym(A0)`` plus
     ``max |w| |sym(A1)|_F`` (``sym(A1) = 0`` when the rotation A1 is skew, as in (20) and (32)).
     """
-    c0, _, r1, _, r2 = _arb_terms(terms)
+    c0, _, r1, _, r2 = torus.arb_terms(terms)
     A0, A1 = _exact(fam.A0), _exact(fam.A1)
     n = len(A0)
     S0 = [[(A0[i][j] + A0[j][i]) / 2 for j in range(n)] for i in range(n)]
@@ -294,7 +283,7 @@ def _node_bounds(fam: Family, terms, lam: flint.fmpq, Ns: int,
                  pmin: flint.fmpq, pmax: flint.fmpq) -> tuple[flint.fmpq, flint.fmpq]:
     """Exact ``(lo, hi)`` every node must satisfy ``lo I <= P <= hi I`` for (vi) (lo >= p_min e^{2 mu- h}, hi <= ...)."""
     mu_p, mu_m = _log_norm_bounds(fam, terms)
-    o1 = _arb_terms(terms)[1]
+    o1 = torus.arb_terms(terms)[1]
     h = 2 * flint.arb.pi() / o1 / Ns
     lo = ball_bounds(flint.arb(pmin) * (2 * mu_m * h).exp())[1]
     hi = ball_bounds(flint.arb(pmax) * (-2 * (flint.arb(lam) + mu_p) * h).exp())[0]
@@ -308,7 +297,8 @@ def accepts(fam: Family, w0: sp.Expr) -> Acceptance:
 
 
 def _cell_conditions(Pa0, Pa1, Pb0, Pb1, Y, c, theta, kappa):
-    """The four D_k of the module docstring (ii), as balls (or floats: ``_Ball`` with zero radius)."""
+    """The four D_k of the module docstring (ii) and the L_k they are relative to, as balls (or floats:
+    ``_Ball`` with zero radius)."""
     Y0, Y1, Y2 = Y
     third = _Ball(np.float64(1 / 3), np.float64(_up(_U / 3)))
     two = _Ball(np.float64(2.0), np.float64(0.0))
@@ -319,7 +309,7 @@ def _cell_conditions(Pa0, Pa1, Pb0, Pb1, Y, c, theta, kappa):
     L = (Pa0, third * (two * Pa0 + Pa1), third * (Pa0 + two * Pa1), Pa1)
     n = Pa0.mid.shape[-1]
     kI = _Ball(np.eye(n) * np.asarray(kappa.mid)[..., None, None], np.eye(n) * np.asarray(kappa.rad)[..., None, None])
-    return [Lk - (c * theta * Uk + kI) for Lk, Uk in zip(L, U)]
+    return [Lk - (c * theta * Uk + kI) for Lk, Uk in zip(L, U)], L
 
 
 def _controls(lines: _Ball) -> tuple[_Ball, _Ball, _Ball]:
@@ -343,11 +333,10 @@ def float_margin(nodes: np.ndarray, lines: np.ndarray, lam: float, h: float) -> 
     Pa0, Pb0 = z(nodes[:-1]), z(nodes[1:])
     Pa1, Pb1 = z(np.roll(nodes[:-1], -1, axis=1)), z(np.roll(nodes[1:], -1, axis=1))
     c = z(np.float64(np.exp(2 * lam * h)))
-    D = _cell_conditions(Pa0, Pa1, Pb0, Pb1, Y, c, z(np.float64(1.0)), z(np.float64(0.0)))
-    L = (Pa0.mid, (2 * Pa0.mid + Pa1.mid) / 3, (Pa0.mid + 2 * Pa1.mid) / 3, Pa1.mid)
+    D, L = _cell_conditions(Pa0, Pa1, Pb0, Pb1, Y, c, z(np.float64(1.0)), z(np.float64(0.0)))
     worst = -np.inf
     for Dk, Lk in zip(D, L):
-        Li = np.linalg.inv(np.linalg.cholesky(Lk))
+        Li = np.linalg.inv(np.linalg.cholesky(Lk.mid))
         X = -(Li @ Dk.mid @ np.swapaxes(Li, -1, -2))
         worst = max(worst, float(np.linalg.eigvalsh(0.5 * (X + np.swapaxes(X, -1, -2)))[..., -1].max()) / h)
     return worst
@@ -357,7 +346,7 @@ def _widened_bounds(fam: Family, terms, cert: LyapunovCertificate, Ns: int) -> L
     """The certificate with p_min, p_max widened from the nodes' to every P(t) inside the cells (docstring (vi))."""
     lam_q = parse_q(cert.rate)
     mu_p, mu_m = _log_norm_bounds(fam, terms)
-    h = 2 * flint.arb.pi() / _arb_terms(terms)[1] / Ns
+    h = 2 * flint.arb.pi() / torus.arb_terms(terms)[1] / Ns
     pmin = rational_down(float(ball_bounds(flint.arb(parse_q(cert.pmin)) * (-2 * mu_m * h).exp())[0]) * (1 - 1e-9),
                          RATE_DIGITS)
     pmax = rational_up(float(ball_bounds(flint.arb(parse_q(cert.pmax)) * (2 * (flint.arb(lam_q) + mu_p) * h).exp())[1])
@@ -377,7 +366,7 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
     mu = torus.lyapunov_estimate(fam, terms)
     if mu <= 0:
         return None
-    _, o1, _, o2, _ = _floats(terms)
+    _, o1, _, o2, _ = torus._floats(terms)
     T1 = 2 * np.pi / o1
     tries = 0
     lines: dict[tuple[int, int], np.ndarray] = {}
@@ -397,12 +386,14 @@ def propose(fam: Family, w0: sp.Expr) -> Proposal | None:
                 if torus.jump_margin(nodes, o1, o2) >= 0:
                     continue
                 margin = float_margin(nodes, lines[Ns, Nphi], lam, h)
+                # the check's theta and q use the nodes' own condition number (the nodes have min eigenvalue 1)
+                need = 2 * e_int * np.sqrt(float(np.linalg.eigvalsh(nodes).max()))
+                if not (margin < 0 and need <= TORUS_STEP_BUDGET * (-margin) * h):
+                    continue
                 cert = round_nodes(fam, NAME, lam, list(nodes.reshape(-1, fam.size, fam.size)), w0, (Ns, Nphi),
                                    2 * sp.pi / terms[1][0][0])
                 cert = _widened_bounds(fam, terms, cert, Ns)
-                # the check's theta and q use the nodes' own condition number (the nodes have min eigenvalue 1)
-                need = 2 * e_int * np.sqrt(float(np.linalg.eigvalsh(nodes).max()))
-                if margin < 0 and need <= TORUS_STEP_BUDGET * (-margin) * h and _decided(cert, fam).holds:
+                if _decided(cert, fam).holds:
                     # decided exactly here, so that a proposal the float stage misjudged is replaced by the next
                     # one instead of failing the selection; the pipeline's check_lyapunov finds the verdict memoized
                     return Proposal(NAME, cert, "optimal", tries)
@@ -441,7 +432,7 @@ def _check(cert: LyapunovCertificate, fam: Family) -> Check:
     if isinstance(opened, Check):
         return opened
     lam, pmin, pmax, terms, Ns, Nphi = opened
-    _, o1, _, o2, _ = _arb_terms(terms)
+    _, o1, _, o2, _ = torus.arb_terms(terms)
     if not (o1 > 0 and o2 > 0):
         return fail("frequencies must be positive")
     lo, hi = _node_bounds(fam, terms, lam, Ns, pmin, pmax)
@@ -470,7 +461,7 @@ def _check(cert: LyapunovCertificate, fam: Family) -> Check:
     pm_loc = np.maximum(rows, np.roll(rows, -1, axis=1))
     scal = float(ball_bounds((2 * flint.arb(lam) * h).exp() * (1 + 1 / theta) * e_int * e_int)[1])
     kappa = _Ball(_up(scal * pm_loc * (1 + 4 * _U)), np.zeros_like(pm_loc))
-    D = _cell_conditions(Pa0, roll(Pa0), Pb0, roll(Pb0), Y, c, one_theta, kappa)
+    D, _ = _cell_conditions(Pa0, roll(Pa0), Pb0, roll(Pb0), Y, c, one_theta, kappa)
     for k, Dk in enumerate(D):
         good = _exact_psd(Dk)
         if not good.all():
